@@ -1,0 +1,62 @@
+"""Figures in the style of the paper's Figs. 5-10: reference and output per channel, and
+the input below."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["tracking_figure"]
+
+
+def tracking_figure(result, path: str | Path | None = None, title: str | None = None,
+                    units: str = ""):
+    """Plot reference and noise-free output per output channel, and the inputs.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    path : path, optional
+        Where to save (format from the extension); the figure is returned either way.
+    title : str, optional
+        Figure title (plant, controller, load...).
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p = result.output.shape[1]
+    fig, axes = plt.subplots(p + 1, 1, figsize=(9, 2.1 * (p + 1) + 0.6), sharex=True,
+                             constrained_layout=True)
+    t = result.time
+    xlabel = "time (s)" if result.dt != 1.0 else "sample"
+    for i in range(p):
+        ax = axes[i]
+        name = result.output_names[i] if result.output_names else f"y{i + 1}"
+        ax.plot(t, result.reference[:, i], "k--", lw=1.0, label="reference")
+        ax.plot(t, result.output[:, i], color="C0", lw=1.1, label="output")
+        ax.set_ylabel(f"{name}{units}")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8, ncol=2)
+    ax = axes[-1]
+    for j in range(result.inputs.shape[1]):
+        name = result.input_names[j] if result.input_names else f"u{j + 1}"
+        ax.plot(t, result.inputs[:, j], lw=0.9, label=name)
+    exc = result.flags.get("exciting")
+    if exc is not None and np.any(exc):
+        end = t[np.flatnonzero(exc)[-1]]
+        for a in axes:
+            a.axvspan(t[0], end, color="0.85", lw=0, zorder=0)
+        axes[0].text(t[0], axes[0].get_ylim()[1], " start-up excitation", va="top",
+                     fontsize=7, color="0.4")
+    ax.set_ylabel("input")
+    ax.set_xlabel(xlabel)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8, ncol=max(1, result.inputs.shape[1]))
+    if title:
+        fig.suptitle(title)
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig

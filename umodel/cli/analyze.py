@@ -1,0 +1,42 @@
+"""``umodel analyze CONFIG.toml [--json]``: the paper's Sections 4-5 measured on a run."""
+
+from __future__ import annotations
+
+from ..analysis import energy_analysis
+from ..config import build
+from ..errors import ConfigError
+from ..simulation import simulate
+from .common import print_json
+from .simulate import load_with_overrides
+
+__all__ = ["add_parser", "main"]
+
+
+def add_parser(sub):
+    p = sub.add_parser("analyze", help="energy ratios and small-gain bound of a run",
+                       description="Run a U-model IMC loop and measure Eq. 28, 32, 35-38.")
+    p.add_argument("config", help="run configuration (TOML)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--steps", type=int)
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    return p
+
+
+def main(args) -> int:
+    cfg = load_with_overrides(args)
+    b = build(cfg)
+    if b.model is None:
+        raise ConfigError("controller.type", "analyze needs a U-model controller, got pid")
+    res = simulate(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup)
+    out = energy_analysis(res, b.true_theta)
+    out.pop("per_step", None)
+    out["estimator"] = b.controller.config.estimator
+    out["learning_rate"] = b.controller.config.learning_rate
+    out["diverged"] = bool(res.diverged)
+    out["relative_rmse"] = res.metrics["relative_rmse"]
+    if args.json:
+        print_json(out)
+    else:
+        for k, v in out.items():
+            print(f"{k:>34}: {v}")
+    return 0

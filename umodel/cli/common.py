@@ -1,0 +1,75 @@
+"""Helpers shared by sub-commands: JSON output, logs, human summaries."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError
+
+__all__ = ["to_jsonable", "print_json", "write_log", "LOG_FORMATS"]
+
+LOG_FORMATS = (".csv", ".parquet", ".npz", ".json")
+
+
+def to_jsonable(obj):
+    """Numbers, lists and dicts only; non-finite floats become ``None`` (never NaN in JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def print_json(obj, stream=None):
+    stream = stream or sys.stdout
+    stream.write(json.dumps(to_jsonable(obj), allow_nan=False) + "\n")
+    stream.flush()
+
+
+def check_output_path(path: str, option: str, suffixes=None):
+    """Refuse an output path whose folder does not exist or whose format is unknown."""
+    p = Path(path)
+    if not p.parent.exists():
+        raise ConfigError(option, f"folder {str(p.parent)!r} does not exist")
+    if suffixes and p.suffix.lower() not in suffixes:
+        raise ConfigError(option, f"expected a file ending in one of {', '.join(suffixes)}, "
+                                  f"got {p.name!r}")
+    return p
+
+
+def write_log(result, path: str | Path):
+    """Write the sampled signals of a run; the format follows the file ending."""
+    p = Path(path)
+    cols = result.columns()
+    suffix = p.suffix.lower()
+    tmp = p.with_name(p.name + ".part")
+    if suffix == ".csv":
+        names = list(cols)
+        data = np.column_stack([np.asarray(cols[n], float) for n in names])
+        np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="",
+                   fmt="%.10g")
+    elif suffix == ".parquet":
+        import pandas as pd
+        pd.DataFrame(cols).to_parquet(tmp, index=False)
+    elif suffix == ".npz":
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **cols)
+    elif suffix == ".json":
+        tmp.write_text(json.dumps(to_jsonable(cols), allow_nan=False))
+    else:
+        raise ConfigError("--log", f"unknown log format {suffix!r} (use one of "
+                                   f"{', '.join(LOG_FORMATS)})")
+    tmp.replace(p)

@@ -1,0 +1,77 @@
+"""The ``umodel`` command: argument parsing, dispatch, and the error policy.
+
+Each sub-command lives in its own module of :mod:`umodel.cli` with ``add_parser(sub)``
+and ``main(args) -> int``. A :class:`~umodel.errors.ConfigError` ends with exit status 2
+and one line naming the key (CONTRACT.md section 3); any other failure with exit status 1
+and a one-line reason, or the traceback with ``--debug``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .. import __version__
+from ..errors import ConfigError, UModelError
+
+__all__ = ["main", "COMMANDS"]
+
+#: sub-command modules, in the order ``umodel --help`` lists them
+COMMANDS = ("simulate", "analyze", "reproduce", "realtime", "plant_server", "bench",
+            "sweep", "plot_sweep")
+
+
+def _parser():
+    parser = argparse.ArgumentParser(
+        prog="umodel",
+        description="Adaptive U-model based internal model control of nonlinear MIMO plants.")
+    parser.add_argument("--version", action="version", version=f"umodel {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="show tracebacks of unexpected failures")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    handlers = {}
+    for name in COMMANDS:
+        try:
+            mod = importlib.import_module(f"umodel.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"umodel.cli.{name}":
+                continue
+            raise
+        cmd = mod.add_parser(sub)
+        cmd.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                         help="show tracebacks of unexpected failures")
+        handlers[cmd.prog.split()[-1]] = mod.main
+    return parser, handlers
+
+
+def main(argv=None) -> int:
+    parser, handlers = _parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return 2
+    debug = getattr(args, "debug", False)
+    try:
+        return int(handlers[args.command](args) or 0)
+    except ConfigError as exc:
+        print(f"umodel {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"umodel {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except UModelError as exc:
+        if debug:
+            raise
+        print(f"umodel {args.command}: failed: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - the one place a traceback is turned off
+        if debug:
+            raise
+        print(f"umodel {args.command}: failed: {type(exc).__name__}: {exc} "
+              f"(run with --debug for the traceback)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

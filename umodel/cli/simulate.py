@@ -1,0 +1,90 @@
+"""``umodel simulate CONFIG.toml [--seed N] [--steps N] [--json] [--log FILE] [--plot FILE]``
+(CONTRACT.md section 2)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..config import load_config, run
+from .common import LOG_FORMATS, check_output_path, print_json, write_log
+
+__all__ = ["add_parser", "main", "describe_controller"]
+
+
+def add_parser(sub):
+    p = sub.add_parser("simulate", help="run one closed loop from a TOML configuration",
+                       description="Run one closed loop and report its tracking metrics.")
+    p.add_argument("config", help="run configuration (TOML)")
+    p.add_argument("--seed", type=int, help="override the configuration's seed")
+    p.add_argument("--steps", type=int, help="override the number of samples")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--log", metavar="FILE",
+                   help=f"write the sampled signals ({', '.join(LOG_FORMATS)})")
+    p.add_argument("--plot", metavar="FILE", help="write a tracking figure (.png, .pdf, .svg)")
+    return p
+
+
+def describe_controller(cfg) -> str:
+    spec = cfg.controller
+    if spec is None:
+        from ..config import default_imc
+        imc = default_imc(cfg.plant)
+        return f"U-model IMC (default: M={imc.degree}, {imc.estimator} {imc.learning_rate:g})"
+    if spec["type"] == "pid":
+        return "PID" + (" (tuned)" if "kp" not in spec else "")
+    imc = spec["imc"]
+    return f"U-model IMC (M={imc.degree}, {imc.a0.kind}, {imc.estimator} {imc.learning_rate:g})"
+
+
+def load_with_overrides(args):
+    from ..errors import ConfigError
+    cfg = load_config(args.config)
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError("--seed", f"expected an integer >= 0, got {args.seed}")
+    if args.steps is not None and args.steps < 1:
+        raise ConfigError("--steps", f"expected an integer >= 1, got {args.steps}")
+    if args.seed is not None or args.steps is not None:
+        cfg = cfg.with_overrides(seed=args.seed, steps=args.steps)
+    return cfg
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = load_with_overrides(args)
+    if args.log:
+        check_output_path(args.log, "--log", LOG_FORMATS)
+    if args.plot:
+        check_output_path(args.plot, "--plot", (".png", ".pdf", ".svg"))
+    result = run(cfg)
+    if args.log:
+        write_log(result, args.log)
+    if args.plot:
+        from ..analysis.figures import tracking_figure
+        tracking_figure(result, args.plot,
+                        title=f"{cfg.plant.kind}: {describe_controller(cfg)}, seed {cfg.seed}")
+    summary = result.summary()
+    if args.json:
+        print_json(summary)
+    else:
+        print_summary(summary, cfg)
+    return 0
+
+
+def _fmt(v):
+    return "   n/a" if v is None else f"{v:10.4g}"
+
+
+def print_summary(s: dict, cfg):
+    print(f"plant {cfg.plant.kind} ({s['outputs']} outputs, {s['inputs']} inputs), "
+          f"{describe_controller(cfg)}, {s['steps']} steps, seed {cfg.seed}")
+    names = cfg.plant.output_names_or_default()
+    print(f"{'output':>10} {'rmse':>10} {'rel. rmse':>10} {'iae':>10} {'max |e|':>10}")
+    for i, n in enumerate(names):
+        print(f"{n:>10} {_fmt(s['rmse'][i])} {_fmt(s['relative_rmse'][i])} "
+              f"{_fmt(s['iae'][i])} {_fmt(s['max_abs_error'][i])}")
+    sat = s["u_saturated_fraction"]
+    print(f"inputs on a limit: {0 if sat is None else 100 * sat:.1f}% of samples; "
+          f"singular Jacobians: {s['singular_jacobian_steps']}; "
+          f"unreachable targets: {s['unreachable_steps']}")
+    if s["diverged"]:
+        print(f"DIVERGED at step {s['diverged_at']}")
+    print(f"{s['seconds']:.2f} s")

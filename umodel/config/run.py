@@ -1,0 +1,390 @@
+"""The run configuration (CONTRACT.md section 1): load, check, and build the closed loop.
+
+:func:`load_config` reads and checks a TOML file into a :class:`RunConfig`;
+:func:`build` turns it into a plant, a controller, a reference and noise;
+:func:`run` simulates it. Plants, references and controllers are looked up in the
+registries ``PLANTS``, ``REFERENCES`` and ``CONTROLLERS``, so a new plant adds one builder.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..control.imc import ESTIMATORS, IMCConfig, UModelIMC
+from ..control.pid import PIDController, PIDGains, static_decoupler, tune_pid
+from ..errors import ConfigError
+from ..inversion import REMEDIES, NewtonOptions
+from ..model import A0Spec, UModel
+from ..plants import HammersteinPlant, UModelPlant, heat_exchanger
+from ..signals import random_steps, reachable_steps, steps as steps_reference, white_noise
+from .schema import (Table, get_bool, get_float, get_int, get_matrix, get_matrix_list,
+                     get_str, get_table, get_vector)
+
+__all__ = ["RunConfig", "load_config", "parse_config", "build", "run", "Built",
+           "PLANTS", "REFERENCES", "register_plant", "register_reference"]
+
+PLANTS: dict[str, Callable[[Table], Any]] = {}
+REFERENCES: dict[str, Callable] = {}
+
+
+def register_plant(name):
+    def deco(fn):
+        PLANTS[name] = fn
+        return fn
+    return deco
+
+
+def register_reference(name):
+    def deco(fn):
+        REFERENCES[name] = fn
+        return fn
+    return deco
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A checked run configuration; ``data`` is the raw TOML (for sweeps and logs)."""
+
+    data: dict
+    steps: int
+    seed: int
+    plant: Any
+    noise_snr_db: float | None
+    reference: dict
+    controller: dict | None
+    warmup: int | None
+
+    def with_overrides(self, seed=None, steps=None) -> "RunConfig":
+        data = copy.deepcopy(self.data)
+        if seed is not None:
+            data["seed"] = seed
+        if steps is not None:
+            data["steps"] = steps
+        return parse_config(data)
+
+
+# ---------------------------------------------------------------- loading
+def load_config(path: str | Path) -> RunConfig:
+    """Read and check a run configuration file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(str(path), f"cannot read file: {exc.strerror or exc}")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(path), f"not valid TOML: {exc}")
+    return parse_config(data)
+
+
+def parse_config(data: dict) -> RunConfig:
+    """Check a run configuration given as a dict (the parsed TOML)."""
+    top = Table(data, "")
+    steps = get_int(top, "steps", min_value=1)
+    seed = get_int(top, "seed", default=0, min_value=0)
+    pt = get_table(top, "plant")
+    ptype = get_str(pt, "type", choices=sorted(PLANTS))
+    snr = get_float(pt, "noise_snr_db", default=None)
+    plant = PLANTS[ptype](pt)
+    pt.finish(pt._used | {"type", "noise_snr_db"})
+    rt = get_table(top, "reference")
+    rtype = get_str(rt, "type", choices=sorted(REFERENCES))
+    reference = REFERENCES[rtype](rt, plant, check_only=True)
+    ct = get_table(top, "controller", default=None)
+    controller = None
+    if ct is not None:
+        controller = _parse_controller(ct, plant)
+    mt = get_table(top, "metrics", default=None)
+    warmup = None
+    if mt is not None:
+        warmup = get_int(mt, "warmup", default=None, min_value=0)
+        mt.finish()
+    top.finish({"steps", "seed", "plant", "reference", "controller", "metrics"})
+    return RunConfig(data, steps, seed, plant, snr, {"type": rtype, **reference},
+                     controller, warmup)
+
+
+# ------------------------------------------------------------------ plants
+def _limits(t: Table, m: int | None):
+    u_min = get_vector(t, "u_min", length=m)
+    u_max = get_vector(t, "u_max", length=u_min.size)
+    bad = np.flatnonzero(u_min >= u_max)
+    if bad.size:
+        i = int(bad[0])
+        raise ConfigError(t.key("u_min"), f"u_min[{i}] = {u_min[i]} must be < u_max[{i}] = "
+                                          f"{u_max[i]}")
+    return u_min, u_max
+
+
+@register_plant("hammerstein")
+def _hammerstein(t: Table):
+    b = get_matrix_list(t, "b")
+    p, m = b[0].shape
+    a = get_matrix_list(t, "a", shape=(p, p), default=[], allow_empty=True)
+    poly = get_matrix(t, "poly", shape=(m, None))
+    if poly.shape[1] < 2:
+        raise ConfigError(t.key("poly"), "each polynomial needs at least [c0, c1]")
+    u_min, u_max = _limits(t, m)
+    plant = HammersteinPlant.from_arrays(poly, a, b, u_min, u_max)
+    if not plant.is_stable():
+        raise ConfigError(t.key("a"), "the linear block is unstable (spectral radius >= 1)")
+    return plant
+
+
+@register_plant("heat-exchanger")
+def _heat_exchanger(t: Table):
+    u_min = get_vector(t, "u_min", length=2, default=None)
+    u_max = get_vector(t, "u_max", length=2, default=None)
+    cubic = get_float(t, "cubic", default=24.201)
+    plant = heat_exchanger(u_min, u_max, cubic)
+    if np.any(plant.u_min >= plant.u_max):
+        raise ConfigError(t.key("u_min"), "u_min must be < u_max")
+    return plant
+
+
+@register_plant("umodel")
+def _umodel(t: Table):
+    coeffs = get_matrix_list(t, "coefficients")
+    p, m = coeffs[0].shape
+    c0 = get_vector(t, "c0", length=p)
+    a = get_matrix_list(t, "a", shape=(p, p), default=[], allow_empty=True)
+    u_min, u_max = _limits(t, m)
+    plant = UModelPlant(c0=c0, a=np.asarray(a, float).reshape(-1, p, p),
+                        coefficients=np.array(coeffs), u_min=u_min, u_max=u_max)
+    if len(a):
+        na = len(a)
+        comp = np.zeros((na * p, na * p))
+        comp[:p, :] = np.hstack(a)
+        comp[p:, :-p] = np.eye((na - 1) * p)
+        if np.max(np.abs(np.linalg.eigvals(comp))) >= 1.0:
+            raise ConfigError(t.key("a"), "the output recursion is unstable "
+                                          "(spectral radius >= 1)")
+    return plant
+
+
+# -------------------------------------------------------------- references
+@register_reference("steps")
+def _steps(t: Table, plant, check_only=False):
+    levels = get_matrix(t, "levels", shape=(None, plant.p))
+    hold = get_int(t, "hold", min_value=1)
+    t.finish({"type", "levels", "hold"})
+    return {"levels": levels, "hold": hold}
+
+
+@register_reference("random-steps")
+def _random_steps(t: Table, plant, check_only=False):
+    low = get_vector(t, "low", length=plant.p)
+    high = get_vector(t, "high", length=plant.p)
+    if np.any(low > high):
+        raise ConfigError(t.key("low"), "low must be <= high")
+    hold = get_int(t, "hold", min_value=1)
+    t.finish({"type", "low", "high", "hold"})
+    return {"low": low, "high": high, "hold": hold}
+
+
+@register_reference("reachable-steps")
+def _reachable(t: Table, plant, check_only=False):
+    hold = get_int(t, "hold", min_value=1)
+    margin = get_float(t, "margin", default=0.1, min_value=0.0, max_value=0.49)
+    t.finish({"type", "hold", "margin"})
+    try:
+        plant.steady_state(plant.rest_input())
+    except Exception as exc:  # noqa: BLE001
+        raise ConfigError(t.key("type"), f"'reachable-steps' needs a plant with a steady "
+                                         f"state: {exc}")
+    return {"hold": hold, "margin": margin}
+
+
+def make_reference(spec: dict, plant, n: int, rng: np.random.Generator) -> np.ndarray:
+    """The reference ``r(0..n-1)`` of a checked reference spec."""
+    kind = spec["type"]
+    if kind == "steps":
+        return steps_reference(spec["levels"], spec["hold"], n)
+    if kind == "random-steps":
+        return random_steps(spec["low"], spec["high"], spec["hold"], n, rng)
+    if kind == "reachable-steps":
+        return reachable_steps(plant, spec["hold"], n, rng, spec["margin"])
+    maker = REFERENCE_MAKERS.get(kind)
+    if maker is None:
+        raise ConfigError("reference.type", f"unknown reference type {kind!r}")
+    return maker(spec, plant, n, rng)
+
+
+#: generators of reference types registered by other modules (e.g. the robot arm)
+REFERENCE_MAKERS: dict[str, Callable] = {}
+
+
+def reference_hold(spec: dict, plant) -> int:
+    """Samples per level of a reference (the default metrics warm-up)."""
+    if "hold" in spec:
+        return int(spec["hold"])
+    if "hold_s" in spec:
+        return max(1, int(round(spec["hold_s"] / plant.dt)))
+    return 0
+
+
+# ------------------------------------------------------------- controllers
+_IMC_KEYS = {"type", "estimator", "learning_rate", "degree", "a0", "output_lags",
+             "input_lags", "rbf_neurons", "rbf_width", "inverse", "singular_remedy",
+             "newton_max_iter", "newton_tol", "newton_max_step", "newton_restarts",
+             "excitation_steps", "excitation_hold", "excitation_band", "feedback_filter",
+             "regressor_outputs", "rls_p0"}
+_PID_KEYS = {"type", "kp", "ki", "kd", "derivative_filter", "decouple"}
+
+
+def default_imc(plant) -> IMCConfig:
+    """The project's recommended U-model IMC for ``plant``."""
+    if isinstance(plant, UModelPlant):
+        s = plant.structure()
+        # the analysis of Sections 4-5 is about LMS-family updates: NLMS at half the bound
+        return IMCConfig(degree=s.degree, a0=s.a0, estimator="nlms", learning_rate=0.5,
+                         regressor_outputs="measured", feedback_filter=0.1)
+    hook = getattr(plant, "default_controller", None)
+    if hook is not None:
+        return hook()
+    return IMCConfig(estimator="rls", learning_rate=0.999)
+
+
+def _parse_controller(t: Table, plant) -> dict:
+    ctype = get_str(t, "type", default="umodel-imc", choices=["umodel-imc", "pid"])
+    if ctype == "pid":
+        out = {"type": "pid"}
+        for k in ("kp", "ki", "kd"):
+            if k in t:
+                v = t.raw(k)
+                out[k] = (np.full(plant.p, get_float(t, k, min_value=0.0))
+                          if isinstance(v, (int, float)) and not isinstance(v, bool)
+                          else get_vector(t, k, length=plant.p))
+                if np.any(out[k] < 0):
+                    raise ConfigError(t.key(k), "PID gains must be >= 0")
+        given = [k for k in ("kp", "ki", "kd") if k in out]
+        if given and len(given) < 3:
+            missing = [k for k in ("kp", "ki", "kd") if k not in out]
+            raise ConfigError(t.key(missing[0]), "give all of kp, ki, kd or none (none = "
+                                                 "the project's tuned baseline)")
+        out["derivative_filter"] = get_float(t, "derivative_filter", default=10.0,
+                                             min_value=0.0, strict_min=True)
+        out["decouple"] = get_bool(t, "decouple", default=True)
+        t.finish(_PID_KEYS)
+        if plant.p != plant.m:
+            raise ConfigError(t.key("type"), f"pid needs as many inputs as outputs "
+                                             f"({plant.p} outputs, {plant.m} inputs)")
+        return out
+    base = default_imc(plant)
+    est = get_str(t, "estimator", default=base.estimator, choices=list(ESTIMATORS))
+    lr_default = base.learning_rate if est == base.estimator else None
+    lr = get_float(t, "learning_rate", default=lr_default, min_value=0.0, strict_min=True)
+    a0 = A0Spec(
+        kind=get_str(t, "a0", default=base.a0.kind, choices=["constant", "arx", "rbf",
+                                                             "arx+rbf"]),
+        output_lags=get_int(t, "output_lags", default=base.a0.output_lags, min_value=0),
+        input_lags=get_int(t, "input_lags", default=base.a0.input_lags, min_value=0),
+        rbf_neurons=get_int(t, "rbf_neurons", default=base.a0.rbf_neurons, min_value=1),
+        rbf_width=get_float(t, "rbf_width", default=base.a0.rbf_width, min_value=0.0,
+                            strict_min=True))
+    newton = NewtonOptions(
+        max_iter=get_int(t, "newton_max_iter", default=base.newton.max_iter, min_value=1),
+        tol=get_float(t, "newton_tol", default=base.newton.tol, min_value=0.0,
+                      strict_min=True),
+        remedy=get_str(t, "singular_remedy", default=base.newton.remedy,
+                       choices=list(REMEDIES)),
+        max_step=get_float(t, "newton_max_step", default=base.newton.max_step,
+                           min_value=0.0, strict_min=True),
+        restarts=get_bool(t, "newton_restarts", default=base.newton.restarts))
+    cfg = IMCConfig(
+        degree=get_int(t, "degree", default=base.degree, min_value=1, max_value=12),
+        a0=a0, estimator=est, learning_rate=lr,
+        rls_p0=get_float(t, "rls_p0", default=base.rls_p0, min_value=0.0, strict_min=True),
+        inverse=get_str(t, "inverse", default=base.inverse, choices=["newton", "roots"]),
+        newton=newton,
+        excitation_steps=get_int(t, "excitation_steps", default=base.excitation_steps,
+                                 min_value=0),
+        excitation_hold=get_int(t, "excitation_hold", default=base.excitation_hold,
+                                min_value=1),
+        excitation_band=get_float(t, "excitation_band", default=base.excitation_band,
+                                  min_value=0.0, strict_min=True, max_value=1.0),
+        feedback_filter=get_float(t, "feedback_filter", default=base.feedback_filter,
+                                  min_value=0.0, strict_min=True, max_value=1.0),
+        regressor_outputs=get_str(t, "regressor_outputs", default=base.regressor_outputs,
+                                  choices=["filtered", "measured"]))
+    if cfg.inverse == "roots" and (plant.p, plant.m) != (1, 1):
+        raise ConfigError(t.key("inverse"), "'roots' is for SISO plants only")
+    t.finish(_IMC_KEYS)
+    return {"type": "umodel-imc", "imc": cfg}
+
+
+# ------------------------------------------------------------------- build
+@dataclass
+class Built:
+    """A run configuration turned into objects, ready for :func:`simulate`."""
+
+    config: RunConfig
+    plant: Any
+    controller: Any
+    reference: np.ndarray
+    """``r(0..steps)``, one more sample than ``steps`` (``r(t+1)`` at the last step)."""
+    noise: np.ndarray
+    warmup: int
+    model: UModel | None
+    true_theta: np.ndarray | None
+
+
+def build(cfg: RunConfig, controller_override: dict | None = None) -> Built:
+    """Make plant, reference, noise and controller of a checked configuration."""
+    seq = np.random.SeedSequence(cfg.seed)
+    r_rng, v_rng, c_rng = (np.random.default_rng(s) for s in seq.spawn(3))
+    plant = cfg.plant
+    reference = make_reference(cfg.reference, plant, cfg.steps + 1, r_rng)
+    noise = white_noise(reference[:cfg.steps], cfg.noise_snr_db, v_rng)
+    hold = reference_hold(cfg.reference, plant)
+    warmup = cfg.warmup if cfg.warmup is not None else hold
+    spec = controller_override or cfg.controller or {"type": "umodel-imc",
+                                                     "imc": default_imc(plant)}
+    model = true_theta = None
+    if spec["type"] == "pid":
+        controller = make_pid(spec, plant, reference, warmup)
+    else:
+        imc = spec["imc"]
+        model = UModel(plant.p, plant.m, imc.degree, imc.a0)
+        controller = UModelIMC(model, imc, plant.u_min, plant.u_max, c_rng,
+                               u_rest=plant.rest_input())
+        if isinstance(plant, UModelPlant) and model == plant.structure():
+            true_theta = plant.true_theta(model)
+    return Built(cfg, plant, controller, reference, noise, warmup, model, true_theta)
+
+
+def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDController:
+    """A PID from explicit gains, or tuned by :func:`tune_pid` (or the plant's own tuner)."""
+    if "kp" in spec:
+        gains = PIDGains(spec["kp"], spec["ki"], spec["kd"], spec["derivative_filter"])
+        if spec.get("decouple", True):
+            u0 = 0.5 * (plant.u_min + plant.u_max)
+            gains = replace(gains, decoupler=static_decoupler(plant, u0), u0=u0)
+    else:
+        gains = tuned_pid(plant, reference, warmup, spec.get("decouple", True))
+        gains = replace(gains, derivative_filter=spec.get("derivative_filter", 10.0))
+    return PIDController(gains, plant.u_min, plant.u_max)
+
+
+def tuned_pid(plant, reference, warmup, decouple=True) -> PIDGains:
+    """The project's tuned baseline: the plant's own tuner if it has one, else ITAE."""
+    hook = getattr(plant, "tuned_pid", None)
+    if hook is not None:
+        return hook()
+    n = min(len(reference) - 1, 1500)
+    return tune_pid(plant, reference[:n + 1], warmup=min(warmup, n // 2), decouple=decouple)
+
+
+def run(cfg: RunConfig, record_parameters: bool = True):
+    """Simulate a checked configuration; returns a :class:`SimulationResult`."""
+    from ..simulation import simulate
+    b = build(cfg)
+    return simulate(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup,
+                    record_parameters=record_parameters)

@@ -1,0 +1,299 @@
+"""Adaptive U-model internal model control (paper Fig. 1, ERRATA item 2).
+
+One call of :meth:`UModelIMC.step` per sample, after ``y(t)`` is measured:
+
+1. **Estimate** (Eq. 17): the regressor ``phi(t-1)`` that predicted ``y(t)`` and the
+   a-priori error ``e(t) = y(t) - Theta(t) phi(t-1)`` update ``Theta`` with the selected
+   rule (LMS, NLMS, Eq. 38, Eq. 36, or RLS).
+2. **Model error**: ``d(t) = y(t) - y_m(t)``, passed through a first-order filter
+   ``d_f(t) = d_f(t-1) + alpha (d(t) - d_f(t-1))`` (``alpha = 1``: unfiltered, the paper).
+3. **Controller input**: ``E(t+1) = r(t+1) - d_f(t)`` (ERRATA item 2).
+4. **Inverse** (Eq. 7-12): ``U(t)`` with ``Y_m(t+1)(U) = E(t+1)``, by Newton-Raphson (or
+   the SISO polynomial roots), inside the actuator limits.
+
+Two choices where the paper is silent (ERRATA, "Silent in the paper"):
+
+**Start-up.** The parameters start at zero (``Theta(0) = 0``), where the Jacobian is zero
+and Newton cannot move. For the first ``excitation_steps`` samples the loop is therefore
+open: the input is a random staircase, levels uniform in the central ``excitation_band``
+of the limits, each held ``excitation_hold`` samples, which excites every power of ``u``
+and every lag while the estimator learns. Then the IMC loop closes, warm started from
+the last excitation input.
+
+**Which outputs build ``A_0``.** With ``regressor_outputs = "filtered"`` (default) the
+past outputs in ``A_0`` are ``y^(t) = y_m(t) + d_f(t)``: the model's output corrected by
+the filtered model error, a complementary filter that takes the slow part from the
+measurement and the fast part from the model, so measurement noise barely enters the
+regressor. ``"measured"`` uses the raw ``y(t)`` as the paper does. During excitation the
+measured outputs are always used (the model is not yet worth anything).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..estimation import (LMSState, RLSState, eta_of, lms_update, make_rate, rls_update)
+from ..inversion import NewtonOptions, NewtonSolver, roots_inverse
+from ..model import A0Spec, Normalisation, UModel
+
+__all__ = ["IMCConfig", "UModelIMC", "StepInfo"]
+
+ESTIMATORS = ("lms", "nlms", "eq38", "eq36", "rls")
+
+
+@dataclass(frozen=True)
+class IMCConfig:
+    """Settings of the adaptive U-model IMC controller (``[controller]`` of a run file)."""
+
+    degree: int = 3
+    """``M``, degree of the U-model in ``U(t-1)`` (Eq. 4)."""
+    a0: A0Spec = field(default_factory=A0Spec)
+    """Structure of ``A_0`` (Eq. 14)."""
+    estimator: str = "rls"
+    """``lms``, ``nlms``, ``eq38``, ``eq36`` or ``rls`` (Eq. 17, 36, 38)."""
+    learning_rate: float | None = None
+    """Rate (LMS), multiple of ``eta`` (NLMS) or of a bound (eq38/eq36), or RLS forgetting
+    factor. ``None`` picks the estimator's default (see :data:`DEFAULT_RATES`)."""
+    rls_p0: float = 1e3
+    """RLS: initial covariance ``P(0) = p0 I`` (also the cap on ``trace P / n``)."""
+    inverse: str = "newton"
+    """``newton`` (MIMO, Eq. 12) or ``roots`` (SISO only, polynomial roots)."""
+    newton: NewtonOptions = field(default_factory=NewtonOptions)
+    """Newton-Raphson settings."""
+    excitation_steps: int | None = None
+    """Open-loop excitation samples at start; ``None``: ``clip(5 n, 50, 400)`` with ``n``
+    the number of parameters per output."""
+    excitation_hold: int = 4
+    """Samples each excitation level is held."""
+    excitation_band: float = 0.8
+    """Excitation levels are uniform in this central fraction of each input's range."""
+    feedback_filter: float = 0.1
+    """``alpha`` of the model-error filter; 1.0 feeds the model error back unfiltered."""
+    regressor_outputs: str = "filtered"
+    """``filtered`` (``y_m + d_f``) or ``measured`` past outputs in ``A_0``."""
+
+    def __post_init__(self):
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError("controller.estimator",
+                              f"expected one of {list(ESTIMATORS)}, got {self.estimator!r}")
+        if self.learning_rate is None:
+            object.__setattr__(self, "learning_rate", DEFAULT_RATES[self.estimator])
+        lr = self.learning_rate
+        if not (np.isfinite(lr) and lr > 0):
+            raise ConfigError("controller.learning_rate", f"expected a number > 0, got {lr}")
+        if self.estimator == "rls" and not 0 < lr <= 1:
+            raise ConfigError("controller.learning_rate",
+                              f"rls forgetting factor must be in (0, 1], got {lr}")
+        if self.inverse not in ("newton", "roots"):
+            raise ConfigError("controller.inverse",
+                              f"expected 'newton' or 'roots', got {self.inverse!r}")
+        if not 0 < self.feedback_filter <= 1:
+            raise ConfigError("controller.feedback_filter",
+                              f"expected 0 < alpha <= 1, got {self.feedback_filter}")
+        if self.regressor_outputs not in ("filtered", "measured"):
+            raise ConfigError("controller.regressor_outputs",
+                              f"expected 'filtered' or 'measured', got "
+                              f"{self.regressor_outputs!r}")
+        if self.excitation_steps is not None and self.excitation_steps < 0:
+            raise ConfigError("controller.excitation_steps", "expected an int >= 0")
+        if self.excitation_hold < 1:
+            raise ConfigError("controller.excitation_hold", "expected an int >= 1")
+        if not 0 < self.excitation_band <= 1:
+            raise ConfigError("controller.excitation_band", "expected 0 < band <= 1")
+        if not self.rls_p0 > 0:
+            raise ConfigError("controller.rls_p0", "expected a number > 0")
+
+
+#: default ``learning_rate`` of each estimator
+DEFAULT_RATES = {"lms": 0.05, "nlms": 0.5, "eq38": 0.95, "eq36": 0.5, "rls": 0.995}
+
+
+@dataclass
+class StepInfo:
+    """What one controller step saw and did (for logs and the analysis)."""
+
+    y_model: np.ndarray
+    """``y_m(t)``, the model's a-priori prediction of the measured ``y(t)``."""
+    error: np.ndarray
+    """A-priori error ``e(t) = y(t) - y_m(t)``."""
+    mu: np.ndarray
+    """Learning rate used per output (NaN for RLS or when no update ran)."""
+    eta: float
+    """``1 / ||phi(t-1)||^2`` (Eq. 25)."""
+    yprime: np.ndarray
+    """Per-row ``|y'|`` of the model at ``U(t-1)`` (Eq. 37)."""
+    target: np.ndarray
+    """``E(t+1)``, the controller input."""
+    updated: bool
+    exciting: bool
+    singular: bool
+    unreachable: bool
+    at_limit: bool
+    rejected: bool
+    """The measurement was not finite and was ignored."""
+
+
+class UModelIMC:
+    """Adaptive MIMO U-model IMC (Fig. 1) with online estimation and Newton inverse.
+
+    Parameters
+    ----------
+    model : UModel
+        Structure of the internal model.
+    config : IMCConfig
+    u_min, u_max : (m,) arrays
+        Actuator limits.
+    rng : numpy.random.Generator
+        Randomness for the start-up excitation.
+    u_rest : (m,) array, optional
+        Input applied before the first sample (default: mid-range).
+    theta0 : (p, n) array, optional
+        Initial parameters ``Theta(0)`` (default zero).
+    """
+
+    def __init__(self, model: UModel, config: IMCConfig, u_min, u_max,
+                 rng: np.random.Generator, u_rest=None, theta0=None):
+        self.model = model
+        self.config = config
+        self.u_min = np.asarray(u_min, float)
+        self.u_max = np.asarray(u_max, float)
+        if self.u_min.shape != (model.m,) or self.u_max.shape != (model.m,):
+            raise ConfigError("plant.u_min", f"expected {model.m} limits")
+        if config.inverse == "roots" and (model.p, model.m) != (1, 1):
+            raise ConfigError("controller.inverse", "'roots' is for SISO models only")
+        self.rng = rng
+        n = model.n_features
+        self.n_excitation = (config.excitation_steps if config.excitation_steps is not None
+                             else int(np.clip(5 * n, 50, 400)))
+        theta = model.zeros() if theta0 is None else np.array(theta0, float)
+        if config.estimator == "rls":
+            self._est = RLSState.initial(theta, config.rls_p0)
+            self._rate = None
+        else:
+            self._est = LMSState(theta)
+            self._rate = make_rate(config.estimator, config.learning_rate)
+        self.solver = NewtonSolver(self.u_min, self.u_max, config.newton)
+        self.u_prev = (0.5 * (self.u_min + self.u_max) if u_rest is None
+                       else np.clip(np.asarray(u_rest, float), self.u_min, self.u_max))
+        na, nb = max(model.a0.na, 1), max(model.a0.nb, 1)
+        self._y_hist = None
+        self._na = na
+        self._u_hist = np.tile(self.u_prev, (nb, 1))
+        self._phi_prev = None
+        self._phi0_prev = None
+        self._ym_next = np.zeros(model.p)
+        self._d_f = np.zeros(model.p)
+        self._y_lo = np.full(model.p, np.inf)
+        self._y_hi = np.full(model.p, -np.inf)
+        self.norm = Normalisation.identity(model.p)
+        self._exc_level = None
+        self.t = 0
+        self.diverged = False
+
+    # ------------------------------------------------------------------ state
+    @property
+    def theta(self) -> np.ndarray:
+        """Current parameter estimate ``Theta^(t)`` (p x n)."""
+        return self._est.theta
+
+    @property
+    def exciting(self) -> bool:
+        return self.t < self.n_excitation
+
+    # ------------------------------------------------------------------- step
+    def step(self, y: np.ndarray, r_next: np.ndarray) -> tuple[np.ndarray, StepInfo]:
+        """Take ``y(t)`` and ``r(t+1)``; return ``U(t)`` and what the step did."""
+        cfg, model = self.config, self.model
+        y = np.asarray(y, float)
+        r_next = np.asarray(r_next, float)
+        nan_p = np.full(model.p, np.nan)
+        if not np.all(np.isfinite(y)):
+            # a non-finite reading never reaches the parameters: hold the input
+            self.t += 1
+            return self.u_prev.copy(), StepInfo(self._ym_next.copy(), nan_p, nan_p, np.nan,
+                                                nan_p, nan_p, False, self.exciting, False,
+                                                False, False, True)
+        exciting = self.exciting
+        if exciting:
+            self._y_lo = np.minimum(self._y_lo, y)
+            self._y_hi = np.maximum(self._y_hi, y)
+            if model.a0.has_rbf:
+                half = np.maximum(0.5 * (self._y_hi - self._y_lo), 1e-6 * (1 + np.abs(y)))
+                self.norm = Normalisation(0.5 * (self._y_hi + self._y_lo), half)
+
+        # 1. estimation (Eq. 17) with the regressor that predicted y(t)
+        y_m = self._ym_next
+        e = y - y_m
+        mu, eta, yprime, updated = nan_p, np.nan, nan_p, False
+        if self._phi_prev is not None:
+            phi = self._phi_prev
+            eta = eta_of(phi)
+            _, A = model.split(self.theta, self._phi0_prev)
+            yprime = np.linalg.norm(model.jacobian(A, self.u_prev), axis=1)
+            if cfg.estimator == "rls":
+                new = rls_update(self._est, phi, e, cfg.learning_rate)
+            else:
+                mu = self._rate(eta, yprime)
+                new = lms_update(self._est, phi, e, mu)
+            if np.all(np.isfinite(new.theta)):
+                self._est, updated = new, True
+            else:
+                self.diverged = True  # the update is rejected: no NaN in the model
+
+        # 2. model error, filtered (the IMC feedback path)
+        d = y - y_m
+        alpha = cfg.feedback_filter
+        self._d_f = self._d_f + alpha * (d - self._d_f)
+        if exciting or cfg.regressor_outputs == "measured":
+            y_reg = y
+        else:
+            y_reg = y_m + self._d_f
+
+        # past data for A_0 (Eq. 14)
+        if self._y_hist is None:
+            self._y_hist = np.tile(y_reg, (self._na, 1))
+        else:
+            self._y_hist = np.vstack([y_reg[None, :], self._y_hist[:-1]])
+        self._u_hist = np.vstack([self.u_prev[None, :], self._u_hist[:-1]])
+        phi0 = model.features0(self._y_hist, self._u_hist, self.norm)
+
+        # 3.-4. controller input and inverse (Eq. 7-12)
+        target = r_next - self._d_f
+        singular = unreachable = False
+        if exciting:
+            u = self._excitation()
+        else:
+            c, A = model.split(self.theta, phi0)
+            if cfg.inverse == "roots":
+                u0, exact = roots_inverse(c[0], A[:, 0, 0], target[0], self.u_prev[0],
+                                          self.u_min[0], self.u_max[0])
+                u = np.array([u0])
+                unreachable = not exact
+            else:
+                res = self.solver.solve(c, A, target, self.u_prev)
+                u, singular, unreachable = res.u, res.singular, not res.converged
+            if not np.all(np.isfinite(u)):
+                u, self.diverged = self.u_prev.copy(), True
+        at_limit = bool(np.any((u <= self.u_min) | (u >= self.u_max)))
+        phi_next = model.regressor(phi0, u)
+        self._ym_next = model.output(self.theta, phi_next)
+        self._phi_prev, self._phi0_prev = phi_next, phi0
+        self.u_prev = u
+        self.t += 1
+        return u.copy(), StepInfo(y_m, e, mu, eta, yprime, target, updated, exciting,
+                                  singular, unreachable, at_limit, False)
+
+    def _excitation(self) -> np.ndarray:
+        """Random staircase in the central band of the limits (start-up, see module doc)."""
+        cfg = self.config
+        if self._exc_level is None or self.t % cfg.excitation_hold == 0:
+            mid = 0.5 * (self.u_min + self.u_max)
+            half = 0.5 * cfg.excitation_band * (self.u_max - self.u_min)
+            self._exc_level = self.rng.uniform(mid - half, mid + half)
+        return self._exc_level.copy()
+
+    def with_config(self, **changes) -> IMCConfig:
+        return replace(self.config, **changes)

@@ -1,0 +1,197 @@
+"""Inversion of the U-model by Newton-Raphson (paper Eq. 7-12 and the Remarks after it).
+
+Solve ``F(U) = c + sum_j A_j U^j = E`` (Eq. 7, 9) for ``U`` inside box limits::
+
+    U_{k+1} = U_k + H,   H = F'(U_k)^{-1} (E - F(U_k))                (Eq. 11-12)
+
+made robust for a control loop:
+
+* warm start from the previous sample's input;
+* an iteration cap and a tolerance on ``||F(U) - E||``;
+* damped steps: each step is halved until the residual does not grow (backtracking),
+  and no step moves an input by more than ``max_step`` of its range;
+* actuator limits: every iterate is projected onto ``[u_min, u_max]``;
+* the three singular-Jacobian remedies of the paper's Remarks, selectable:
+  ``"pinv"`` (Moore-Penrose pseudoinverse), ``"previous"`` (the inverse of the last
+  well-conditioned Jacobian), ``"regularize"`` (``(J'J + lambda I)^{-1} J'``, a
+  Levenberg-Marquardt step that also finds the closest reachable point when ``E`` has
+  no solution inside the limits).
+
+Non-square models (``p != m``) are solved in the least-squares sense.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..model.umodel import UModel
+
+__all__ = ["NewtonOptions", "NewtonResult", "NewtonSolver", "REMEDIES"]
+
+REMEDIES = ("pinv", "previous", "regularize")
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    """Settings of the Newton-Raphson inverse."""
+
+    max_iter: int = 20
+    """Iteration cap per sample."""
+    tol: float = 1e-9
+    """Stop when ``||F(U) - E||_inf <= tol * (1 + ||E||_inf)``."""
+    remedy: str = "regularize"
+    """Singular-Jacobian remedy: ``"pinv"``, ``"previous"`` or ``"regularize"``."""
+    regularization: float = 1e-6
+    """``lambda`` of the ``"regularize"`` remedy, relative to ``trace(J'J) / m``."""
+    singular_cond: float = 1e8
+    """A Jacobian whose condition number exceeds this counts as singular."""
+    max_step: float = 0.5
+    """Largest move of one input in one iteration, as a fraction of its range."""
+    restarts: bool = True
+    """When the warm start does not converge (a limit or a local minimum of the residual,
+    e.g. the wrong branch of a non-monotone polynomial), restart from the centre and the
+    corners of the central half of the limits and keep the best result."""
+
+    def __post_init__(self):
+        if self.remedy not in REMEDIES:
+            raise ConfigError("controller.singular_remedy",
+                              f"expected one of {list(REMEDIES)}, got {self.remedy!r}")
+        if self.max_iter < 1:
+            raise ConfigError("controller.newton_max_iter", "expected an int >= 1")
+        if not self.tol > 0:
+            raise ConfigError("controller.newton_tol", "expected a number > 0")
+
+
+@dataclass(frozen=True)
+class NewtonResult:
+    """Outcome of one inversion."""
+
+    u: np.ndarray
+    """The input found (inside the limits)."""
+    residual: float
+    """``||F(u) - E||_inf`` at ``u``."""
+    iterations: int
+    converged: bool
+    """Residual within tolerance."""
+    singular: bool
+    """A singular Jacobian was met and a remedy applied."""
+    at_limit: bool
+    """Some input ended on a limit."""
+
+
+@dataclass
+class NewtonSolver:
+    """Newton-Raphson inverse of a U-model with state for the ``"previous"`` remedy."""
+
+    u_min: np.ndarray
+    u_max: np.ndarray
+    options: NewtonOptions = field(default_factory=NewtonOptions)
+    _last_inverse: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        self.u_min = np.asarray(self.u_min, float)
+        self.u_max = np.asarray(self.u_max, float)
+        self._span = self.u_max - self.u_min
+
+    def solve(self, c: np.ndarray, A: np.ndarray, target: np.ndarray,
+              u0: np.ndarray) -> NewtonResult:
+        """Find ``U`` in the limits with ``c + sum_j A_j U^j = target`` (Eq. 7-12).
+
+        Parameters
+        ----------
+        c, A : arrays
+            Polynomial form of the model for this sample (:meth:`UModel.split`).
+        target : (p,) array
+            ``E(t+1)``, the controller input.
+        u0 : (m,) array
+            Warm start, normally the previous input.
+        """
+        best = self._newton(c, A, target, u0)
+        if best.converged or not self.options.restarts:
+            return best
+        for start in self._restart_points():
+            res = self._newton(c, A, target, start)
+            if res.residual < best.residual * (1 - 1e-12):
+                best = NewtonResult(res.u, res.residual, best.iterations + res.iterations,
+                                    res.converged, best.singular or res.singular,
+                                    res.at_limit)
+            if best.converged:
+                break
+        return best
+
+    def _restart_points(self):
+        """Centre of the limits, then the corners of their central half."""
+        mid = 0.5 * (self.u_min + self.u_max)
+        quarter = 0.25 * self._span
+        yield mid
+        m = mid.size
+        if m <= 4:
+            for k in range(2 ** m):
+                signs = np.array([1.0 if (k >> i) & 1 else -1.0 for i in range(m)])
+                yield mid + signs * quarter
+        else:
+            for i in range(m):
+                for s in (-1.0, 1.0):
+                    e = np.zeros(m)
+                    e[i] = s
+                    yield mid + e * quarter
+
+    def _newton(self, c, A, target, u0) -> NewtonResult:
+        """Damped, projected Newton-Raphson from ``u0`` (Eq. 8-12)."""
+        opt = self.options
+        u = np.clip(np.asarray(u0, float), self.u_min, self.u_max)
+        F = UModel.evaluate(c, A, u) - target
+        scale = 1.0 + float(np.max(np.abs(target)))
+        res = float(np.max(np.abs(F)))
+        singular = False
+        it = 0
+        while it < opt.max_iter and res > opt.tol * scale:
+            it += 1
+            J = UModel.jacobian(A, u)
+            step, was_singular = self._step(J, F)
+            singular |= was_singular
+            # trust region: no input moves more than max_step of its range
+            big = np.max(np.abs(step) / (opt.max_step * self._span))
+            if big > 1.0:
+                step = step / big
+            # damping: halve until the residual does not grow
+            alpha = 1.0
+            for _ in range(8):
+                u_new = np.clip(u + alpha * step, self.u_min, self.u_max)
+                F_new = UModel.evaluate(c, A, u_new) - target
+                res_new = float(np.max(np.abs(F_new)))
+                if res_new <= res:
+                    break
+                alpha *= 0.5
+            if res_new > res or np.array_equal(u_new, u):
+                break  # no descent left: closest point found (limit or local minimum)
+            u, F, res = u_new, F_new, res_new
+        at_limit = bool(np.any((u <= self.u_min) | (u >= self.u_max)))
+        return NewtonResult(u, res, it, res <= opt.tol * scale, singular, at_limit)
+
+    def _step(self, J: np.ndarray, F: np.ndarray):
+        """Newton correction ``H`` of Eq. 11 with the selected singular remedy."""
+        opt = self.options
+        square = J.shape[0] == J.shape[1]
+        try:
+            cond = np.linalg.cond(J)
+        except np.linalg.LinAlgError:
+            cond = np.inf
+        singular = not np.isfinite(cond) or cond > opt.singular_cond
+        if opt.remedy == "regularize":
+            JtJ = J.T @ J
+            lam = opt.regularization * max(np.trace(JtJ) / J.shape[1], 1e-300)
+            if singular:
+                lam = max(lam, 1e-3 * np.trace(JtJ) / J.shape[1], 1e-12)
+            return -np.linalg.solve(JtJ + lam * np.eye(J.shape[1]), J.T @ F), singular
+        if opt.remedy == "pinv" or not square:
+            return -np.linalg.pinv(J, rcond=1.0 / opt.singular_cond) @ F, singular
+        # "previous": invert J while it is well conditioned, else reuse the last inverse
+        if not singular:
+            self._last_inverse = np.linalg.inv(J)
+        elif self._last_inverse is None:
+            return -np.linalg.pinv(J, rcond=1.0 / opt.singular_cond) @ F, True
+        return -self._last_inverse @ F, singular
