@@ -64,7 +64,7 @@ class IMCConfig:
     newton: NewtonOptions = field(default_factory=NewtonOptions)
     """Newton-Raphson settings."""
     excitation_steps: int | None = None
-    """Open-loop excitation samples at start; ``None``: ``clip(5 n, 50, 400)`` with ``n``
+    """Open-loop excitation samples at start; ``None``: ``clip(3 n, 30, 300)`` with ``n``
     the number of parameters per output."""
     excitation_hold: int = 4
     """Samples each excitation level is held."""
@@ -167,7 +167,7 @@ class UModelIMC:
         self.rng = rng
         n = model.n_features
         self.n_excitation = (config.excitation_steps if config.excitation_steps is not None
-                             else int(np.clip(5 * n, 50, 400)))
+                             else int(np.clip(3 * n, 30, 300)))
         theta = model.zeros() if theta0 is None else np.array(theta0, float)
         if config.estimator == "rls":
             self._est = RLSState.initial(theta, config.rls_p0)
