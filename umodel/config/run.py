@@ -18,7 +18,7 @@ import numpy as np
 
 from ..control.imc import ESTIMATORS, IMCConfig, UModelIMC
 from ..control.pid import PIDController, PIDGains, static_decoupler, tune_pid
-from ..errors import ConfigError
+from ..errors import ConfigError, UModelError
 from ..inversion import REMEDIES, NewtonOptions
 from ..model import A0Spec, UModel
 from ..plants import HammersteinPlant, UModelPlant, heat_exchanger
@@ -374,12 +374,46 @@ def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDContro
 
 
 def tuned_pid(plant, reference, warmup, decouple=True) -> PIDGains:
-    """The project's tuned baseline: the plant's own tuner if it has one, else ITAE."""
+    """The project's tuned baseline: the plant's own tuner if it has one, else ITAE.
+
+    The ITAE is taken over :func:`pid_tuning_reference` when the plant has a steady-state
+    map, else over the first samples of the run's own reference.
+    """
     hook = getattr(plant, "tuned_pid", None)
     if hook is not None:
         return hook()
-    n = min(len(reference) - 1, 1500)
-    return tune_pid(plant, reference[:n + 1], warmup=min(warmup, n // 2), decouple=decouple)
+    hold = int(np.clip(warmup or 200, 50, 200))
+    try:
+        tuning, w = pid_tuning_reference(plant, hold), hold
+    except UModelError:
+        n = min(len(reference) - 1, 1600)
+        tuning, w = reference[:n + 1], min(warmup, n // 2)
+    return tune_pid(plant, tuning, warmup=w, decouple=decouple)
+
+
+def pid_tuning_reference(plant, hold: int) -> np.ndarray:
+    """Steps through the corners of the operating range, for tuning fixed gains.
+
+    The levels are the steady states of the centre of the limits and of every corner of
+    the limits shrunk by 10% at each end (at most 8 corners; more inputs take the
+    corners along each axis), in a fixed order, each held ``hold`` samples, starting and
+    ending at the centre. Fixed gains tuned over the whole range stay stable where the
+    plant's gain is highest, as an engineer tuning for the worst case would have them.
+    """
+    lo = plant.u_min + 0.1 * (plant.u_max - plant.u_min)
+    hi = plant.u_max - 0.1 * (plant.u_max - plant.u_min)
+    mid = 0.5 * (lo + hi)
+    m = plant.m
+    if m <= 3:
+        corners = [np.where([(k >> i) & 1 for i in range(m)], hi, lo) for k in range(2 ** m)]
+    else:
+        corners = [np.where(np.arange(m) == i, v, mid) for i in range(m) for v in (lo, hi)]
+    inputs = [mid]
+    for c in corners:
+        inputs += [c, mid]
+    levels = np.array([plant.steady_state(u) for u in inputs])
+    return np.vstack([np.tile(levels[0], (hold, 1)), steps_reference(levels, hold,
+                                                                     len(levels) * hold + 1)])
 
 
 def run(cfg: RunConfig, record_parameters: bool = True):
