@@ -151,7 +151,9 @@ class NewtonSolver:
         while it < opt.max_iter and res > opt.tol * scale:
             it += 1
             J = UModel.jacobian(A, u)
-            step, was_singular = self._step(J, F)
+            # size of the terms summed into J: J ~ 0 by cancellation is singular too
+            J_scale = float(np.linalg.norm(UModel.jacobian(np.abs(A), np.abs(u))))
+            step, was_singular = self._step(J, F, J_scale)
             singular |= was_singular
             # trust region: no input moves more than max_step of its range
             big = np.max(np.abs(step) / (opt.max_step * self._span))
@@ -172,15 +174,24 @@ class NewtonSolver:
         at_limit = bool(np.any((u <= self.u_min) | (u >= self.u_max)))
         return NewtonResult(u, res, it, res <= opt.tol * scale, singular, at_limit)
 
-    def _step(self, J: np.ndarray, F: np.ndarray):
-        """Newton correction ``H`` of Eq. 11 with the selected singular remedy."""
+    def _step(self, J: np.ndarray, F: np.ndarray, scale: float = 0.0):
+        """Newton correction ``H`` of Eq. 11 with the selected singular remedy.
+
+        ``J`` counts as singular when its smallest singular value is below
+        ``max(s_max, scale) / singular_cond``: the condition number, and also a Jacobian
+        that is small against ``scale`` (the size of its terms), since the condition
+        number of a 1x1 matrix is always 1.
+        """
         opt = self.options
         square = J.shape[0] == J.shape[1]
         try:
-            cond = np.linalg.cond(J)
+            s = np.linalg.svd(J, compute_uv=False)
         except np.linalg.LinAlgError:
-            cond = np.inf
-        singular = not np.isfinite(cond) or cond > opt.singular_cond
+            s = np.full(min(J.shape), np.nan)
+        ref = max(float(s[0]), scale) if np.all(np.isfinite(s)) else np.inf
+        cut = ref / opt.singular_cond
+        singular = not np.isfinite(ref) or float(s[-1]) <= cut
+        rcond = min(cut / s[0], 1.0) if np.isfinite(ref) and s[0] > 0 else 1.0
         if opt.remedy == "regularize":
             JtJ = J.T @ J
             lam = opt.regularization * max(np.trace(JtJ) / J.shape[1], 1e-300)
@@ -188,10 +199,10 @@ class NewtonSolver:
                 lam = max(lam, 1e-3 * np.trace(JtJ) / J.shape[1], 1e-12)
             return -np.linalg.solve(JtJ + lam * np.eye(J.shape[1]), J.T @ F), singular
         if opt.remedy == "pinv" or not square:
-            return -np.linalg.pinv(J, rcond=1.0 / opt.singular_cond) @ F, singular
+            return -np.linalg.pinv(J, rcond=rcond) @ F, singular
         # "previous": invert J while it is well conditioned, else reuse the last inverse
         if not singular:
             self._last_inverse = np.linalg.inv(J)
         elif self._last_inverse is None:
-            return -np.linalg.pinv(J, rcond=1.0 / opt.singular_cond) @ F, True
+            return -np.linalg.pinv(J, rcond=rcond) @ F, True
         return -self._last_inverse @ F, singular
