@@ -225,7 +225,9 @@ class UModelIMC:
                 self.norm = Normalisation(0.5 * (self._y_hi + self._y_lo), half)
 
         # 1. estimation (Eq. 17) with the regressor that predicted y(t)
-        y_m = self._ym_next
+        # the first sample has no prediction: take it as its own (no model error, and
+        # the filtered past outputs of A_0 start from the measurement)
+        y_m = self._ym_next if self._phi_prev is not None else y.copy()
         e = y - y_m
         mu, eta, yprime, updated = nan_p, np.nan, nan_p, False
         if self._phi_prev is not None:
