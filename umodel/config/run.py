@@ -74,9 +74,12 @@ def load_config(path: str | Path) -> RunConfig:
     """Read and check a run configuration file."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")   # TOML is UTF-8
     except OSError as exc:
         raise ConfigError(str(path), f"cannot read file: {exc.strerror or exc}")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(path), f"not valid TOML: not UTF-8 text ({exc.reason} at "
+                                     f"byte {exc.start})")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
