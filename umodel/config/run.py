@@ -126,9 +126,30 @@ def _limits(t: Table, m: int | None):
     return u_min, u_max
 
 
+def _len_hint(v):
+    """Length of a raw list value, ``None`` if it is not a non-empty list."""
+    return len(v) if isinstance(v, list) and v else None
+
+
+def _agreed(*lengths):
+    """The length all given hints agree on, else ``None`` (then no key is trusted)."""
+    given = {n for n in lengths if n is not None}
+    return given.pop() if len(given) == 1 else None
+
+
+def _rows_hint(v):
+    """Rows of the first matrix of a raw list of matrices."""
+    return _len_hint(v[0]) if _len_hint(v) else None
+
+
 @register_plant("hammerstein")
 def _hammerstein(t: Table):
-    b = get_matrix_list(t, "b")
+    # the shape b must have, from the other keys: p from a[0], m from the limits / poly;
+    # so a 2x2 plant with a 2x3 b[0] is reported on b[0] (CONTRACT.md section 3)
+    d = t.data
+    m_hint = _agreed(_len_hint(d.get("u_min")), _len_hint(d.get("u_max")),
+                     _len_hint(d.get("poly")))
+    b = get_matrix_list(t, "b", shape=(_rows_hint(d.get("a")), m_hint))
     p, m = b[0].shape
     a = get_matrix_list(t, "a", shape=(p, p), default=[], allow_empty=True)
     poly = get_matrix(t, "poly", shape=(m, None))
@@ -154,7 +175,11 @@ def _heat_exchanger(t: Table):
 
 @register_plant("umodel")
 def _umodel(t: Table):
-    coeffs = get_matrix_list(t, "coefficients")
+    # shape hints as for "hammerstein": p from c0 and a[0], m from the limits
+    d = t.data
+    coeffs = get_matrix_list(t, "coefficients", shape=(
+        _agreed(_len_hint(d.get("c0")), _rows_hint(d.get("a"))),
+        _agreed(_len_hint(d.get("u_min")), _len_hint(d.get("u_max")))))
     p, m = coeffs[0].shape
     c0 = get_vector(t, "c0", length=p)
     a = get_matrix_list(t, "a", shape=(p, p), default=[], allow_empty=True)
