@@ -161,7 +161,8 @@ def get_vector(t: Table, key, length=None, default=_MISSING):
 def _matrix(v, path, shape=None):
     if not isinstance(v, list) or not v or not all(isinstance(r, list) for r in v):
         raise ConfigError(path, "expected a matrix (a list of rows)"
-                          + (f" of shape {shape[0]}x{shape[1]}" if shape else "")
+                          + (" of shape " + "x".join("N" if s is None else str(s) for s in shape)
+                             if shape else "")
                           + f", got {describe(v)}")
     rows = [_vector(r, join(path, i)) for i, r in enumerate(v)]
     widths = {r.size for r in rows}
