@@ -1,0 +1,324 @@
+"""The command-line contract (CONTRACT.md sections 2-3).
+
+Every configuration mistake ends with exit status 2, exactly one line on stderr naming
+the key path, no traceback, nothing on stdout. Most cases run in-process through
+``umodel.cli.main.main``; a few run ``python -m umodel`` as a user would.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from conftest import run_cli_subprocess, write_toml
+
+BASE = """\
+steps = 60
+seed = 0
+
+[plant]
+type = "umodel"
+c0 = [0.2, -0.1]
+a = [[[0.5, 0.1], [0.0, 0.4]]]
+coefficients = [[[1.0, 0.3], [0.2, 0.8]], [[0.3, 0.0], [0.0, -0.2]]]
+u_min = [-1.0, -1.0]
+u_max = [1.0, 1.0]
+
+[reference]
+type = "reachable-steps"
+hold = 20
+
+[controller]
+type = "umodel-imc"
+estimator = "nlms"
+learning_rate = 0.5
+
+[metrics]
+warmup = 10
+"""
+
+HAMMERSTEIN = """\
+steps = 60
+
+[plant]
+type = "hammerstein"
+poly = [[0.0, 1.0, 0.2], [0.1, 0.5, -0.1]]
+a = [[[0.4, 0.0], [0.1, 0.3]]]
+b = [[[1.0, 0.2], [0.0, 0.8]]]
+u_min = [-1.0, 0.0]
+u_max = [1.0, 2.0]
+
+[reference]
+type = "steps"
+levels = [[0.5, 0.8], [1.0, 0.6]]
+hold = 20
+"""
+
+
+def _strict_json(text):
+    """Parse JSON refusing NaN / Infinity (which json.loads would accept)."""
+    def bad(token):
+        raise ValueError(f"non-finite number {token} in JSON")
+    return json.loads(text, parse_constant=bad)
+
+
+def _sub(text, old, new, count=1):
+    assert old in text, old
+    return text.replace(old, new, count)
+
+
+# ------------------------------------------------------------ section 2
+def _check_summary(s, p, m, steps):
+    for key in ("outputs", "inputs", "steps"):
+        assert isinstance(s[key], int) and not isinstance(s[key], bool)
+    assert (s["outputs"], s["inputs"], s["steps"]) == (p, m, steps)
+    for key in ("rmse", "relative_rmse", "iae", "ise", "max_abs_error"):
+        assert isinstance(s[key], list) and len(s[key]) == p, key
+        assert all(v is None or (isinstance(v, float) and math.isfinite(v)) for v in s[key])
+    for key in ("rmse", "iae", "ise", "max_abs_error"):
+        assert all(isinstance(v, float) and v >= 0 for v in s[key]), key
+    assert isinstance(s["u_saturated_fraction"], float)
+    assert 0.0 <= s["u_saturated_fraction"] <= 1.0
+    assert isinstance(s["diverged"], bool)
+    assert isinstance(s["seconds"], float) and s["seconds"] >= 0
+
+
+def test_simulate_json_contract(tmp_path, run_cli):
+    cfg = write_toml(tmp_path, BASE)
+    status, out, err = run_cli("simulate", cfg, "--json")
+    assert status == 0, err
+    assert out.count("\n") == 1                         # exactly one JSON object
+    s = _strict_json(out)
+    _check_summary(s, 2, 2, 60)
+    assert s["diverged"] is False
+    # metrics over t >= warmup of r - y° against a recomputation from the log
+    status, _, err = run_cli("simulate", cfg, "--log", tmp_path / "log.csv")
+    assert status == 0, err
+    log = np.genfromtxt(tmp_path / "log.csv", delimiter=",", names=True)
+    e = log["r_y1"][10:] - log["y_y1"][10:]
+    assert s["rmse"][0] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-6)
+    assert s["max_abs_error"][0] == pytest.approx(np.max(np.abs(e)), rel=1e-6)
+
+
+def test_simulate_json_via_python_m(tmp_path):
+    status, out, err = run_cli_subprocess("simulate", write_toml(tmp_path, HAMMERSTEIN),
+                                          "--json", "--steps", "40", "--seed", "3")
+    assert status == 0, err
+    s = _strict_json(out)
+    _check_summary(s, 2, 2, 40)
+
+
+def test_simulate_overrides_and_human_summary(tmp_path, run_cli):
+    cfg = write_toml(tmp_path, BASE)
+    status, out, err = run_cli("simulate", cfg, "--steps", "30", "--json")
+    assert status == 0 and _strict_json(out)["steps"] == 30
+    a = _strict_json(run_cli("simulate", cfg, "--json", "--seed", "1")[1])
+    b = _strict_json(run_cli("simulate", cfg, "--json", "--seed", "1")[1])
+    assert a["rmse"] == b["rmse"]                       # the seed fixes the run
+    status, out, err = run_cli("simulate", cfg)
+    assert status == 0 and "rmse" in out and err == ""
+
+
+def test_relative_rmse_null_for_constant_reference(tmp_path, run_cli):
+    text = HAMMERSTEIN.replace("levels = [[0.5, 0.8], [1.0, 0.6]]", "levels = [[0.5, 0.8]]")
+    status, out, err = run_cli("simulate", write_toml(tmp_path, text), "--json")
+    assert status == 0, err
+    s = _strict_json(out)
+    assert s["relative_rmse"] == [None, None]
+    assert all(v is not None for v in s["rmse"])
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.parametrize("via", ["inprocess", "subprocess"])
+def test_diverging_run_reports_diverged_without_nan(tmp_path, run_cli, via):
+    """Plain LMS with a huge constant rate blows up: ``diverged: true``, no NaN in JSON."""
+    text = _sub(BASE, 'estimator = "nlms"\nlearning_rate = 0.5',
+                'estimator = "lms"\nlearning_rate = 1e6')
+    cfg = write_toml(tmp_path, text)
+    if via == "inprocess":
+        status, out, err = run_cli("simulate", cfg, "--json")
+    else:
+        status, out, err = run_cli_subprocess("simulate", cfg, "--json")
+    assert status == 0, err
+    assert "NaN" not in out and "Infinity" not in out
+    s = _strict_json(out)
+    assert s["diverged"] is True
+    _check_summary(s, 2, 2, s["steps"])
+
+
+# ------------------------------------------------------------ section 3
+ERRORS = [
+    # missing keys
+    ("missing steps", lambda t: _sub(t, "steps = 60\n", ""), "steps"),
+    ("missing plant", lambda t: t.split("[plant]")[0] + "[reference]" + t.split("[reference]")[1],
+     "plant"),
+    ("missing plant.type", lambda t: _sub(t, 'type = "umodel"\n', ""), "plant.type"),
+    ("missing plant.u_max", lambda t: _sub(t, "u_max = [1.0, 1.0]\n", ""), "plant.u_max"),
+    ("missing reference", lambda t: t.split("[reference]")[0] + "[controller]"
+     + t.split("[controller]")[1], "reference"),
+    ("missing reference.hold", lambda t: _sub(t, "hold = 20\n", ""), "reference.hold"),
+    # unknown keys, at top level and in each table
+    ("unknown top", lambda t: "colour = 1\n" + t, "colour"),
+    ("unknown plant", lambda t: _sub(t, "[plant]\n", "[plant]\ncolour = 1\n"), "plant.colour"),
+    ("unknown reference", lambda t: _sub(t, "[reference]\n", "[reference]\ncolour = 1\n"),
+     "reference.colour"),
+    ("unknown controller", lambda t: _sub(t, "[controller]\n", "[controller]\ncolour = 1\n"),
+     "controller.colour"),
+    ("unknown metrics", lambda t: _sub(t, "[metrics]\n", "[metrics]\ncolour = 1\n"),
+     "metrics.colour"),
+    ("unknown table", lambda t: t + "\n[extra]\nx = 1\n", "extra"),
+    # wrong types
+    ("steps string", lambda t: _sub(t, "steps = 60", 'steps = "sixty"'), "steps"),
+    ("steps float", lambda t: _sub(t, "steps = 60", "steps = 60.5"), "steps"),
+    ("seed bool", lambda t: _sub(t, "seed = 0", "seed = true"), "seed"),
+    ("plant not a table", lambda t: "plant = 3\n" + t.replace("[plant]", "[plant_x]"), None),
+    ("type number", lambda t: _sub(t, 'type = "umodel"', "type = 1"), "plant.type"),
+    ("c0 number", lambda t: _sub(t, "c0 = [0.2, -0.1]", "c0 = 0.2"), "plant.c0"),
+    ("c0 strings", lambda t: _sub(t, "c0 = [0.2, -0.1]", 'c0 = [0.2, "x"]'), "plant.c0[1]"),
+    ("hold string", lambda t: _sub(t, "hold = 20", 'hold = "20"'), "reference.hold"),
+    ("learning_rate string", lambda t: _sub(t, "learning_rate = 0.5", 'learning_rate = "big"'),
+     "controller.learning_rate"),
+    ("estimator unknown", lambda t: _sub(t, 'estimator = "nlms"', 'estimator = "adam"'),
+     "controller.estimator"),
+    ("noise string", lambda t: _sub(t, 'type = "umodel"\n', 'type = "umodel"\nnoise_snr_db = "x"\n'),
+     "plant.noise_snr_db"),
+    # wrong shapes
+    ("c0 length", lambda t: _sub(t, "c0 = [0.2, -0.1]", "c0 = [0.2, -0.1, 0.0]"), "plant.c0"),
+    ("a shape", lambda t: _sub(t, "a = [[[0.5, 0.1], [0.0, 0.4]]]", "a = [[[0.5, 0.1, 0.0], [0.0, 0.4, 0.0]]]"),
+     "plant.a[0]"),
+    ("coefficients[1] shape", lambda t: _sub(t, "[[0.3, 0.0], [0.0, -0.2]]]", "[[0.3, 0.0, 1.0], [0.0, -0.2, 1.0]]]"),
+     "plant.coefficients[1]"),
+    ("ragged matrix", lambda t: _sub(t, "[[0.5, 0.1], [0.0, 0.4]]", "[[0.5, 0.1], [0.0]]"),
+     "plant.a[0]"),
+    ("u_min length", lambda t: _sub(t, "u_min = [-1.0, -1.0]", "u_min = [-1.0]"), "plant.u_min"),
+    # non-finite numbers
+    ("c0 nan", lambda t: _sub(t, "c0 = [0.2, -0.1]", "c0 = [nan, -0.1]"), "plant.c0[0]"),
+    ("u_max inf", lambda t: _sub(t, "u_max = [1.0, 1.0]", "u_max = [1.0, inf]"), "plant.u_max[1]"),
+    ("lr inf", lambda t: _sub(t, "learning_rate = 0.5", "learning_rate = inf"),
+     "controller.learning_rate"),
+    ("noise nan", lambda t: _sub(t, 'type = "umodel"\n', 'type = "umodel"\nnoise_snr_db = nan\n'),
+     "plant.noise_snr_db"),
+    ("steps inf", lambda t: _sub(t, "steps = 60", "steps = inf"), "steps"),
+    # limits and holds
+    ("u_min == u_max", lambda t: _sub(t, "u_min = [-1.0, -1.0]", "u_min = [-1.0, 1.0]"),
+     "plant.u_min"),
+    ("u_min > u_max", lambda t: _sub(t, "u_min = [-1.0, -1.0]", "u_min = [2.0, -1.0]"),
+     "plant.u_min"),
+    ("hold 0", lambda t: _sub(t, "hold = 20", "hold = 0"), "reference.hold"),
+    ("hold negative", lambda t: _sub(t, "hold = 20", "hold = -3"), "reference.hold"),
+    ("steps 0", lambda t: _sub(t, "steps = 60", "steps = 0"), "steps"),
+    ("rls forgetting > 1", lambda t: _sub(t, 'estimator = "nlms"\nlearning_rate = 0.5',
+                                          'estimator = "rls"\nlearning_rate = 1.5'),
+     "controller.learning_rate"),
+    ("unstable a", lambda t: _sub(t, "a = [[[0.5, 0.1], [0.0, 0.4]]]", "a = [[[1.5, 0.1], [0.0, 0.4]]]"),
+     "plant.a"),
+    ("warmup negative", lambda t: _sub(t, "warmup = 10", "warmup = -1"), "metrics.warmup"),
+    # bad TOML
+    ("bad toml", lambda t: _sub(t, "steps = 60", "steps = = 60"), "run.toml"),
+    ("duplicate key", lambda t: _sub(t, "seed = 0", "seed = 0\nseed = 1"), "run.toml"),
+]
+
+
+def _assert_config_error(status, out, err, path):
+    assert status == 2, (status, err)
+    assert out == ""
+    assert "Traceback" not in err
+    lines = err.strip("\n").split("\n")
+    assert len(lines) == 1, err
+    if path is not None:
+        assert path in lines[0], (path, lines[0])
+    return lines[0]
+
+
+@pytest.mark.parametrize("name,edit,path", ERRORS, ids=[e[0] for e in ERRORS])
+def test_configuration_mistakes_exit_2(name, edit, path, tmp_path, run_cli):
+    cfg = write_toml(tmp_path, edit(BASE))
+    status, out, err = run_cli("simulate", cfg, "--json")
+    line = _assert_config_error(status, out, err, path)
+    if path is not None and path != "run.toml":
+        assert f" {path}: " in line or f" {path} " in line
+
+
+def test_contract_example_message_for_b0(tmp_path, run_cli):
+    """CONTRACT.md section 3: a 2x2 plant with a 2x3 ``b[0]`` is reported on ``b[0]``."""
+    text = _sub(HAMMERSTEIN, "b = [[[1.0, 0.2], [0.0, 0.8]]]", "b = [[[1.0, 0.2, 0.0], [0.0, 0.8, 0.0]]]")
+    status, out, err = run_cli("simulate", write_toml(tmp_path, text), "--json")
+    line = _assert_config_error(status, out, err, "plant.b[0]")
+    assert line.endswith("plant.b[0]: expected a 2x2 matrix, got 2x3")
+
+
+def test_hammerstein_b1_shape(tmp_path, run_cli):
+    text = _sub(HAMMERSTEIN, "b = [[[1.0, 0.2], [0.0, 0.8]]]",
+                "b = [[[1.0, 0.2], [0.0, 0.8]], [[1.0, 0.2, 0.0], [0.0, 0.8, 0.0]]]")
+    status, out, err = run_cli("simulate", write_toml(tmp_path, text), "--json")
+    line = _assert_config_error(status, out, err, "plant.b[1]")
+    assert line.endswith("plant.b[1]: expected a 2x2 matrix, got 2x3")
+
+
+def test_reference_levels_shape(tmp_path, run_cli):
+    text = _sub(HAMMERSTEIN, "levels = [[0.5, 0.8], [1.0, 0.6]]", "levels = [[0.5, 0.8, 1.0]]")
+    status, out, err = run_cli("simulate", write_toml(tmp_path, text), "--json")
+    _assert_config_error(status, out, err, "reference.levels")
+
+
+def test_heat_exchanger_limits_checked(tmp_path, run_cli):
+    text = "steps = 10\n[plant]\ntype = \"heat-exchanger\"\nu_min = [0.5, 0.5]\n" \
+           "u_max = [0.5, 1.0]\n[reference]\ntype = \"reachable-steps\"\nhold = 5\n"
+    status, out, err = run_cli("simulate", write_toml(tmp_path, text), "--json")
+    _assert_config_error(status, out, err, "plant.u_min")
+
+
+def test_unreadable_files(tmp_path, run_cli):
+    missing = tmp_path / "nope.toml"
+    status, out, err = run_cli("simulate", missing, "--json")
+    _assert_config_error(status, out, err, str(missing))
+    status, out, err = run_cli("simulate", tmp_path, "--json")       # a folder
+    _assert_config_error(status, out, err, str(tmp_path))
+    binary = tmp_path / "bin.toml"
+    binary.write_bytes(b"\xff\xfe\x00steps")
+    status, out, err = run_cli("simulate", binary, "--json")
+    _assert_config_error(status, out, err, str(binary))
+
+
+@pytest.mark.parametrize("args,path", [
+    (["--steps", "0"], "--steps"),
+    (["--seed", "-1"], "--seed"),
+    (["--log", "out.xyz"], "--log"),
+    (["--log", "/no/such/folder/log.csv"], "--log"),
+])
+def test_bad_options_exit_2(args, path, tmp_path, run_cli):
+    status, out, err = run_cli("simulate", write_toml(tmp_path, BASE), "--json", *args)
+    _assert_config_error(status, out, err, path)
+
+
+@pytest.mark.parametrize("name", ["unknown plant key", "nan", "bad toml", "missing file"])
+def test_configuration_mistakes_via_python_m(name, tmp_path):
+    """The same contract seen from a real process: exit 2, one line, no traceback."""
+    text = {"unknown plant key": _sub(BASE, "[plant]\n", "[plant]\ncolour = 1\n"),
+            "nan": _sub(BASE, "c0 = [0.2, -0.1]", "c0 = [nan, -0.1]"),
+            "bad toml": BASE + "\n[plant\n",
+            "missing file": None}[name]
+    cfg = tmp_path / "missing.toml" if text is None else write_toml(tmp_path, text)
+    status, out, err = run_cli_subprocess("simulate", cfg, "--json")
+    path = {"unknown plant key": "plant.colour", "nan": "plant.c0[0]"}.get(name, str(cfg))
+    _assert_config_error(status, out, err, path)
+
+
+def test_analyze_mistakes_exit_2(tmp_path, run_cli):
+    status, out, err = run_cli("analyze", write_toml(tmp_path, _sub(BASE, "hold = 20", "hold = 0")),
+                               "--json")
+    _assert_config_error(status, out, err, "reference.hold")
+    pid = _sub(BASE, 'type = "umodel-imc"\nestimator = "nlms"\nlearning_rate = 0.5',
+               'type = "pid"')
+    status, out, err = run_cli("analyze", write_toml(tmp_path, pid, "pid.toml"), "--json")
+    _assert_config_error(status, out, err, "controller.type")
+
+
+def test_no_command_and_version(run_cli):
+    status, out, _ = run_cli()
+    assert status == 2 and "simulate" in out
+    status, out, _ = run_cli("--version")
+    assert status == 0 and out.startswith("umodel ")
