@@ -165,3 +165,23 @@ def test_imc_config_is_checked():
         UModelIMC(UModel(2, 2, 2, A0Spec("constant")), IMCConfig(inverse="roots"),
                   np.zeros(2), np.ones(2), np.random.default_rng(0))
     assert IMCConfig(estimator="lms").learning_rate == 0.05
+
+
+def test_heat_exchanger_short_closed_loop():
+    """The paper's benchmark (Section 6.2) under the default controller, 300 samples:
+    finite signals, inputs inside the limits, excitation then closed loop, a small
+    model error and tracking error once the loop is closed."""
+    from umodel.config import build, parse_config
+    cfg = parse_config({"steps": 300, "seed": 0, "plant": {"type": "heat-exchanger"},
+                        "reference": {"type": "reachable-steps", "hold": 100}})
+    b = build(cfg)
+    res = simulate(b.plant, b.controller, b.reference, b.noise, 300, b.warmup)
+    assert not res.diverged and res.steps == 300
+    assert np.all(np.isfinite(res.output)) and np.all(np.isfinite(res.inputs))
+    assert np.all((res.inputs >= 0.0) & (res.inputs <= 1.0))
+    n_exc = b.controller.n_excitation
+    np.testing.assert_array_equal(res.flags["exciting"], np.arange(300) < n_exc)
+    late = slice(n_exc + 20, 300)
+    model_err = np.max(np.abs(res.output[late] - res.model_output[late]), axis=0)
+    assert np.all(model_err < 1.0)                   # measured 0.26, 0.08 (outputs ~ 1-20)
+    assert np.all(np.array(res.metrics["rmse"]) < 0.3)   # measured 0.067, 0.037
