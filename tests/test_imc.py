@@ -109,10 +109,10 @@ def test_excitation_start_up():
     blocks = u.reshape(10, 4, 2)
     np.testing.assert_array_equal(blocks, np.repeat(blocks[:, :1], 4, axis=1))
     assert len(np.unique(blocks[:, 0, 0])) == 10
-    # default length: clip(5 n, 50, 400) with n parameters per output
+    # default length: clip(3 n, 30, 300) with n parameters per output
     ctl2 = UModelIMC(model, replace(imc, excitation_steps=None), plant.u_min, plant.u_max,
                      np.random.default_rng(0))
-    assert ctl2.n_excitation == int(np.clip(5 * model.n_features, 50, 400))
+    assert ctl2.n_excitation == int(np.clip(3 * model.n_features, 30, 300))
 
 
 def test_non_finite_measurement_is_rejected():
