@@ -161,12 +161,15 @@ def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = Tru
         err = np.abs(res.reference - res.output) / scale
         return float(np.sum(tw[warmup:, None] * err[warmup:]))
 
-    best = None
-    for start in ([np.log(0.3), np.log(0.1), np.log(0.01)],
-                  [np.log(0.1), np.log(0.02), np.log(0.001)]):
-        r = minimize(cost, start, method="Nelder-Mead",
-                     options={"maxfev": max_evals // 2, "xatol": 1e-2, "fatol": 1e-4})
-        if best is None or r.fun < best.fun:
-            best = r
+    # a coarse grid first (Nelder-Mead alone starts inside an unstable region and stays
+    # there), then Nelder-Mead from the best grid point
+    grid = [(np.log(kp), np.log(kp * ratio), np.log(kp * 0.01))
+            for kp in np.logspace(-3, 0.5, 8) for ratio in (0.02, 0.1, 0.5)]
+    costs = [cost(np.array(g)) for g in grid]
+    start = np.array(grid[int(np.argmin(costs))])
+    best = minimize(cost, start, method="Nelder-Mead",
+                    options={"maxfev": max_evals, "xatol": 1e-2, "fatol": 1e-4,
+                             "initial_simplex": start + np.array(
+                                 [[0, 0, 0], [0.7, 0, 0], [0, 0.7, 0], [0, 0, 2.0]])})
     kp, ki, kd = np.exp(best.x)
     return PIDGains(np.full(p, kp), np.full(p, ki), np.full(p, kd), decoupler=K, u0=u0)
