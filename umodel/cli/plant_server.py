@@ -1,0 +1,108 @@
+"""``umodel plant-server CONFIG --address udp://HOST:PORT [--rate HZ] [--duration S]
+[--drop F] [--delay-ms MS] [--delay-fraction F] [--duplicate F] [--reorder F] [--nan F]
+[--seed N] [--watchdog-s S] [--json]``: a configured plant in real time over UDP.
+
+The plant advances one sample every ``1/rate`` seconds on the server's own clock (see
+:mod:`umodel.realtime.server`). It prints ``listening on udp://HOST:PORT`` on stdout when
+ready (port 0 picks a free port) and, at the end, its counters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+
+import numpy as np
+
+from ..config import load_config
+from ..errors import ConfigError
+from .common import print_json
+
+__all__ = ["add_parser", "main"]
+
+
+def add_parser(sub):
+    p = sub.add_parser("plant-server", help="serve a configured plant in real time over UDP",
+                       description="Serve the plant of a run configuration over UDP, "
+                                   "advancing on its own real-time clock, with fault modes "
+                                   "for tests.")
+    p.add_argument("config", help="run configuration (TOML); its [plant] is served")
+    p.add_argument("--address", required=True, metavar="udp://HOST:PORT",
+                   help="where to listen (PORT 0: any free port, printed on stdout)")
+    p.add_argument("--rate", type=float, metavar="HZ",
+                   help="plant samples per second (default 1 / the plant's sample time)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="stop after S seconds (default: until Ctrl-C or SIGTERM)")
+    p.add_argument("--drop", type=float, default=0.0, metavar="FRACTION",
+                   help="share of replies never sent")
+    p.add_argument("--delay-ms", type=float, default=0.0, metavar="MS",
+                   help="delay replies by MS milliseconds")
+    p.add_argument("--delay-fraction", type=float, default=1.0, metavar="FRACTION",
+                   help="share of replies --delay-ms applies to (default all)")
+    p.add_argument("--duplicate", type=float, default=0.0, metavar="FRACTION",
+                   help="share of replies sent twice")
+    p.add_argument("--reorder", type=float, default=0.0, metavar="FRACTION",
+                   help="share of replies held back and sent after the next one")
+    p.add_argument("--nan", type=float, default=0.0, metavar="FRACTION",
+                   help="share of replies whose outputs are NaN (a failed sensor)")
+    p.add_argument("--seed", type=int, help="seed of faults and noise (default: the "
+                                            "configuration's seed)")
+    p.add_argument("--no-noise", action="store_true",
+                   help="serve noise-free outputs even if the plant has noise_snr_db")
+    p.add_argument("--watchdog-s", type=float, default=0.5, metavar="S",
+                   help="hold the safe input after S seconds without an input")
+    p.add_argument("--json", action="store_true", help="print the counters as JSON at the end")
+    return p
+
+
+def _positive(value, option, allow_none=False):
+    if value is None and allow_none:
+        return None
+    if value is None or not math.isfinite(value) or value <= 0:
+        raise ConfigError(option, f"expected a number > 0, got {value}")
+    return value
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..config.run import make_reference
+    from ..realtime import Faults, PlantServer, parse_udp_address, tighten_timer_slack
+    from ..signals import noise_std
+    cfg = load_config(args.config)
+    host, port = parse_udp_address(args.address, "--address")
+    plant = cfg.plant
+    rate = _positive(args.rate, "--rate", allow_none=True) or 1.0 / plant.dt
+    duration = _positive(args.duration, "--duration", allow_none=True)
+    _positive(args.watchdog_s, "--watchdog-s")
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError("--seed", f"expected an integer >= 0, got {args.seed}")
+    faults = Faults(drop=args.drop, delay_ms=args.delay_ms, delay_fraction=args.delay_fraction,
+                    duplicate=args.duplicate, reorder=args.reorder, nan=args.nan)
+    seed = cfg.seed if args.seed is None else args.seed
+    r_rng, f_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    std = None
+    if cfg.noise_snr_db is not None and not args.no_noise:
+        ref = make_reference(cfg.reference, plant, cfg.steps + 1, r_rng)
+        std = noise_std(ref[:cfg.steps], cfg.noise_snr_db)
+    server = PlantServer(plant, host, port, rate, faults, f_rng, noise_std=std,
+                         watchdog=args.watchdog_s)
+    tighten_timer_slack()
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+    old = signal.signal(signal.SIGTERM, _term)
+    try:
+        print(f"listening on {server.address} (plant {plant.kind}, {plant.p} outputs, "
+              f"{plant.m} inputs, {rate:g} samples/s)", flush=True)
+        stats = server.serve(duration)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        server.close()
+    if args.json:
+        print_json(stats)
+    else:
+        print("served " + ", ".join(f"{k} {v}" for k, v in stats.items() if v), flush=True)
+    return 0
+
+

@@ -1,0 +1,182 @@
+"""``umodel realtime CONFIG --rate HZ --duration S [--plant-address udp://HOST:PORT |
+--serial PORT] [--log FILE.csv] [--json]``: the controller in a fixed-rate loop.
+
+Without ``--plant-address`` or ``--serial`` the configured plant runs in this process
+(on the real clock, or with ``--virtual-time`` on a virtual clock: deterministic, as fast
+as the machine goes). Exit status: 0 at the end of the run, 1 if the plant stopped
+answering, the loop stalled, diverged or could not hold the rate (one-line reason on
+stderr, summary still printed), 130 after Ctrl-C or SIGTERM (safe state, log closed,
+summary printed), 2 for a bad configuration or option.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import sys
+
+from ..config import build, load_config
+from ..errors import ConfigError
+from .common import check_output_path, print_json
+
+__all__ = ["add_parser", "main"]
+
+
+def add_parser(sub):
+    p = sub.add_parser("realtime", help="run the controller at a fixed rate against a rig",
+                       description="Run the configured controller in a fixed-rate loop on "
+                                   "absolute deadlines against the plant server, a serial "
+                                   "board, or the plant in-process.")
+    p.add_argument("config", help="run configuration (TOML)")
+    p.add_argument("--rate", type=float, required=True, metavar="HZ", help="samples per second")
+    p.add_argument("--duration", type=float, required=True, metavar="S", help="seconds to run")
+    rig = p.add_mutually_exclusive_group()
+    rig.add_argument("--plant-address", metavar="udp://HOST:PORT",
+                     help="the plant server to control")
+    rig.add_argument("--serial", metavar="PORT",
+                     help="a board on a serial line (device path or pyserial URL)")
+    p.add_argument("--baud", type=int, default=115200, help="serial baud rate")
+    p.add_argument("--virtual-time", action="store_true",
+                   help="in-process plant on a virtual clock (deterministic)")
+    p.add_argument("--log", metavar="FILE.csv", help="one CSV row per sample, crash-safe")
+    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    p.add_argument("--seed", type=int, help="override the configuration's seed")
+    p.add_argument("--read-timeout-ms", type=float, metavar="MS",
+                   help="longest wait for a reading (default half a period)")
+    p.add_argument("--watchdog-s", type=float, metavar="S",
+                   help="stop (safe state, exit 1) after S seconds without a fresh reading "
+                        "or with the loop stalled (default max(0.25 s, 25 periods))")
+    p.add_argument("--max-miss-fraction", type=float, default=0.9, metavar="F",
+                   help="refuse the rate if more than F of the first second's deadlines are "
+                        "missed (default 0.9; 1 never refuses)")
+    p.add_argument("--spin-us", type=float, default=200.0, metavar="US",
+                   help="spin (busy-wait) this long before each deadline instead of sleeping")
+    p.add_argument("--live", action="store_true",
+                   help="live statistics on stderr every second (default: if stderr is a "
+                        "terminal)")
+    return p
+
+
+def _check(value, option, low=0.0, high=math.inf, strict=True):
+    if value is None:
+        return None
+    ok = math.isfinite(value) and (value > low if strict else value >= low) and value <= high
+    if not ok:
+        raise ConfigError(option, f"expected a number {'>' if strict else '>='} {low:g}"
+                                  + (f" and <= {high:g}" if math.isfinite(high) else "")
+                                  + f", got {value}")
+    return value
+
+
+def _live_printer(tty: bool):
+    def show(s):
+        line = (f"release {s['release']:>7}  misses {s['deadline_misses']:>5}  "
+                f"jitter p99 {s['jitter_us_p99']:7.0f} us  compute p99 "
+                f"{s['compute_us_p99']:7.0f} us  lost {s['packets_lost']}  stale "
+                f"{s['stale_samples']}  rejected {s['rejected_readings']}")
+        sys.stderr.write(("\r" + line) if tty else (line + "\n"))
+        sys.stderr.flush()
+    return show
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..realtime import (CsvLogWriter, LoopOptions, RateError, RealClock,
+                            SerialHardware, SimulatedHardware, UDPHardware, VirtualClock,
+                            log_columns, parse_udp_address, run_loop, spec_of_plant,
+                            tighten_timer_slack)
+    from ..realtime.loop import MAX_RATE
+    rate = _check(args.rate, "--rate", high=MAX_RATE)
+    duration = _check(args.duration, "--duration")
+    _check(args.read_timeout_ms, "--read-timeout-ms")
+    _check(args.watchdog_s, "--watchdog-s")
+    _check(args.max_miss_fraction, "--max-miss-fraction", high=1.0, strict=False)
+    _check(args.spin_us, "--spin-us", strict=False, high=1e6)
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError("--seed", f"expected an integer >= 0, got {args.seed}")
+    samples = int(round(rate * duration))
+    if samples < 1:
+        raise ConfigError("--duration", f"{duration:g} s at {rate:g} Hz is less than one sample")
+    if args.virtual_time and (args.plant_address or args.serial):
+        raise ConfigError("--virtual-time", "only for the in-process plant")
+    if args.plant_address:
+        parse_udp_address(args.plant_address)
+    if args.log:
+        check_output_path(args.log, "--log", (".csv",))
+    cfg = load_config(args.config).with_overrides(seed=args.seed, steps=samples)
+    built = build(cfg)
+    plant = built.plant
+    spec = spec_of_plant(plant)
+    clock = VirtualClock() if args.virtual_time else RealClock(spin_s=args.spin_us * 1e-6)
+    if args.plant_address:
+        hw, where = UDPHardware(args.plant_address, spec), args.plant_address
+    elif args.serial:
+        hw, where = SerialHardware(args.serial, spec, args.baud), args.serial
+    else:
+        hw = SimulatedHardware(plant, clock, rate, noise=built.noise)
+        where = "in-process" + (" (virtual time)" if args.virtual_time else "")
+    opts = LoopOptions(
+        rate=rate, samples=samples, warmup=built.warmup,
+        read_timeout=None if args.read_timeout_ms is None else args.read_timeout_ms * 1e-3,
+        watchdog=args.watchdog_s, max_miss_fraction=args.max_miss_fraction)
+    tty = sys.stderr.isatty()
+    live = _live_printer(tty) if (args.live or tty) and not args.virtual_time else None
+    tighten_timer_slack()
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+    old = signal.signal(signal.SIGTERM, _term)
+    log = None
+    try:
+        hw.open()
+        try:
+            if args.log:
+                log = CsvLogWriter(args.log, log_columns(spec))
+            try:
+                result = run_loop(hw, built.controller, built.reference, opts, clock, log, live)
+            except RateError:
+                if log is not None:  # a rate refused at start: leave nothing behind
+                    log.close()
+                    os.unlink(args.log)
+                    log = None
+                raise
+        finally:
+            if log is not None:
+                log.close()
+            hw.close()
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        if live is not None and tty:
+            sys.stderr.write("\n")
+    summary = result.summary()
+    summary.update({"plant": plant.kind, "rig": where, "log": args.log,
+                    "log_rows": None if not args.log else result.samples})
+    if args.json:
+        print_json(summary)
+    else:
+        _print_summary(summary)
+    reason = result.stop_reason
+    if reason is None:
+        return 0
+    print(f"umodel realtime: stopped: {reason}", file=sys.stderr)
+    return 130 if reason.startswith("interrupted") else 1
+
+
+def _fmt(v, unit=""):
+    return "n/a" if v is None else f"{v:.0f}{unit}"
+
+
+def _print_summary(s):
+    print(f"{s['plant']} at {s['rate_hz']:g} Hz against {s['rig']}: {s['samples']} samples "
+          f"of {s['releases']} releases in {s['seconds']:.2f} s")
+    frac = s["deadline_miss_fraction"]
+    print(f"deadline misses {s['deadline_misses']} ({0 if frac is None else 100 * frac:.2f}%), "
+          f"overruns {s['overruns']}, skipped {s['skipped_releases']}")
+    print(f"jitter p50 {_fmt(s['period_jitter_us_p50'], ' us')}, p99 "
+          f"{_fmt(s['period_jitter_us_p99'], ' us')}; controller step p50 "
+          f"{_fmt(s['compute_us_p50'], ' us')}, p99 {_fmt(s['compute_us_p99'], ' us')}")
+    print(f"packets lost {s['packets_lost']}, stale samples {s['stale_samples']}, rejected "
+          f"readings {s['rejected_readings']}, late replies {s['late_replies']}")
+    rmse = ", ".join("n/a" if v is None else f"{v:.4g}" for v in s["rmse"])
+    print(f"rmse [{rmse}]" + ("  DIVERGED" if s["diverged"] else ""))

@@ -1,0 +1,266 @@
+"""Adapters that ship: a simulated plant in-process, the UDP client, a serial line.
+
+* :class:`SimulatedHardware` runs a configured plant in the same process on the loop's
+  clock; on a :class:`~umodel.realtime.hardware.VirtualClock` the run is deterministic and
+  sample for sample the same as :func:`umodel.simulation.simulate`.
+* :class:`UDPHardware` talks to ``umodel plant-server`` (or any rig that speaks
+  :mod:`umodel.realtime.packet`).
+* :class:`SerialHardware` talks to a microcontroller board over a serial line (pyserial)
+  with the ASCII line protocol below, easy to write in firmware::
+
+      host -> board   "R <seq>\\n"                     read request
+      board -> host   "Y <seq> <index> <y1> ... <yp>\\n"  the latest sample
+      host -> board   "U <seq> <u1> ... <um>\\n"        inputs (no reply)
+
+  Numbers are decimal (``%.17g``; ``nan`` allowed for a failed sensor). A line that does
+  not parse is counted and skipped.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from urllib.parse import urlparse
+
+import numpy as np
+
+from ..errors import ConfigError
+from . import packet as pk
+from .hardware import Clock, HardwareError, HardwareInterface, HardwareSpec, Reading
+
+__all__ = ["SimulatedHardware", "UDPHardware", "SerialHardware", "parse_udp_address"]
+
+
+# ------------------------------------------------------------------ simulated
+class SimulatedHardware(HardwareInterface):
+    """A plant advanced on ``clock`` at ``rate`` samples per second.
+
+    Parameters
+    ----------
+    plant : Plant
+    clock : Clock
+        The loop's clock; the plant advances one sample per ``1/rate`` of its time.
+    rate : float
+        Plant samples per second.
+    noise : (n, p) array, optional
+        ``v(k)`` added to the output of sample ``k`` (cycled if the run is longer).
+    drop, nan : float
+        Share of reads that return nothing / return NaN (fault tests).
+    rng : numpy.random.Generator, optional
+        Randomness of the faults.
+    """
+
+    def __init__(self, plant, clock: Clock, rate: float, noise=None, drop: float = 0.0,
+                 nan: float = 0.0, rng: np.random.Generator | None = None, spec=None):
+        from .hardware import spec_of_plant
+        super().__init__(spec or spec_of_plant(plant))
+        self.plant, self.clock, self.rate = plant, clock, float(rate)
+        self.noise = None if noise is None else np.asarray(noise, float)
+        self.drop, self.nan = float(drop), float(nan)
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        self.u_applied = []
+
+    def _open(self):
+        self.state = self.plant.initial_state()
+        self.k = 0
+        self.t_start = self.clock.now()
+        self.u = self.spec.safe_input.copy()
+
+    def _close(self):
+        pass
+
+    def _advance(self):
+        target = math.floor((self.clock.now() - self.t_start) * self.rate + 1e-6)
+        while self.k < target:
+            self.state = self.plant.step(self.state, self.u)
+            self.u_applied.append(self.u.copy())
+            self.k += 1
+
+    def _read(self, timeout):
+        self._advance()
+        if self.drop and self.rng.random() < self.drop:
+            return None
+        y = self.plant.output(self.state)
+        if self.noise is not None and len(self.noise):
+            y = y + self.noise[self.k % len(self.noise)]
+        if self.nan and self.rng.random() < self.nan:
+            y = np.full_like(y, np.nan)
+        return Reading(y, self.t_start + self.k / self.rate, self.k, None)
+
+    def _write(self, u):
+        self._advance()
+        self.u = u.copy()
+
+
+# ------------------------------------------------------------------------ UDP
+def parse_udp_address(text: str, option: str = "--plant-address") -> tuple[str, int]:
+    """``udp://HOST:PORT`` -> ``(host, port)``; ConfigError naming ``option`` otherwise."""
+    u = urlparse(text)
+    if u.scheme != "udp" or not u.hostname:
+        raise ConfigError(option, f"expected udp://HOST:PORT, got {text!r}")
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    if port is None or u.path not in ("", "/"):
+        raise ConfigError(option, f"expected udp://HOST:PORT with a port 0-65535, got "
+                                  f"{text!r}")
+    return u.hostname, port
+
+
+class UDPHardware(HardwareInterface):
+    """Client of ``umodel plant-server``: one READ/OUTPUT round trip and one INPUT per sample.
+
+    A reply is matched to its request by sequence number: replies to older requests
+    (delayed, duplicated, reordered) are counted in ``late`` and ignored, malformed
+    datagrams in ``malformed``; a request without a matching reply before the timeout is
+    counted in ``lost`` and the read returns None.
+    """
+
+    def __init__(self, address: str, spec: HardwareSpec, open_timeout: float = 2.0):
+        super().__init__(spec)
+        self.address = address
+        self.host, self.port = parse_udp_address(address)
+        self.open_timeout = open_timeout
+        self.lost = self.late = self.malformed = 0
+        self._seq = 0
+        self._useq = 0
+        self.server_rate = None
+
+    def _open(self):
+        try:
+            infos = socket.getaddrinfo(self.host, self.port, socket.AF_INET, socket.SOCK_DGRAM)
+        except OSError as exc:
+            raise ConfigError("--plant-address", f"cannot resolve {self.host!r}: {exc}")
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.connect(infos[0][4])
+        deadline = time.monotonic() + self.open_timeout
+        info = None
+        while info is None and time.monotonic() < deadline:
+            self._seq += 1
+            self._send(pk.encode(pk.HELLO, self._seq))
+            info = self._wait(pk.INFO, self._seq, min(0.1, deadline - time.monotonic()))
+        if info is None:
+            self.sock.close()
+            raise HardwareError(f"no plant server answers at {self.address} "
+                                f"(waited {self.open_timeout:g} s)")
+        v = info.values
+        p, m = (int(v[0]), int(v[1])) if len(v) >= 2 else (-1, -1)
+        if (p, m) != (self.spec.n_outputs, self.spec.n_inputs):
+            self.sock.close()
+            raise HardwareError(f"the server at {self.address} serves a plant with {p} "
+                                f"outputs and {m} inputs; the configuration has "
+                                f"{self.spec.n_outputs} and {self.spec.n_inputs}")
+        self.server_rate = float(v[2]) if len(v) > 2 else None
+
+    def _close(self):
+        self.sock.close()
+
+    def _send(self, data: bytes):
+        try:
+            self.sock.send(data)
+        except (ConnectionRefusedError, BlockingIOError):
+            pass  # nobody listening (yet), or the buffer is full: same as a lost packet
+
+    def _wait(self, kind: int, seq: int, timeout: float):
+        deadline = time.perf_counter() + timeout
+        while True:
+            try:
+                data = self.sock.recv(2048)
+            except BlockingIOError:
+                rest = deadline - time.perf_counter()
+                if rest <= 0:
+                    return None
+                select.select([self.sock], [], [], rest)
+                continue
+            except ConnectionRefusedError:
+                data = None
+            if data is None:
+                if time.perf_counter() >= deadline:
+                    return None
+                continue
+            try:
+                pkt = pk.decode(data)
+            except pk.PacketError:
+                self.malformed += 1
+                continue
+            if pkt.kind == kind and pkt.seq == seq:
+                return pkt
+            self.late += 1
+
+    def _read(self, timeout):
+        self._seq += 1
+        self._send(pk.encode(pk.READ, self._seq, stamp=time.perf_counter()))
+        pkt = self._wait(pk.OUTPUT, self._seq, timeout)
+        if pkt is None:
+            self.lost += 1
+            return None
+        if len(pkt.values) != self.spec.n_outputs:
+            self.malformed += 1
+            return None
+        return Reading(np.array(pkt.values), pkt.stamp, pkt.index, pkt.age)
+
+    def _write(self, u):
+        self._useq += 1
+        self._send(pk.encode(pk.INPUT, self._useq, u, stamp=time.perf_counter()))
+
+
+# --------------------------------------------------------------------- serial
+class SerialHardware(HardwareInterface):
+    """A board on a serial line (pyserial URL or device path), ASCII line protocol."""
+
+    def __init__(self, port: str, spec: HardwareSpec, baudrate: int = 115200):
+        super().__init__(spec)
+        self.port, self.baudrate = port, baudrate
+        self.lost = self.late = self.malformed = 0
+        self._seq = 0
+
+    def _open(self):
+        try:
+            import serial
+        except ImportError as exc:  # pragma: no cover - pyserial is a dependency
+            raise HardwareError("the serial adapter needs pyserial (pip install pyserial)") \
+                from exc
+        try:
+            self.ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=0.1,
+                                             write_timeout=0.1)
+        except (serial.SerialException, ValueError) as exc:
+            raise HardwareError(f"cannot open serial port {self.port!r}: {exc}")
+        self.ser.reset_input_buffer()
+
+    def _close(self):
+        self.ser.close()
+
+    def _read(self, timeout):
+        self._seq += 1
+        self.ser.write(f"R {self._seq}\n".encode())
+        deadline = time.perf_counter() + timeout
+        while True:
+            rest = deadline - time.perf_counter()
+            if rest <= 0:
+                self.lost += 1
+                return None
+            self.ser.timeout = rest
+            line = self.ser.readline()
+            if not line.endswith(b"\n"):
+                continue  # timed out mid-line: try again until the deadline
+            parts = line.split()
+            try:
+                if parts[0] != b"Y" or len(parts) != 3 + self.spec.n_outputs:
+                    raise ValueError(line)
+                seq, index = int(parts[1]), int(parts[2])
+                y = np.array([float(v) for v in parts[3:]])
+            except (ValueError, IndexError):
+                self.malformed += 1
+                continue
+            if seq != self._seq:
+                self.late += 1
+                continue
+            return Reading(y, time.perf_counter(), index, None)
+
+    def _write(self, u):
+        self._seq += 1
+        self.ser.write(("U %d %s\n" % (self._seq, " ".join("%.17g" % v for v in u))).encode())
