@@ -49,3 +49,39 @@ def test_encode_refuses_too_many_values():
 
 def test_header_size_is_what_the_docs_say():
     assert pk.HEADER.size == 36 == struct.calcsize("<4sBBHIqdd")
+
+
+def test_udp_client_ignores_garbage_and_old_replies():
+    import socket
+    import threading
+
+    from umodel.realtime import HardwareSpec, UDPHardware
+    srv = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.settimeout(5)
+
+    def serve():
+        for _ in range(2):
+            data, addr = srv.recvfrom(2048)
+            req = pk.decode(data)
+            if req.kind == pk.HELLO:
+                srv.sendto(pk.encode(pk.INFO, req.seq, [1, 1, 100.0, 0.0, 1.0]), addr)
+            else:
+                srv.sendto(b"junk", addr)
+                srv.sendto(pk.encode(pk.OUTPUT, req.seq - 1, [9.0], index=1), addr)
+                srv.sendto(pk.encode(pk.OUTPUT, req.seq, [1.0, 2.0], index=2), addr)
+                srv.sendto(pk.encode(pk.OUTPUT, req.seq, [0.5], index=3, age=1e-3), addr)
+    t = threading.Thread(target=serve, daemon=True)
+    t.start()
+    hw = UDPHardware(f"udp://127.0.0.1:{srv.getsockname()[1]}",
+                     HardwareSpec(1, 1, [0.0], [1.0], [0.0]))
+    try:
+        hw.open()
+        r = hw.read(2.0)
+    finally:
+        hw.is_open = False
+        hw._close()
+        srv.close()
+    # junk and the 2-value reply are malformed, the older seq is late; the good one wins
+    assert r is not None and r.y.tolist() == [0.5] and r.index == 3 and r.age == 1e-3
+    assert hw.malformed == 2 and hw.late == 1

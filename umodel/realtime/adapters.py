@@ -165,7 +165,7 @@ class UDPHardware(HardwareInterface):
         except (ConnectionRefusedError, BlockingIOError):
             pass  # nobody listening (yet), or the buffer is full: same as a lost packet
 
-    def _wait(self, kind: int, seq: int, timeout: float):
+    def _wait(self, kind: int, seq: int, timeout: float, n_values: int | None = None):
         deadline = time.perf_counter() + timeout
         while True:
             try:
@@ -188,18 +188,18 @@ class UDPHardware(HardwareInterface):
                 self.malformed += 1
                 continue
             if pkt.kind == kind and pkt.seq == seq:
+                if n_values is not None and len(pkt.values) != n_values:
+                    self.malformed += 1  # right header, wrong size: not this plant's sample
+                    continue
                 return pkt
             self.late += 1
 
     def _read(self, timeout):
         self._seq += 1
         self._send(pk.encode(pk.READ, self._seq, stamp=time.perf_counter()))
-        pkt = self._wait(pk.OUTPUT, self._seq, timeout)
+        pkt = self._wait(pk.OUTPUT, self._seq, timeout, self.spec.n_outputs)
         if pkt is None:
             self.lost += 1
-            return None
-        if len(pkt.values) != self.spec.n_outputs:
-            self.malformed += 1
             return None
         return Reading(np.array(pkt.values), pkt.stamp, pkt.index, pkt.age)
 
