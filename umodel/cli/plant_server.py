@@ -53,6 +53,9 @@ def add_parser(sub):
                    help="serve noise-free outputs even if the plant has noise_snr_db")
     p.add_argument("--watchdog-s", type=float, default=0.5, metavar="S",
                    help="hold the safe input after S seconds without an input")
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="run under SCHED_FIFO at priority N (1-99; needs permission; "
+                        "default: the normal scheduler)")
     p.add_argument("--json", action="store_true", help="print the counters as JSON at the end")
     return p
 
@@ -67,7 +70,8 @@ def _positive(value, option, allow_none=False):
 
 def main(args: argparse.Namespace) -> int:
     from ..config.run import make_reference
-    from ..realtime import Faults, PlantServer, parse_udp_address, tighten_timer_slack
+    from ..realtime import (Faults, PlantServer, parse_udp_address, request_realtime_priority,
+                            tighten_timer_slack)
     from ..signals import noise_std
     cfg = load_config(args.config)
     host, port = parse_udp_address(args.address, "--address")
@@ -88,6 +92,13 @@ def main(args: argparse.Namespace) -> int:
     server = PlantServer(plant, host, port, rate, faults, f_rng, noise_std=std,
                          watchdog=args.watchdog_s)
     tighten_timer_slack()
+    if args.rt_priority is not None:
+        if not 1 <= args.rt_priority <= 99:
+            raise ConfigError("--rt-priority", f"expected 1-99, got {args.rt_priority}")
+        why = request_realtime_priority(args.rt_priority)
+        if why:
+            print(f"umodel plant-server: warning: no real-time priority ({why}); "
+                  f"running under the normal scheduler", file=sys.stderr)
 
     def _term(signum, frame):
         raise KeyboardInterrupt

@@ -41,6 +41,9 @@ def add_parser(sub):
     p.add_argument("--virtual-time", action="store_true",
                    help="in-process plant on a virtual clock (deterministic)")
     p.add_argument("--log", metavar="FILE.csv", help="one CSV row per sample, crash-safe")
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="run under SCHED_FIFO at priority N (1-99; needs permission; "
+                        "default: the normal scheduler)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
     p.add_argument("--seed", type=int, help="override the configuration's seed")
     p.add_argument("--read-timeout-ms", type=float, metavar="MS",
@@ -85,7 +88,7 @@ def main(args: argparse.Namespace) -> int:
     from ..realtime import (CsvLogWriter, LoopOptions, RateError, RealClock,
                             SerialHardware, SimulatedHardware, UDPHardware, VirtualClock,
                             log_columns, parse_udp_address, run_loop, spec_of_plant,
-                            tighten_timer_slack)
+                            tighten_timer_slack, request_realtime_priority)
     from ..realtime.loop import MAX_RATE
     rate = _check(args.rate, "--rate", high=MAX_RATE)
     duration = _check(args.duration, "--duration")
@@ -123,6 +126,13 @@ def main(args: argparse.Namespace) -> int:
     tty = sys.stderr.isatty()
     live = _live_printer(tty) if (args.live or tty) and not args.virtual_time else None
     tighten_timer_slack()
+    if args.rt_priority is not None:
+        if not 1 <= args.rt_priority <= 99:
+            raise ConfigError("--rt-priority", f"expected 1-99, got {args.rt_priority}")
+        why = request_realtime_priority(args.rt_priority)
+        if why:
+            print(f"umodel realtime: warning: no real-time priority ({why}); "
+                  f"running under the normal scheduler", file=sys.stderr)
 
     def _term(signum, frame):
         raise KeyboardInterrupt

@@ -16,7 +16,8 @@ The loop drives the very controller objects the simulator drives
 
 from .adapters import SerialHardware, SimulatedHardware, UDPHardware, parse_udp_address
 from .hardware import (Clock, HardwareError, HardwareInterface, HardwareSpec, Reading,
-                       RealClock, VirtualClock, spec_of_plant, tighten_timer_slack)
+                       RealClock, VirtualClock, request_realtime_priority, spec_of_plant,
+                       tighten_timer_slack)
 from .log import CsvLogWriter
 from .loop import LoopOptions, RateError, RealtimeResult, log_columns, run_loop
 from .packet import PacketError
@@ -24,6 +25,7 @@ from .server import Faults, PlantServer
 
 __all__ = ["HardwareInterface", "HardwareSpec", "HardwareError", "Reading", "Clock",
            "RealClock", "VirtualClock", "spec_of_plant", "tighten_timer_slack",
+           "request_realtime_priority",
            "SimulatedHardware", "UDPHardware", "SerialHardware", "parse_udp_address",
            "CsvLogWriter", "LoopOptions", "RealtimeResult", "RateError", "run_loop",
            "log_columns", "PacketError", "Faults", "PlantServer"]

@@ -20,6 +20,7 @@ loop waits, so a run against an in-process plant is deterministic).
 
 from __future__ import annotations
 
+import os
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -29,7 +30,8 @@ import numpy as np
 from ..errors import ConfigError, UModelError
 
 __all__ = ["HardwareSpec", "Reading", "HardwareInterface", "HardwareError", "Clock",
-           "RealClock", "VirtualClock", "spec_of_plant", "tighten_timer_slack"]
+           "RealClock", "VirtualClock", "spec_of_plant", "tighten_timer_slack",
+           "request_realtime_priority"]
 
 
 class HardwareError(UModelError, RuntimeError):
@@ -235,3 +237,17 @@ def tighten_timer_slack(ns: int = 1000) -> bool:
         return libc.prctl(29, int(ns), 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
+
+
+def request_realtime_priority(priority: int) -> str | None:
+    """Run this process under ``SCHED_FIFO`` at ``priority`` (1-99); None if it worked.
+
+    Returns the reason it did not (no permission, not Linux). Threads started afterwards
+    inherit the policy. A real-time process that never sleeps can starve the machine: the
+    loop sleeps between releases, spinning only ``spin`` seconds before each.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+        return None
+    except (AttributeError, OSError, ValueError) as exc:
+        return str(exc)
