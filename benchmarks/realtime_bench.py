@@ -28,6 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 PRIO: tuple = ()
+LOOP_EXTRA: tuple = ()
 
 
 def _server(config, rate, duration, *extra):
@@ -50,7 +51,7 @@ def run_one(config, rate, duration, server_extra=(), loop_extra=()):
         p = subprocess.run([sys.executable, "-m", "umodel", "realtime", str(config),
                             "--rate", str(rate), "--duration", str(duration),
                             "--plant-address", address, "--json", "--max-miss-fraction", "1",
-                            *map(str, tuple(loop_extra) + PRIO)],
+                            *map(str, tuple(loop_extra) + LOOP_EXTRA + PRIO)],
                            env=ENV, capture_output=True, text=True, timeout=duration + 120)
         if p.returncode not in (0, 1):
             raise RuntimeError(p.stderr)
@@ -101,10 +102,13 @@ def main(argv=None):
     ap.add_argument("--no-drop", action="store_true", help="skip the 5%% drop check")
     ap.add_argument("--rt-priority", type=int,
                     help="run server and loop under SCHED_FIFO at this priority")
+    ap.add_argument("--watchdog-s", type=float,
+                    help="the loop's watchdog (default the loop's own: max(0.25 s, 25 periods))")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
-    global PRIO
+    global PRIO, LOOP_EXTRA
     PRIO = () if args.rt_priority is None else ("--rt-priority", args.rt_priority)
+    LOOP_EXTRA = () if args.watchdog_s is None else ("--watchdog-s", args.watchdog_s)
     configs = args.config or [p for p in (ROOT / "examples" / "heat_exchanger.toml",
                                           ROOT / "examples" / "robot_arm.toml") if p.exists()]
     rates = [float(r) for r in args.rates.split(",")]
@@ -148,7 +152,8 @@ def _print_row(r):
           f"{r['period_jitter_us_p50']:7.1f} p99 {r['period_jitter_us_p99']:7.1f} us  compute "
           f"p50 {r['compute_us_p50']:7.1f} p99 {r['compute_us_p99']:8.1f} us  lost "
           f"{r['packets_lost']} stale {r['stale_samples']}  rmse "
-          f"{[round(v, 3) if v is not None else None for v in r['rmse']]}", flush=True)
+          f"{[round(v, 3) if v is not None else None for v in r['rmse']]}"
+          + (f"  STOPPED: {r['stop_reason']}" if r.get("stop_reason") else ""), flush=True)
 
 
 if __name__ == "__main__":

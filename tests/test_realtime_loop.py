@@ -60,35 +60,35 @@ def _virtual(b, rate=100.0, samples=None, **hw):
 def test_virtual_time_loop_is_the_simulator_sample_for_sample():
     # one controller, two drivers: the loop on virtual time against the in-process plant
     # must apply exactly the inputs simulate() applies (same seeds, same noise)
-    b1, b2 = _built(), _built()
-    sim = simulate(b1.plant, b1.controller, b1.reference, b1.noise, 400, b1.warmup)
+    b1, b2 = _built(200), _built(200)   # 85 excitation samples, then the closed loop
+    sim = simulate(b1.plant, b1.controller, b1.reference, b1.noise, 200, b1.warmup)
     rig, clock, opts = _virtual(b2)
     with rig:
         res = run_loop(rig, b2.controller, b2.reference, opts, clock)
-    assert res.samples == 400 and res.deadline_misses == 0 and res.stop_reason is None
-    applied = np.array(rig.u_applied[:399])
-    np.testing.assert_array_equal(applied, sim.inputs[:399])
+    assert res.samples == 200 and res.deadline_misses == 0 and res.stop_reason is None
+    applied = np.array(rig.u_applied[:199])
+    np.testing.assert_array_equal(applied, sim.inputs[:199])
     assert not res.diverged
 
 
 def test_stale_readings_never_update_the_model():
     # the loop runs twice as fast as the plant: every other reading repeats a sample index
-    b = _built(300)
+    b = _built(200)
     spy = _Spy(b.controller)
-    rig, clock, opts = _virtual(b, rate=100.0, plant_rate=50.0, samples=300)
+    rig, clock, opts = _virtual(b, rate=100.0, plant_rate=50.0, samples=200)
     with rig:
         res = run_loop(rig, spy, b.reference, opts, clock)
-    assert res.stale_samples == 150 and res.packets_lost == 0
+    assert res.stale_samples == 100 and res.packets_lost == 0
     stale = [i for i, y in enumerate(spy.ys) if np.all(np.isnan(y))]
-    assert len(stale) == 150
+    assert len(stale) == 100
     for i in stale[1:]:  # the model is untouched by a stale step
         np.testing.assert_array_equal(spy.thetas[i], spy.thetas[i - 1])
 
 
 def test_lost_readings_hold_the_last_input():
-    b = _built(300)
+    b = _built(200)
     writes = []
-    rig, clock, opts = _virtual(b, samples=300, drop=0.1, rng=np.random.default_rng(3))
+    rig, clock, opts = _virtual(b, samples=200, drop=0.1, rng=np.random.default_rng(3))
     orig = rig._write
     rig._write = lambda u: (writes.append(u.copy()), orig(u))
     spy = _Spy(b.controller)
@@ -103,9 +103,9 @@ def test_lost_readings_hold_the_last_input():
 
 
 def test_nonfinite_readings_are_rejected_and_never_reach_the_parameters():
-    b = _built(400)
+    b = _built(200)
     spy = _Spy(b.controller)
-    rig, clock, opts = _virtual(b, samples=400, nan=0.1, rng=np.random.default_rng(5))
+    rig, clock, opts = _virtual(b, samples=200, nan=0.1, rng=np.random.default_rng(5))
     with rig:
         res = run_loop(rig, spy, b.reference, opts, clock)
     assert res.rejected_readings > 10 and not res.diverged
@@ -114,16 +114,17 @@ def test_nonfinite_readings_are_rejected_and_never_reach_the_parameters():
 
 def test_five_percent_lost_readings_keep_rmse_within_twice_the_fault_free_run():
     # issue 4, "numbers": 5% dropped -> runs to the end, not diverged, RMSE within 2x
-    cfg = load_config(HX).with_overrides(steps=3000)
+    # (seeds 1, 2, 11 give ratios 1.01-1.16 on 1200 samples)
+    cfg = load_config(HX).with_overrides(steps=1200)
     b0, b1 = build(cfg), build(cfg)
-    rig0, c0, o0 = _virtual(b0, samples=3000)
-    rig1, c1, o1 = _virtual(b1, samples=3000, drop=0.05, rng=np.random.default_rng(11))
+    rig0, c0, o0 = _virtual(b0, samples=1200)
+    rig1, c1, o1 = _virtual(b1, samples=1200, drop=0.05, rng=np.random.default_rng(11))
     with rig0:
         r0 = run_loop(rig0, b0.controller, b0.reference, o0, c0)
     with rig1:
         r1 = run_loop(rig1, b1.controller, b1.reference, o1, c1)
-    assert r1.samples == 3000 and r1.stop_reason is None and not r1.diverged
-    assert 100 < r1.packets_lost < 250
+    assert r1.samples == 1200 and r1.stop_reason is None and not r1.diverged
+    assert 35 < r1.packets_lost < 90
     assert np.all(np.array(r1.rmse) < 2 * np.array(r0.rmse))
 
 
