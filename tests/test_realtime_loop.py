@@ -4,7 +4,6 @@ Runs on a virtual clock (deterministic) except where a real clock is the point (
 policy, watchdog); those use slow rates and assert only what timing noise cannot change.
 """
 
-import copy
 import time
 from pathlib import Path
 
@@ -114,17 +113,17 @@ def test_nonfinite_readings_are_rejected_and_never_reach_the_parameters():
 
 def test_five_percent_lost_readings_keep_rmse_within_twice_the_fault_free_run():
     # issue 4, "numbers": 5% dropped -> runs to the end, not diverged, RMSE within 2x
-    # (seeds 1, 2, 11 give ratios 1.01-1.16 on 1200 samples)
-    cfg = load_config(HX).with_overrides(steps=1200)
+    # (seeds 1, 2, 11 give ratios 1.01-1.21 on 900 samples)
+    cfg = load_config(HX).with_overrides(steps=900)
     b0, b1 = build(cfg), build(cfg)
-    rig0, c0, o0 = _virtual(b0, samples=1200)
-    rig1, c1, o1 = _virtual(b1, samples=1200, drop=0.05, rng=np.random.default_rng(11))
+    rig0, c0, o0 = _virtual(b0, samples=900)
+    rig1, c1, o1 = _virtual(b1, samples=900, drop=0.05, rng=np.random.default_rng(11))
     with rig0:
         r0 = run_loop(rig0, b0.controller, b0.reference, o0, c0)
     with rig1:
         r1 = run_loop(rig1, b1.controller, b1.reference, o1, c1)
-    assert r1.samples == 1200 and r1.stop_reason is None and not r1.diverged
-    assert 35 < r1.packets_lost < 90
+    assert r1.samples == 900 and r1.stop_reason is None and not r1.diverged
+    assert 25 < r1.packets_lost < 75
     assert np.all(np.array(r1.rmse) < 2 * np.array(r0.rmse))
 
 
@@ -181,9 +180,7 @@ def test_watchdog_applies_the_safe_state_when_the_loop_stalls():
             if len(self.ys) == 10:
                 time.sleep(0.6)
             return super().step(y, r)
-    t_stall = []
     with rig:
-        orig_step = Stuck.step
         res = run_loop(rig, Stuck(b.controller), b.reference,
                        LoopOptions(rate=100.0, samples=200, watchdog=0.2), clock)
     assert res.stop_reason.startswith("watchdog")

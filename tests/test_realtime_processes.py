@@ -175,9 +175,11 @@ def test_ctrl_c_applies_safe_state_closes_the_log_and_prints_the_summary(siso, t
         text = log.read_text()
         assert text.endswith("\n")
         assert len(text.splitlines()) == s["samples"] + 1
+        time.sleep(0.8)  # > the server's 0.5 s watchdog: it holds the safe input itself
         srv.proc.send_signal(signal.SIGINT)
         stats = srv.stats()
         assert stats["inputs"] >= s["samples"]  # every sample wrote, plus the safe state
+        assert stats["watchdog_trips"] >= 1
     finally:
         for p in (loop, srv.proc):
             if p.poll() is None:

@@ -142,7 +142,11 @@ def main(args: argparse.Namespace) -> int:
         hw.open()
         try:
             if args.log:
-                log = CsvLogWriter(args.log, log_columns(spec))
+                try:
+                    log = CsvLogWriter(args.log, log_columns(spec))
+                except OSError as exc:
+                    raise ConfigError("--log", f"cannot write {args.log!r}: "
+                                               f"{exc.strerror or exc}")
             try:
                 result = run_loop(hw, built.controller, built.reference, opts, clock, log, live)
             except RateError:

@@ -336,7 +336,7 @@ def run_loop(hw: HardwareInterface, controller, reference: np.ndarray,
                 live(_live_stats(k, samples, overruns + skipped, jitter[:samples],
                                  compute[:samples], lost, stale, rejected))
     except KeyboardInterrupt:
-        stop_reason = "interrupted (Ctrl-C); safe state applied"
+        stop_reason = "interrupted (Ctrl-C or SIGTERM); safe state applied"
     finally:
         if dog is not None:
             dog.stop()

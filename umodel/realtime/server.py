@@ -111,7 +111,7 @@ class PlantServer:
     def serve(self, duration: float | None = None, should_stop=None) -> dict:
         """Run until ``duration`` seconds passed or ``should_stop()`` is true."""
         T = 1.0 / self.rate
-        plant, st, f = self.plant, self.stats, self.faults
+        plant, st = self.plant, self.stats
         self._state = plant.initial_state()
         self._u = self.safe_input.copy()
         self._k = 0
