@@ -145,15 +145,15 @@ def test_delayed_replies_are_late_and_the_input_is_held(siso):
 
 
 def test_a_plant_that_stops_answering_stops_the_loop_with_status_1(siso, tmp_path):
-    srv = Server(siso, 100, 1.0)  # the server ends after 1 s, the loop wants 6 s
+    srv = Server(siso, 100, 3.0)  # the server ends after 3 s, the loop wants 10 s
     try:
         log = tmp_path / "l.csv"
-        p = _run("realtime", siso, "--rate", 100, "--duration", 6, "--plant-address",
+        p = _run("realtime", siso, "--rate", 100, "--duration", 10, "--plant-address",
                  srv.address, "--json", "--watchdog-s", 0.3, "--log", log)
         assert p.returncode == 1
         assert "plant stopped answering" in p.stderr and "Traceback" not in p.stderr
         s = _summary(p)
-        assert "stopped answering" in s["stop_reason"] and s["samples"] < 600
+        assert "stopped answering" in s["stop_reason"] and 0 < s["samples"] < 400
         rows = np.genfromtxt(log, delimiter=",", names=True)
         assert len(rows) == s["samples"]
     finally:

@@ -140,6 +140,10 @@ def main(args: argparse.Namespace) -> int:
     log = None
     try:
         hw.open()
+        served = getattr(hw, "server_rate", None)
+        if served and abs(served - rate) > 1e-9 * rate:
+            print(f"umodel realtime: warning: the plant server runs at {served:g} samples/s, "
+                  f"the loop at {rate:g} Hz: expect stale or skipped samples", file=sys.stderr)
         try:
             if args.log:
                 try:
