@@ -218,3 +218,16 @@ def test_writes_are_clamped_and_nonfinite_inputs_become_safe():
         assert np.array_equal(rig.write([5.0, -5.0]), rig.spec.u_max * [1, 0] + rig.spec.u_min * [0, 1])
         np.testing.assert_array_equal(rig.write([np.nan, 0.5]),
                                       [rig.spec.safe_input[0], 0.5])
+
+
+def test_hammerstein_imc_survives_lost_and_nonfinite_readings():
+    b = build(parse_config(SISO))          # default U-model IMC on a SISO Hammerstein plant
+    spy = _Spy(b.controller)
+    rig, clock, opts = _virtual(b, samples=300, nan=0.05, drop=0.05,
+                                rng=np.random.default_rng(0))
+    with rig:
+        res = run_loop(rig, spy, b.reference, opts, clock)
+    assert res.samples == 300 and not res.diverged and res.stop_reason is None
+    assert res.packets_lost > 0 and res.rejected_readings > 0
+    assert all(np.all(np.isfinite(t)) for t in spy.thetas)
+    assert np.isfinite(res.rmse[0])
