@@ -1,0 +1,247 @@
+"""Running a sweep on Dask: batches of runs per task, part files as they finish, resume.
+
+:func:`run_sweep` takes the planned runs of :func:`~umodel.sweep.grid.expand`, skips those
+whose ``run_id`` is already in the part files next to the output (an interrupted sweep
+resumes where it stopped), sends the rest to a ``dask.distributed`` cluster in batches
+(:func:`run_batch`, many runs per task so that scheduling costs little), writes each
+finished batch as a part file, and consolidates the table at the end.
+
+The per-run simulator is pluggable (:func:`resolve_engine`): ``umodel.fast.run_config_fast``
+when it can be imported, else :func:`umodel.config.run`; both return a
+:class:`~umodel.simulation.SimulationResult` with the same metrics.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from ..errors import UModelError
+from .table import consolidate, done_ids, failed_row, parts_dir, result_row, write_part
+
+__all__ = ["run_sweep", "run_batch", "resolve_engine", "SweepReport", "ENGINES",
+           "default_workers", "WORKER_WAIT_S"]
+
+ENGINES = ("auto", "fast", "python")
+
+#: how long to wait for a worker to join an existing scheduler before giving up
+WORKER_WAIT_S = 60.0
+
+#: cap on runs per Dask task (a bound on the work lost when a sweep is interrupted)
+MAX_BATCH = 200
+
+
+@dataclass(frozen=True)
+class SweepReport:
+    """What :func:`run_sweep` did."""
+
+    total: int
+    """Runs in the sweep."""
+    ran: int
+    """Runs simulated now."""
+    skipped: int
+    """Runs found in the part files of an earlier attempt."""
+    failed: int
+    """Rows whose run raised (column ``error``)."""
+    diverged: int
+    """Rows with ``diverged`` true."""
+    batches: int
+    """Dask tasks submitted."""
+    seconds: float
+    """Wall time of the simulation phase (cluster start-up included)."""
+
+
+def _python_run(cfg):
+    from ..config import run
+    return run(cfg, record_parameters=False)
+
+
+def resolve_engine(name: str = "auto") -> tuple[Callable, str]:
+    """The per-run function ``cfg -> SimulationResult`` and its name.
+
+    ``auto`` takes ``umodel.fast.run_config_fast`` when it can be imported and
+    :func:`umodel.config.run` otherwise; ``fast`` insists on the former.
+    """
+    if name not in ENGINES:
+        raise UModelError(f"unknown engine {name!r} (expected one of {', '.join(ENGINES)})")
+    if name in ("auto", "fast"):
+        try:
+            from ..fast import run_config_fast
+            return run_config_fast, "fast"
+        except ImportError as exc:
+            if name == "fast":
+                raise UModelError(f"the fast engine is not available: {exc}") from None
+    return _python_run, "python"
+
+
+def run_batch(items: list[tuple[str, dict]], engine: str = "auto") -> list[dict]:
+    """Simulate a batch of runs; the unit of work of one Dask task.
+
+    Parameters
+    ----------
+    items : list of (run_id, configuration data)
+    engine : {"auto", "fast", "python"}
+        With ``auto``, a configuration the fast engine declines (``NotImplementedError``)
+        runs on the Python engine.
+
+    Returns
+    -------
+    list of dict
+        One table row per run (:func:`~umodel.sweep.table.result_row`); a run that raised
+        gives a row with the reason in ``error`` instead of failing the batch.
+    """
+    from ..config import parse_config
+    fn, name = resolve_engine(engine)
+    rows = []
+    for run_id, data in items:
+        cfg = parse_config(data)
+        used_fn, used = fn, name
+        try:
+            try:
+                result = used_fn(cfg)
+            except NotImplementedError:
+                if engine != "auto" or name == "python":
+                    raise
+                used_fn, used = _python_run, "python"
+                result = used_fn(cfg)
+            rows.append(result_row(run_id, cfg, result, used))
+        except Exception as exc:  # noqa: BLE001 - recorded in the row, the sweep goes on
+            rows.append(failed_row(run_id, cfg, used, exc))
+    return rows
+
+
+def default_workers() -> int:
+    """Cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _batches(items: list, size: int) -> list[list]:
+    return [items[i:i + size] for i in range(0, len(items), size)]
+
+
+def _import_dask():
+    try:
+        import distributed
+    except ImportError as exc:
+        raise UModelError(f"running a sweep needs dask.distributed ({exc}); install the "
+                          f"'sweep' extra: pip install 'umodel[sweep]'") from None
+    return distributed
+
+
+def run_sweep(runs, out: str | Path, *, workers: int | None = None,
+              scheduler: str | None = None, batch_size: int | None = None,
+              engine: str = "auto", progress: bool = True, fresh: bool = False,
+              consolidate_table: bool = True) -> SweepReport:
+    """Run the sweep ``runs`` and write the table ``out`` (parquet).
+
+    Parameters
+    ----------
+    runs : list of PlannedRun
+        From :func:`~umodel.sweep.grid.expand` (already checked).
+    out : path
+        The table; part files go to ``out + ".parts"`` while the sweep runs.
+    workers : int, optional
+        Worker processes of the local cluster (default: the cores available); 0 runs
+        in this process without Dask. Ignored with ``scheduler``.
+    scheduler : str, optional
+        Address of a running ``dask.distributed`` scheduler (``tcp://host:port``); its
+        workers must be able to import ``umodel``.
+    batch_size : int, optional
+        Runs per Dask task (default: about four tasks per worker thread, at most
+        :data:`MAX_BATCH`).
+    engine : {"auto", "fast", "python"}
+    progress : bool
+        Show a progress bar (tqdm, on stderr).
+    fresh : bool
+        Discard the part files of an earlier attempt instead of resuming from them.
+    consolidate_table : bool
+        Write ``out`` at the end (False leaves only the part files; for tests of resume).
+    """
+    import time
+
+    from tqdm import tqdm
+
+    out = Path(out)
+    folder = parts_dir(out)
+    if fresh and folder.exists():
+        shutil.rmtree(folder)
+    resolve_engine(engine)  # fail here, not on every worker, if "fast" is missing
+    done = done_ids(folder)
+    todo = [r for r in runs if r.run_id not in done]
+    skipped = len(runs) - len(todo)
+    t0 = time.perf_counter()
+    n_batches = 0
+    bar = tqdm(total=len(runs), initial=skipped, unit="run", disable=not progress,
+               file=sys.stderr, dynamic_ncols=True, desc="sweep")
+    try:
+        if todo:
+            items = [(r.run_id, r.data) for r in todo]
+            if workers == 0 and scheduler is None:
+                size = batch_size or max(1, min(MAX_BATCH, math.ceil(len(items) / 4)))
+                for batch in _batches(items, size):
+                    n_batches += 1
+                    rows = run_batch(batch, engine)
+                    write_part(folder, rows)
+                    bar.update(len(rows))
+            else:
+                n_batches = _run_on_dask(items, folder, bar, workers, scheduler, batch_size,
+                                         engine)
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - t0
+    failed = diverged = 0
+    if consolidate_table:
+        table = consolidate(runs, out)
+        cols = table.column_names
+        if "error" in cols:
+            failed = sum(e is not None for e in table.column("error").to_pylist())
+        if "diverged" in cols:
+            diverged = sum(bool(d) for d in table.column("diverged").to_pylist())
+    return SweepReport(total=len(runs), ran=len(todo), skipped=skipped, failed=failed,
+                       diverged=diverged, batches=n_batches, seconds=seconds)
+
+
+def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine) -> int:
+    distributed = _import_dask()
+    cluster = client = None
+    try:
+        if scheduler is not None:
+            try:
+                client = distributed.Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as exc:
+                raise UModelError(f"cannot reach the scheduler at {scheduler}: {exc}") \
+                    from None
+            try:
+                client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+            except TimeoutError:
+                raise UModelError(f"no worker joined the scheduler at {scheduler} within "
+                                  f"{WORKER_WAIT_S:g} s") from None
+        else:
+            n = workers or default_workers()
+            cluster = distributed.LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                silence_logs=logging.ERROR)
+            client = distributed.Client(cluster)
+        threads = max(1, sum(client.nthreads().values()))
+        size = batch_size or max(1, min(MAX_BATCH, math.ceil(len(items) / (4 * threads))))
+        batches = _batches(items, size)
+        futures = [client.submit(run_batch, b, engine, pure=False) for b in batches]
+        for fut in distributed.as_completed(futures):
+            rows = fut.result()
+            write_part(folder, rows)
+            bar.update(len(rows))
+        return len(batches)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
