@@ -3,7 +3,8 @@
 
 Every run's configuration is checked before anything runs (a bad grid value ends with
 exit status 2 naming it, e.g. ``grid."controller.learning_rate"[2]``). Runs already in the
-part files of an interrupted attempt are skipped. Exit status 1 when some runs raised
+part files of an interrupted attempt, or in an existing RESULTS.parquet, are skipped
+(``--fresh`` runs everything). Exit status 1 when some runs raised
 (their rows, with the reason in column ``error``, are written all the same).
 """
 
@@ -41,7 +42,8 @@ def add_parser(sub):
                    help="per-run simulator: the compiled fast path if available (auto), "
                         "or insist on one (default: auto)")
     p.add_argument("--fresh", action="store_true",
-                   help="discard part files of an earlier attempt instead of resuming")
+                   help="simulate every run again: ignore the part files of an interrupted "
+                        "attempt and the rows of an existing RESULTS.parquet")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 

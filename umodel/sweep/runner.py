@@ -18,17 +18,22 @@ import math
 import os
 import shutil
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 from ..errors import UModelError
-from .table import consolidate, done_ids, failed_row, parts_dir, result_row, write_part
+from .table import (consolidate, done_ids, failed_row, import_table, parts_dir, result_row,
+                    write_part)
 
 __all__ = ["run_sweep", "run_batch", "resolve_engine", "SweepReport", "ENGINES",
            "default_workers", "WORKER_WAIT_S"]
 
 ENGINES = ("auto", "fast", "python")
+
+#: how long to try to connect to an existing scheduler
+CONNECT_TIMEOUT_S = 10.0
 
 #: how long to wait for a worker to join an existing scheduler before giving up
 WORKER_WAIT_S = 60.0
@@ -99,21 +104,28 @@ def run_batch(items: list[tuple[str, dict]], engine: str = "auto") -> list[dict]
     from ..config import parse_config
     fn, name = resolve_engine(engine)
     rows = []
-    for run_id, data in items:
-        cfg = parse_config(data)
-        used_fn, used = fn, name
-        try:
-            try:
-                result = used_fn(cfg)
-            except NotImplementedError:
-                if engine != "auto" or name == "python":
-                    raise
-                used_fn, used = _python_run, "python"
-                result = used_fn(cfg)
-            rows.append(result_row(run_id, cfg, result, used))
-        except Exception as exc:  # noqa: BLE001 - recorded in the row, the sweep goes on
-            rows.append(failed_row(run_id, cfg, used, exc))
+    with warnings.catch_warnings():
+        # overflow on the way to divergence: the row records it (``diverged``)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for run_id, data in items:
+            rows.append(_run_one(run_id, data, fn, name, engine, parse_config))
     return rows
+
+
+def _run_one(run_id, data, fn, name, engine, parse_config) -> dict:
+    cfg = parse_config(data)
+    used_fn, used = fn, name
+    try:
+        try:
+            result = used_fn(cfg)
+        except NotImplementedError:
+            if engine != "auto" or name == "python":
+                raise
+            used_fn, used = _python_run, "python"
+            result = used_fn(cfg)
+        return result_row(run_id, cfg, result, used)
+    except Exception as exc:  # noqa: BLE001 - recorded in the row, the sweep goes on
+        return failed_row(run_id, cfg, used, exc)
 
 
 def default_workers() -> int:
@@ -162,7 +174,8 @@ def run_sweep(runs, out: str | Path, *, workers: int | None = None,
     progress : bool
         Show a progress bar (tqdm, on stderr).
     fresh : bool
-        Discard the part files of an earlier attempt instead of resuming from them.
+        Simulate every run: discard the part files of an earlier attempt and ignore the
+        rows of an existing ``out``, instead of reusing them.
     consolidate_table : bool
         Write ``out`` at the end (False leaves only the part files; for tests of resume).
     """
@@ -175,6 +188,8 @@ def run_sweep(runs, out: str | Path, *, workers: int | None = None,
     if fresh and folder.exists():
         shutil.rmtree(folder)
     resolve_engine(engine)  # fail here, not on every worker, if "fast" is missing
+    if not fresh:
+        import_table(out)
     done = done_ids(folder)
     todo = [r for r in runs if r.run_id not in done]
     skipped = len(runs) - len(todo)
@@ -216,7 +231,7 @@ def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine) -> 
     try:
         if scheduler is not None:
             try:
-                client = distributed.Client(scheduler, timeout="10s")
+                client = distributed.Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
             except (OSError, TimeoutError) as exc:
                 raise UModelError(f"cannot reach the scheduler at {scheduler}: {exc}") \
                     from None
@@ -228,7 +243,7 @@ def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine) -> 
         else:
             n = workers or default_workers()
             cluster = distributed.LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                 silence_logs=logging.ERROR)
             client = distributed.Client(cluster)
         threads = max(1, sum(client.nthreads().values()))

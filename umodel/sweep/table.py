@@ -29,7 +29,9 @@ derived
 Rows reach the disk in part files ``RESULTS.parquet.parts/part-*.parquet`` (each written
 to a temporary name and renamed, so a part is whole or absent), which is what an
 interrupted sweep resumes from; :func:`consolidate` writes ``RESULTS.parquet`` and removes
-the parts.
+the parts. The table's metadata (``umodel.sweep.params``) lists its grid columns, so that
+:func:`import_table` can hand the rows of a finished table to a later sweep: running a
+sweep again, or with a larger grid, simulates only the runs not yet in the table.
 """
 
 from __future__ import annotations
@@ -44,9 +46,13 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["result_row", "failed_row", "flatten_summary", "rate_columns", "parts_dir",
-           "write_part", "read_parts", "done_ids", "consolidate", "LMS_FAMILY"]
+           "write_part", "read_parts", "done_ids", "consolidate", "import_table",
+           "LMS_FAMILY", "PARAMS_KEY"]
 
 LMS_FAMILY = ("lms", "nlms", "eq38", "eq36")
+
+#: parquet metadata key listing the grid-parameter columns of a table
+PARAMS_KEY = "umodel.sweep.params"
 
 #: types of columns that may be null in every row (anything else all-null is a float)
 _NULL_TYPES = {"error": "string", "engine": "string", "estimator": "string",
@@ -204,6 +210,29 @@ def done_ids(folder: Path) -> set[str]:
     return ids
 
 
+def import_table(out: str | Path) -> int:
+    """Turn the rows of an existing table ``out`` into a part file, so that a sweep run
+    again (perhaps with a larger grid) reuses them. Returns the number of rows (0 when
+    ``out`` is missing or not a sweep table)."""
+    import pyarrow.parquet as pq
+    out = Path(out)
+    if not out.is_file():
+        return 0
+    try:
+        table = pq.read_table(out)
+        params = json.loads((table.schema.metadata or {})[PARAMS_KEY.encode()])
+    except Exception:  # noqa: BLE001 - not ours: it will be overwritten
+        return 0
+    drop = {"run_index", "config", *params}
+    keep = [c for c in table.column_names if c not in drop]
+    if "run_id" not in keep:
+        return 0
+    rows = table.select(keep).to_pylist()
+    if rows:
+        write_part(parts_dir(out), rows)
+    return len(rows)
+
+
 def consolidate(runs, out: str | Path, remove_parts: bool = True):
     """Write ``out`` from the part files: one row per planned run, in grid order.
 
@@ -244,6 +273,10 @@ def consolidate(runs, out: str | Path, remove_parts: bool = True):
     tail = ["engine", "error", "config"]
     columns = [c for c in columns if c not in tail] + [c for c in tail if c in columns]
     table = _to_arrow(rows, columns or ["run_index", "run_id"])
+    names = [c for c in columns if c not in ("run_index", "run_id", "config")
+             and c not in metric_names]
+    table = table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                           PARAMS_KEY: json.dumps(names)})
     _write_atomic(table, out)
     if remove_parts and folder.is_dir():
         shutil.rmtree(folder)

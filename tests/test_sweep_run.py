@@ -1,0 +1,266 @@
+"""Running sweeps: rows against single runs, resume, an external Dask scheduler, the map.
+
+Needs the ``sweep`` extra (dask.distributed, pandas, pyarrow); skipped without it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import textwrap
+
+import numpy as np
+import pytest
+
+pd = pytest.importorskip("pandas")
+pytest.importorskip("pyarrow")
+distributed = pytest.importorskip("distributed")
+
+from umodel.cli.main import main as cli  # noqa: E402
+from umodel.config import parse_config, run  # noqa: E402
+from umodel.sweep import expand, load_sweep  # noqa: E402
+from umodel.sweep import runner as runner_mod  # noqa: E402
+from umodel.sweep.runner import run_sweep  # noqa: E402
+from umodel.sweep.table import parts_dir  # noqa: E402
+
+SWEEP = textwrap.dedent("""
+    [base]
+    steps = 150
+    seed = 0
+    [base.plant]
+    type = "heat-exchanger"
+    noise_snr_db = 20
+    [base.reference]
+    type = "reachable-steps"
+    hold = 50
+    [base.controller]
+    estimator = "nlms"
+    learning_rate = 0.5
+    excitation_steps = 60
+    [grid]
+    "controller.learning_rate" = [0.5, 1.5]
+    seed = [0, 1]
+""")
+
+#: columns that legitimately differ between two executions of the same run
+VOLATILE = ("seconds",)
+
+
+@pytest.fixture()
+def sweep_file(tmp_path):
+    f = tmp_path / "sweep.toml"
+    f.write_text(SWEEP)
+    return f
+
+
+def _toml(data: dict, prefix: str = "") -> str:
+    """A TOML text of a run configuration (scalars, lists, nested tables)."""
+    scalars = [f"{k} = {json.dumps(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    text = (f"[{prefix}]\n" if prefix else "") + "\n".join(scalars) + "\n"
+    for k, v in data.items():
+        if isinstance(v, dict):
+            text += _toml(v, f"{prefix}.{k}" if prefix else k)
+    return text
+
+
+def _same_tables(a, b):
+    assert list(a.columns) == list(b.columns)
+    assert len(a) == len(b)
+    for c in a.columns:
+        if c in VOLATILE:
+            continue
+        for x, y in zip(a[c], b[c]):
+            if isinstance(x, float) and math.isnan(x):
+                assert isinstance(y, float) and math.isnan(y), c
+            else:
+                assert x == y, (c, x, y)
+
+
+def test_rows_equal_single_runs_of_simulate(sweep_file, tmp_path, capsys):
+    """Each row carries what ``umodel simulate --json`` prints for its configuration."""
+    out = tmp_path / "r.parquet"
+    assert cli(["sweep", str(sweep_file), "--out", str(out), "--workers", "1",
+                "--engine", "python", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert not parts_dir(out).exists()
+    table = pd.read_parquet(out)
+    assert len(table) == 4
+    assert list(table["run_index"]) == [0, 1, 2, 3]
+    assert list(table["controller.learning_rate"]) == [0.5, 0.5, 1.5, 1.5]
+    assert list(table["seed"]) == [0, 1, 0, 1]
+    for _, row in table.iterrows():
+        cfg_file = tmp_path / f"run{row['run_index']}.toml"
+        cfg_file.write_text(_toml(json.loads(row["config"])))
+        assert cli(["simulate", str(cfg_file), "--json"]) == 0
+        single = json.loads(capsys.readouterr().out)
+        for key, value in single.items():
+            if key in VOLATILE:
+                continue
+            if isinstance(value, list):
+                for i, v in enumerate(value):
+                    got = row[f"{key}_{i}"]
+                    assert (v is None and (got is None or math.isnan(got))) or got == v, key
+            elif value is None:
+                assert row[key] is None or (isinstance(row[key], float)
+                                            and math.isnan(row[key])), key
+            else:
+                assert row[key] == value, key
+        # NLMS: mu = lr * eta exactly, so mu/eta is the learning rate
+        assert row["mu_over_eta"] == row["learning_rate"]
+        assert row["mu_over_eta_median"] == pytest.approx(row["learning_rate"], rel=1e-12)
+        assert row["rate_bound_fraction"] == row["learning_rate"] / 2
+        assert row["engine"] == "python" and pd.isna(row["error"])
+
+
+def test_external_scheduler_gives_the_same_table(sweep_file, tmp_path, capsys):
+    local = tmp_path / "local.parquet"
+    remote = tmp_path / "remote.parquet"
+    assert cli(["sweep", str(sweep_file), "--out", str(local), "--workers", "0",
+                "--engine", "python", "--no-progress"]) == 0
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=":0") as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        assert cli(["sweep", str(sweep_file), "--out", str(remote), "--scheduler", address,
+                    "--engine", "python", "--batch-size", "1", "--no-progress"]) == 0
+    capsys.readouterr()
+    _same_tables(pd.read_parquet(local), pd.read_parquet(remote))
+
+
+def test_unreachable_scheduler_exits_1(sweep_file, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(runner_mod, "CONNECT_TIMEOUT_S", 1.0)
+    import socket
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "r.parquet"
+    rc = cli(["sweep", str(sweep_file), "--out", str(out), "--scheduler",
+              f"tcp://127.0.0.1:{port}", "--no-progress"])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "scheduler" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_interrupted_sweep_resumes_without_rerunning(sweep_file, tmp_path, monkeypatch):
+    runs = expand(load_sweep(sweep_file))
+    out = tmp_path / "r.parquet"
+    real_batch = runner_mod.run_batch
+    calls = []
+
+    def interrupted(items, engine="auto"):
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        calls.append([rid for rid, _ in items])
+        return real_batch(items, engine)
+
+    monkeypatch.setattr(runner_mod, "run_batch", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(runs, out, workers=0, batch_size=1, engine="python", progress=False)
+    assert not out.exists()
+    first = pd.concat([pd.read_parquet(f) for f in parts_dir(out).glob("part-*.parquet")])
+    assert sorted(first["run_id"]) == sorted(r.run_id for r in runs[:2])
+
+    done = []
+    monkeypatch.setattr(runner_mod, "run_batch",
+                        lambda items, engine="auto": done.extend(i for i, _ in items)
+                        or real_batch(items, engine))
+    report = run_sweep(runs, out, workers=0, batch_size=1, engine="python", progress=False)
+    assert (report.total, report.ran, report.skipped) == (4, 2, 2)
+    assert done == [r.run_id for r in runs[2:]]
+    table = pd.read_parquet(out)
+    assert list(table["run_id"]) == [r.run_id for r in runs]
+    # the first two rows are the ones written before the interruption (same wall time)
+    before = first.set_index("run_id")["seconds"]
+    for rid, sec in zip(table["run_id"][:2], table["seconds"][:2]):
+        assert sec == before[rid]
+    assert not parts_dir(out).exists()
+    # a rerun of a finished sweep takes its rows from the table and simulates nothing
+    again = run_sweep(runs, out, workers=0, engine="python", progress=False)
+    assert (again.ran, again.skipped) == (0, 4)
+    _same_tables(pd.read_parquet(out), table)
+    assert list(pd.read_parquet(out)["seconds"]) == list(table["seconds"])
+    # --fresh runs everything again
+    fresh = run_sweep(runs, out, workers=0, engine="python", progress=False, fresh=True)
+    assert (fresh.ran, fresh.skipped) == (4, 0)
+
+
+def test_part_rows_of_other_sweeps_are_ignored(sweep_file, tmp_path):
+    runs = expand(load_sweep(sweep_file))
+    out = tmp_path / "r.parquet"
+    run_sweep(runs[:3], out, workers=0, engine="python", progress=False,
+              consolidate_table=False)
+    report = run_sweep(runs[1:], out, workers=0, engine="python", progress=False)
+    assert (report.ran, report.skipped) == (1, 2)
+    assert list(pd.read_parquet(out)["run_id"]) == [r.run_id for r in runs[1:]]
+
+
+def test_lms_mu_over_eta_median_from_the_regressors(tmp_path):
+    """For LMS, mu/eta = lr * ||phi||^2 (Eq. 25): the median from the regressors."""
+    sweep = tmp_path / "lms.toml"
+    sweep.write_text(SWEEP.replace('estimator = "nlms"', 'estimator = "lms"')
+                     .replace("[0.5, 1.5]", "[0.001]").replace("seed = [0, 1]", "seed = [2]"))
+    runs = expand(load_sweep(sweep))
+    out = tmp_path / "lms.parquet"
+    run_sweep(runs, out, workers=0, engine="python", progress=False)
+    row = pd.read_parquet(out).iloc[0]
+    res = run(parse_config(runs[0].data), record_parameters=True)
+    # phi(t) predicts y(t+1) and is the regressor of the update at t+1
+    updated = res.flags["updated"][1:]
+    n2 = np.sum(res.regressors[:-1] ** 2, axis=1)[updated]
+    expected = np.median(0.001 * np.repeat(n2, res.mu.shape[1]))
+    assert row["mu_over_eta_median"] == pytest.approx(expected, rel=1e-9)
+    assert row["mu_over_eta"] == row["mu_over_eta_median"]
+    assert math.isnan(row["rate_bound_fraction"])
+
+
+def test_a_run_that_raises_is_a_row_with_its_reason(sweep_file, tmp_path, monkeypatch,
+                                                    capsys):
+    real = runner_mod.resolve_engine
+
+    def flaky(name="auto"):
+        fn, label = real("python")
+
+        def run_or_fail(cfg):
+            if cfg.seed == 1:
+                raise FloatingPointError("boom")
+            return fn(cfg)
+        return run_or_fail, label
+
+    monkeypatch.setattr(runner_mod, "resolve_engine", flaky)
+    out = tmp_path / "r.parquet"
+    assert cli(["sweep", str(sweep_file), "--out", str(out), "--workers", "0",
+                "--no-progress"]) == 1
+    assert "2 of 4 runs raised" in capsys.readouterr().err
+    table = pd.read_parquet(out)
+    assert list(table["error"].isna()) == [True, False, True, False]
+    assert table["error"][1] == "FloatingPointError: boom"
+    assert math.isnan(table["rmse_0"][1])
+
+
+def test_plot_sweep_writes_the_map(sweep_file, tmp_path, capsys):
+    out = tmp_path / "r.parquet"
+    assert cli(["sweep", str(sweep_file), "--out", str(out), "--workers", "0",
+                "--engine", "python", "--no-progress"]) == 0
+    fig = tmp_path / "map.png"
+    assert cli(["plot-sweep", str(out), "--out", str(fig)]) == 0
+    assert fig.stat().st_size > 10_000
+    assert cli(["plot-sweep", str(sweep_file)]) == 2  # not a parquet table
+    assert "not a readable parquet table" in capsys.readouterr().err
+
+
+def test_map_cells_aggregate_by_rate_and_snr():
+    from umodel.sweep.plot import map_cells
+    df = pd.DataFrame({
+        "estimator": ["nlms"] * 5, "learning_rate": [0.5, 0.5, 0.5, 3.0, 3.0],
+        "noise_snr_db": [20.0, 20.0, 20.0, 20.0, None], "mu_over_eta": [0.5, 0.5, 0.5, 3, 3],
+        "diverged": [False, False, True, True, False],
+        "relative_rmse_0": [0.1, 0.3, None, None, 0.2],
+        "relative_rmse_1": [0.3, 0.5, None, None, 0.4], "error": [None] * 5})
+    cells = {(c["x"], c["snr"]): c for c in map_cells(df)}
+    # medians over runs of the mean over outputs: (0.2, 0.4) -> 0.3; diverged left out
+    assert cells[(0.5, 20.0)]["rel_rmse"] == pytest.approx(0.3)
+    assert (cells[(0.5, 20.0)]["diverged"], cells[(0.5, 20.0)]["runs"]) == (1, 3)
+    assert math.isnan(cells[(3.0, 20.0)]["rel_rmse"])
+    assert cells[(3.0, math.inf)]["rel_rmse"] == pytest.approx(0.3)

@@ -1,0 +1,49 @@
+"""``umodel plot-sweep RESULTS.parquet [--out FIG.png]``: the stability map of a sweep
+(relative RMSE and divergence over ``mu/eta`` and SNR, with the bounds of Eq. 28 and 36)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError
+from .common import check_output_path
+
+__all__ = ["add_parser", "main"]
+
+
+def add_parser(sub):
+    p = sub.add_parser(
+        "plot-sweep", help="draw the stability map of a sweep table",
+        description="Tracking error (relative RMSE, log colour) and divergence (marked) "
+                    "over the learning rate as a multiple of eta and the SNR, with the "
+                    "bounds mu = eta (Eq. 28) and mu = 2 eta (Eq. 36).")
+    p.add_argument("table", help="result table written by umodel sweep (parquet)")
+    p.add_argument("--out", metavar="FIG.png",
+                   help="figure file (.png, .pdf, .svg; default: the table's name with .png)")
+    p.add_argument("--title", help="figure title")
+    return p
+
+
+def main(args: argparse.Namespace) -> int:
+    src = Path(args.table)
+    if not src.is_file():
+        raise ConfigError(str(src), "cannot read file: no such file")
+    out = Path(args.out) if args.out else src.with_suffix(".png")
+    check_output_path(str(out), "--out", (".png", ".pdf", ".svg"))
+    try:
+        import pandas as pd
+    except ImportError as exc:  # pragma: no cover - the sweep extra
+        from ..errors import UModelError
+        raise UModelError(f"plot-sweep needs pandas and pyarrow ({exc}); install the "
+                          f"'sweep' extra") from None
+    try:
+        df = pd.read_parquet(src)
+    except Exception as exc:  # noqa: BLE001 - any reader failure is a bad input file
+        raise ConfigError(str(src), f"not a readable parquet table: "
+                                    f"{str(exc).splitlines()[0] if str(exc) else exc}")
+    from ..sweep.plot import stability_map
+    stability_map(df, out, title=args.title, source=str(src))
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
