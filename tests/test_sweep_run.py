@@ -53,6 +53,18 @@ def sweep_file(tmp_path):
     return f
 
 
+@pytest.fixture(scope="module")
+def local_table(tmp_path_factory):
+    """The sweep on the default local Dask cluster (worker processes)."""
+    d = tmp_path_factory.mktemp("local")
+    (d / "sweep.toml").write_text(SWEEP)
+    out = d / "r.parquet"
+    assert cli(["sweep", str(d / "sweep.toml"), "--out", str(out), "--workers", "1",
+                "--engine", "python", "--no-progress"]) == 0
+    assert not parts_dir(out).exists()
+    return pd.read_parquet(out)
+
+
 def _toml(data: dict, prefix: str = "") -> str:
     """A TOML text of a run configuration (scalars, lists, nested tables)."""
     scalars = [f"{k} = {json.dumps(v)}" for k, v in data.items() if not isinstance(v, dict)]
@@ -76,14 +88,10 @@ def _same_tables(a, b):
                 assert x == y, (c, x, y)
 
 
-def test_rows_equal_single_runs_of_simulate(sweep_file, tmp_path, capsys):
+def test_rows_equal_single_runs_of_simulate(local_table, tmp_path, capsys):
     """Each row carries what ``umodel simulate --json`` prints for its configuration."""
-    out = tmp_path / "r.parquet"
-    assert cli(["sweep", str(sweep_file), "--out", str(out), "--workers", "1",
-                "--engine", "python", "--no-progress"]) == 0
     capsys.readouterr()
-    assert not parts_dir(out).exists()
-    table = pd.read_parquet(out)
+    table = local_table
     assert len(table) == 4
     assert list(table["run_index"]) == [0, 1, 2, 3]
     assert list(table["controller.learning_rate"]) == [0.5, 0.5, 1.5, 1.5]
@@ -112,11 +120,13 @@ def test_rows_equal_single_runs_of_simulate(sweep_file, tmp_path, capsys):
         assert row["engine"] == "python" and pd.isna(row["error"])
 
 
-def test_external_scheduler_gives_the_same_table(sweep_file, tmp_path, capsys):
-    local = tmp_path / "local.parquet"
+def test_external_scheduler_gives_the_same_table(local_table, sweep_file, tmp_path,
+                                                 capsys):
     remote = tmp_path / "remote.parquet"
-    assert cli(["sweep", str(sweep_file), "--out", str(local), "--workers", "0",
+    inproc = tmp_path / "inproc.parquet"
+    assert cli(["sweep", str(sweep_file), "--out", str(inproc), "--workers", "0",
                 "--engine", "python", "--no-progress"]) == 0
+    _same_tables(local_table, pd.read_parquet(inproc))
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   protocol="tcp", host="127.0.0.1",
                                   dashboard_address=":0") as cluster:
@@ -125,7 +135,26 @@ def test_external_scheduler_gives_the_same_table(sweep_file, tmp_path, capsys):
         assert cli(["sweep", str(sweep_file), "--out", str(remote), "--scheduler", address,
                     "--engine", "python", "--batch-size", "1", "--no-progress"]) == 0
     capsys.readouterr()
-    _same_tables(pd.read_parquet(local), pd.read_parquet(remote))
+    _same_tables(local_table, pd.read_parquet(remote))
+
+
+def test_fast_engine_rows_agree_with_the_reference(local_table, sweep_file, tmp_path):
+    """``umodel.fast`` (when present) gives the metrics of the reference path."""
+    pytest.importorskip("umodel.fast")
+    out = tmp_path / "fast.parquet"
+    assert cli(["sweep", str(sweep_file), "--out", str(out), "--workers", "0",
+                "--engine", "fast", "--no-progress"]) == 0
+    fast = pd.read_parquet(out)
+    assert set(fast["engine"]) == {"fast"}
+    assert list(fast["run_id"]) == list(local_table["run_id"])
+    for c in local_table.columns:
+        if c in VOLATILE + ("engine",):
+            continue
+        for x, y in zip(local_table[c], fast[c]):
+            if isinstance(x, float):
+                assert y == pytest.approx(x, rel=1e-6, abs=1e-9, nan_ok=True), c
+            else:
+                assert x == y, c
 
 
 def test_unreachable_scheduler_exits_1(sweep_file, tmp_path, capsys, monkeypatch):

@@ -8,7 +8,10 @@ finished batch as a part file, and consolidates the table at the end.
 
 The per-run simulator is pluggable (:func:`resolve_engine`): ``umodel.fast.run_config_fast``
 when it can be imported, else :func:`umodel.config.run`; both return a
-:class:`~umodel.simulation.SimulationResult` with the same metrics.
+:class:`~umodel.simulation.SimulationResult` with the same metrics. When the fast path
+also offers ``run_configs_fast`` (many runs in one compiled call), a batch goes through it
+in one call. Rows say which engine made them (``engine``: ``fast`` means through
+:mod:`umodel.fast`, which itself falls back to the reference for what it does not cover).
 """
 
 from __future__ import annotations
@@ -37,6 +40,10 @@ CONNECT_TIMEOUT_S = 10.0
 
 #: how long to wait for a worker to join an existing scheduler before giving up
 WORKER_WAIT_S = 60.0
+
+#: one process per core: compiled and BLAS code in each worker keeps to one thread
+_ONE_THREAD = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+               "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 #: cap on runs per Dask task (a bound on the work lost when a sweep is interrupted)
 MAX_BATCH = 200
@@ -103,13 +110,30 @@ def run_batch(items: list[tuple[str, dict]], engine: str = "auto") -> list[dict]
     """
     from ..config import parse_config
     fn, name = resolve_engine(engine)
-    rows = []
     with warnings.catch_warnings():
         # overflow on the way to divergence: the row records it (``diverged``)
         warnings.simplefilter("ignore", RuntimeWarning)
-        for run_id, data in items:
-            rows.append(_run_one(run_id, data, fn, name, engine, parse_config))
-    return rows
+        batch = _fast_batch() if name == "fast" else None
+        if batch is not None and len(items) > 1:
+            cfgs = [parse_config(data) for _, data in items]
+            try:
+                results = batch(cfgs)
+            except Exception:  # noqa: BLE001 - run one by one to find the failing run
+                results = None
+            if results is not None:
+                return [result_row(rid, cfg, res, name)
+                        for (rid, _), cfg, res in zip(items, cfgs, results)]
+        return [_run_one(run_id, data, fn, name, engine, parse_config)
+                for run_id, data in items]
+
+
+def _fast_batch():
+    """``umodel.fast.run_configs_fast`` (many runs in one compiled call), if it exists."""
+    try:
+        from .. import fast
+    except ImportError:
+        return None
+    return getattr(fast, "run_configs_fast", None)
 
 
 def _run_one(run_id, data, fn, name, engine, parse_config) -> dict:
@@ -244,7 +268,7 @@ def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine) -> 
             n = workers or default_workers()
             cluster = distributed.LocalCluster(
                 n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                silence_logs=logging.ERROR)
+                silence_logs=logging.ERROR, env=dict(_ONE_THREAD))
             client = distributed.Client(cluster)
         threads = max(1, sum(client.nthreads().values()))
         size = batch_size or max(1, min(MAX_BATCH, math.ceil(len(items) / (4 * threads))))
