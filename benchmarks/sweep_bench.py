@@ -9,8 +9,8 @@ starting the local Dask cluster, the runs, part files and the consolidated table
     PYTHONPATH=$PWD python benchmarks/sweep_bench.py --runs 40       # quick: extrapolated
     PYTHONPATH=$PWD python benchmarks/sweep_bench.py --json
 
-With fewer runs than the target the script also prints the time extrapolated to 1,000
-runs from the measured throughput (start-up counted once).
+With a smaller sweep the script also prints the time scaled linearly to 1,000 x 3,000
+(start-up included, so an upper estimate).
 """
 
 from __future__ import annotations
@@ -55,19 +55,12 @@ def main(argv=None) -> int:
         report = run_sweep(runs, out, workers=args.workers, batch_size=args.batch_size,
                            engine=args.engine, progress=not args.json)
         t_run = time.perf_counter() - t1
-        import pandas as pd
-        table = pd.read_parquet(out)
     wall = t_check + t_run
-    run_s = float(table["seconds"].sum())
-    # start-up and consolidation are paid once; the rest scales with the number of runs
-    fixed = max(0.0, t_run - run_s / max(args.workers, 1))
-    per_run = (wall - fixed) / args.runs
-    projected = fixed + per_run * TARGET_RUNS * (TARGET_STEPS / args.steps)
+    # linear in the work, start-up included: an upper estimate for a smaller sweep
+    projected = wall * (TARGET_RUNS * TARGET_STEPS) / (args.runs * args.steps)
     res = {"engine": engine, "runs": args.runs, "steps": args.steps, "workers": args.workers,
            "batches": report.batches, "check_s": round(t_check, 3), "wall_s": round(wall, 3),
            "runs_per_s": round(args.runs / wall, 2),
-           "median_run_s": round(float(table["seconds"].median()), 4),
-           "fixed_overhead_s": round(fixed, 2),
            "projected_1000x3000_s": round(projected, 1),
            "target_s": TARGET_S, "meets_target": bool(projected < TARGET_S),
            "diverged": report.diverged, "failed": report.failed}
@@ -76,8 +69,7 @@ def main(argv=None) -> int:
     else:
         print(f"engine {engine}: {args.runs} heat-exchanger runs x {args.steps} steps on "
               f"{args.workers} workers in {wall:.1f} s ({res['runs_per_s']} runs/s; "
-              f"checks {t_check:.2f} s, median run {res['median_run_s']} s, "
-              f"{report.batches} Dask tasks)")
+              f"checks {t_check:.2f} s, {report.batches} Dask tasks)")
         print(f"projected for {TARGET_RUNS} x {TARGET_STEPS}: {projected:.1f} s "
               f"(target < {TARGET_S:g} s: {'met' if res['meets_target'] else 'not met'})")
     return 0
