@@ -271,6 +271,11 @@ def test_a_run_that_raises_is_a_row_with_its_reason(sweep_file, tmp_path, monkey
     assert list(table["error"].isna()) == [True, False, True, False]
     assert table["error"][1] == "FloatingPointError: boom"
     assert math.isnan(table["rmse_0"][1])
+    # started again, only the runs that raised are tried again
+    monkeypatch.setattr(runner_mod, "resolve_engine", real)
+    report = run_sweep(expand(load_sweep(sweep_file)), out, workers=0, progress=False)
+    assert (report.ran, report.skipped, report.failed) == (2, 2, 0)
+    assert pd.read_parquet(out)["error"].isna().all()
 
 
 def test_plot_sweep_writes_the_map(sweep_file, tmp_path, capsys):

@@ -275,7 +275,14 @@ def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine) -> 
         batches = _batches(items, size)
         futures = [client.submit(run_batch, b, engine, pure=False) for b in batches]
         for fut in distributed.as_completed(futures):
-            rows = fut.result()
+            try:
+                rows = fut.result()
+            except Exception as exc:  # noqa: BLE001 - the task, not a run, failed
+                hint = (" (can the workers import umodel?)"
+                        if isinstance(exc, ImportError) else "")
+                raise UModelError(f"a Dask task failed: {type(exc).__name__}: "
+                                  f"{str(exc).splitlines()[0] if str(exc) else ''}{hint}; "
+                                  f"finished runs are kept for a restart") from exc
             write_part(folder, rows)
             bar.update(len(rows))
         return len(batches)

@@ -197,16 +197,20 @@ def read_parts(folder: Path) -> list[dict]:
 
 
 def done_ids(folder: Path) -> set[str]:
-    """``run_id`` of the runs already in part files."""
+    """``run_id`` of the runs already in part files without an error (a run that raised
+    is tried again)."""
     import pyarrow.parquet as pq
     ids = set()
     if not folder.is_dir():
         return ids
     for f in folder.glob("part-*.parquet"):
         try:
-            ids.update(pq.read_table(f, columns=["run_id"]).column(0).to_pylist())
+            t = pq.read_table(f)
         except Exception:  # noqa: BLE001
             continue
+        errors = (t.column("error").to_pylist() if "error" in t.column_names
+                  else [None] * t.num_rows)
+        ids.update(r for r, e in zip(t.column("run_id").to_pylist(), errors) if e is None)
     return ids
 
 
@@ -248,7 +252,9 @@ def consolidate(runs, out: str | Path, remove_parts: bool = True):
     folder = parts_dir(out)
     by_id = {}
     for r in read_parts(folder):
-        by_id.setdefault(r["run_id"], r)
+        if r["run_id"] not in by_id or (by_id[r["run_id"]].get("error") is not None
+                                        and r.get("error") is None):
+            by_id[r["run_id"]] = r
     metric_names = set()
     for r in by_id.values():
         metric_names.update(r)
