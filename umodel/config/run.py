@@ -262,6 +262,7 @@ def reference_hold(spec: dict, plant) -> int:
 _IMC_KEYS = {"type", "estimator", "learning_rate", "degree", "a0", "output_lags",
              "input_lags", "rbf_neurons", "rbf_width", "inverse", "singular_remedy",
              "newton_max_iter", "newton_tol", "newton_max_step", "newton_restarts",
+             "newton_restart_cooldown",
              "excitation_steps", "excitation_hold", "excitation_band", "feedback_filter",
              "regressor_outputs", "rls_p0"}
 _PID_KEYS = {"type", "kp", "ki", "kd", "derivative_filter", "decouple"}
@@ -325,7 +326,9 @@ def _parse_controller(t: Table, plant) -> dict:
                        choices=list(REMEDIES)),
         max_step=get_float(t, "newton_max_step", default=base.newton.max_step,
                            min_value=0.0, strict_min=True),
-        restarts=get_bool(t, "newton_restarts", default=base.newton.restarts))
+        restarts=get_bool(t, "newton_restarts", default=base.newton.restarts),
+        restart_cooldown=get_int(t, "newton_restart_cooldown",
+                                 default=base.newton.restart_cooldown, min_value=0))
     cfg = IMCConfig(
         degree=get_int(t, "degree", default=base.degree, min_value=1, max_value=12),
         a0=a0, estimator=est, learning_rate=lr,

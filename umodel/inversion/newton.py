@@ -54,6 +54,13 @@ class NewtonOptions:
     """When the warm start does not converge (a limit or a local minimum of the residual,
     e.g. the wrong branch of a non-monotone polynomial), restart from the centre and the
     corners of the central half of the limits and keep the best result."""
+    restart_cooldown: int = 0
+    """After a restart search that found nothing better than the warm start (the target
+    is simply out of reach, e.g. noise at the edge of the reachable set), skip the search
+    on this many following non-converged samples. 0 (default) always searches, which
+    tracks best; a few samples bound the compute time of a real-time step when targets
+    sit out of reach (on the heat exchanger, 8 roughly doubles the relative RMSE, still
+    below 0.1)."""
 
     def __post_init__(self):
         if self.remedy not in REMEDIES:
@@ -63,6 +70,8 @@ class NewtonOptions:
             raise ConfigError("controller.newton_max_iter", "expected an int >= 1")
         if not self.tol > 0:
             raise ConfigError("controller.newton_tol", "expected a number > 0")
+        if self.restart_cooldown < 0:
+            raise ConfigError("controller.newton_restart_cooldown", "expected an int >= 0")
 
 
 @dataclass(frozen=True)
@@ -90,6 +99,7 @@ class NewtonSolver:
     u_max: np.ndarray
     options: NewtonOptions = field(default_factory=NewtonOptions)
     _last_inverse: np.ndarray | None = field(default=None, repr=False)
+    _cooldown: int = field(default=0, repr=False)
 
     def __post_init__(self):
         self.u_min = np.asarray(self.u_min, float)
@@ -109,8 +119,11 @@ class NewtonSolver:
         u0 : (m,) array
             Warm start, normally the previous input.
         """
-        best = self._newton(c, A, target, u0)
+        warm = best = self._newton(c, A, target, u0)
         if best.converged or not self.options.restarts:
+            return best
+        if self._cooldown > 0:
+            self._cooldown -= 1
             return best
         for start in self._restart_points():
             res = self._newton(c, A, target, start)
@@ -120,6 +133,8 @@ class NewtonSolver:
                                     res.at_limit)
             if best.converged:
                 break
+        useful = best.converged or best.residual < 0.99 * warm.residual
+        self._cooldown = 0 if useful else self.options.restart_cooldown
         return best
 
     def _restart_points(self):
