@@ -1,0 +1,38 @@
+"""``umodel reproduce [--out DIR] [--quick]``: the paper's Section 6 experiments, figures,
+tables and summary (see :mod:`umodel.experiments.section6`)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..errors import ConfigError
+
+__all__ = ["add_parser", "main"]
+
+
+def add_parser(sub):
+    p = sub.add_parser("reproduce", help="run the paper's experiments (Figs. 5-10)",
+                       description="Run every experiment of the paper's Section 6 and write "
+                                   "fig5.png ... fig10.png, workspace.png, metrics.csv, "
+                                   "metrics.md and summary.json.")
+    p.add_argument("--out", default="reproduce-out", metavar="DIR",
+                   help="output folder (created; default: reproduce-out)")
+    p.add_argument("--quick", action="store_true",
+                   help="shorter runs (for tests and a first look)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..experiments import reproduce
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", f"{str(out)!r} exists and is not a folder")
+    if not out.parent.exists():
+        raise ConfigError("--out", f"folder {str(out.parent)!r} does not exist")
+    summary = reproduce(out, quick=args.quick, progress=not args.no_progress)
+    print(f"wrote {out}/fig5.png ... fig10.png, workspace.png, metrics.csv, metrics.md, "
+          f"summary.json ({summary['meta']['seconds']:.1f} s)")
+    print((out / "metrics.md").read_text())
+    return 0
