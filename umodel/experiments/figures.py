@@ -20,6 +20,9 @@ def tracking_plot(result, title: str, path: str | Path, warmup: int = 0):
     from ..analysis.figures import tracking_figure
     units = " (rad)" if "theta1" in (result.output_names or ()) else ""
     fig = tracking_figure(result, None, title=title, units=units)
+    for ax in fig.axes[:result.output.shape[1]]:
+        if ax.lines:                      # the reference on top, visible over the output
+            ax.lines[0].set_zorder(3)
     if warmup and warmup < len(result.time):
         for ax in fig.axes:
             ax.axvline(result.time[warmup], color="0.5", lw=0.8, ls=":")

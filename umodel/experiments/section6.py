@@ -38,10 +38,11 @@ __all__ = ["Experiment", "experiments", "EXPERIMENTS_FULL", "run_experiment", "r
 SIMULATE = _simulate
 
 #: the paper's arm controller (Section 6.1): M = 3, A_0 from a 2-in 2-out RBF network of
-#: 2 neurons of width 1, LMS at 0.05, unfiltered model-error feedback, measured outputs
+#: 2 neurons of width 1, LMS at 0.05, unfiltered model-error feedback, measured outputs;
+#: Newton with restarts (the core default: the most robust inverse the engine has)
 PAPER_ARM = {"type": "umodel-imc", "estimator": "lms", "learning_rate": 0.05, "degree": 3,
              "a0": "rbf", "rbf_neurons": 2, "rbf_width": 1.0, "feedback_filter": 1.0,
-             "regressor_outputs": "measured"}
+             "regressor_outputs": "measured", "newton_restarts": True}
 #: Section 6.2, Fig. 9: the same model structure on the heat exchanger, LMS at 0.05
 PAPER_HX_LMS = dict(PAPER_ARM)
 #: Section 6.2, Fig. 10: the Eq. 38 rule as printed, mu at 95% of its right-hand side
@@ -96,7 +97,7 @@ def _hx(controller: dict | None, steps: int) -> dict:
 
 def experiments(quick: bool = False) -> list[Experiment]:
     """The experiments, in figure order. ``quick``: fewer samples (for tests)."""
-    arm_steps = 320 if quick else 1200        # 8 or 30 targets of 4 s at dt = 0.1 s
+    arm_steps = 240 if quick else 1200        # 6 or 30 targets of 4 s at dt = 0.1 s
     hx_steps = 900 if quick else 3000
     pid = {"type": "pid"}
     return [
@@ -159,8 +160,9 @@ def retuned_pid_config(data: dict) -> dict:
 # ---------------------------------------------------------------- metrics
 def step_metrics(reference: np.ndarray, output: np.ndarray, dt: float, warmup: int,
                  band: float = 0.05) -> dict:
-    """Mean overshoot (% of the step) and settling time (s, into ``band`` of the step) per
-    output, over the set-point steps that start at or after ``warmup``.
+    """Mean overshoot (% of the step), settling time (s, into ``band`` of the step) and
+    steady-state error (``|mean(y) - r|`` over the last quarter of each hold) per output,
+    over the set-point steps that start at or after ``warmup``.
 
     A step that never settles before the next one counts with the whole hold as its
     settling time; steps smaller than 1e-9 are skipped.
@@ -173,6 +175,7 @@ def step_metrics(reference: np.ndarray, output: np.ndarray, dt: float, warmup: i
     bounds = starts + [n]
     over = [[] for _ in range(p)]
     settle = [[] for _ in range(p)]
+    steady = [[] for _ in range(p)]
     for s, e in zip(bounds[:-1], bounds[1:]):
         for i in range(p):
             step = r[s, i] - r[s - 1, i]
@@ -184,9 +187,12 @@ def step_metrics(reference: np.ndarray, output: np.ndarray, dt: float, warmup: i
             outside = np.flatnonzero(np.abs(seg - r[s, i]) > band * abs(step))
             k = 0 if outside.size == 0 else int(outside[-1]) + 1
             settle[i].append(k * dt)
+            tail = seg[-max(1, len(seg) // 4):]
+            steady[i].append(abs(float(np.mean(tail)) - r[s, i]))
     mean = [float(np.mean(v)) if v else None for v in over]
     ts = [float(np.mean(v)) if v else None for v in settle]
-    return {"overshoot_pct": mean, "settling_time_s": ts}
+    sse = [float(np.mean(v)) if v else None for v in steady]
+    return {"overshoot_pct": mean, "settling_time_s": ts, "steady_state_error": sse}
 
 
 def _summary(exp: Experiment, res, b) -> dict:
@@ -219,6 +225,9 @@ def _comparison(s: dict) -> dict:
                         ("default_umodel", "default_arm_none", "default_arm_strings")):
         if nl in s and ld in s:
             out[ctl] = {"rmse_no_load": s[nl]["rmse"], "rmse_strings": s[ld]["rmse"],
+                        "iae_no_load": s[nl]["iae"], "iae_strings": s[ld]["iae"],
+                        "pid_iae_strings": s["fig7"]["iae"] if "fig7" in s else None,
+                        "pid_iae_no_load": s["fig5"]["iae"] if "fig5" in s else None,
                         "pid_rmse_strings": s["fig7"]["rmse"] if "fig7" in s else None,
                         "pid_rmse_no_load": s["fig5"]["rmse"] if "fig5" in s else None}
     return out
@@ -241,6 +250,7 @@ def _write_tables(out: Path, summary: dict, order: list[str]):
                          "iae": s["iae"][i], "max_abs_error": s["max_abs_error"][i],
                          "overshoot_pct": s["overshoot_pct"][i],
                          "settling_time_s": s["settling_time_s"][i],
+                         "steady_state_error": s["steady_state_error"][i],
                          "tip_rmse_mm": s.get("tip_rmse_mm"),
                          "diverged": s["diverged"]})
     with open(out / "metrics.csv", "w", newline="") as fh:
@@ -249,23 +259,29 @@ def _write_tables(out: Path, summary: dict, order: list[str]):
         for r in rows:
             w.writerow({k: ("" if v is None else v) for k, v in r.items()})
     lines = ["| experiment | plant | load | controller | output | RMSE | rel. RMSE | IAE | "
-             "overshoot % | settling s | tip RMSE mm |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "overshoot % | settling s | steady err. | tip RMSE mm |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['experiment']} | {r['plant']} | {r['load']} | {r['controller']} | "
                      f"{r['output']} | {_fmt(r['rmse'])} | {_fmt(r['relative_rmse'], 3)} | "
                      f"{_fmt(r['iae'])} | {_fmt(r['overshoot_pct'], 3)} | "
-                     f"{_fmt(r['settling_time_s'], 3)} | {_fmt(r['tip_rmse_mm'], 3)} |")
+                     f"{_fmt(r['settling_time_s'], 3)} | {_fmt(r['steady_state_error'], 3)} | "
+                     f"{_fmt(r['tip_rmse_mm'], 3)} |")
     comp = summary.get("comparison", {})
     if comp:
-        lines += ["", "Arm, RMSE per joint (rad): the paper's claim put to the test", "",
-                  "| controller | joint | no load | string load | PID (no-load tuned), "
-                  "string load |", "|---|---|---|---|---|"]
+        lines += ["", "Arm, RMSE (rad) and IAE (rad s) per joint: the paper's claim put to "
+                  "the test", "",
+                  "| U-model | joint | RMSE no load | RMSE load | PID RMSE no load | PID RMSE "
+                  "load | IAE no load | IAE load | PID IAE no load | PID IAE load |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for ctl, c in comp.items():
             for i in range(2):
-                pid = c["pid_rmse_strings"][i] if c["pid_rmse_strings"] else None
-                lines.append(f"| {ctl} | {i + 1} | {_fmt(c['rmse_no_load'][i])} | "
-                             f"{_fmt(c['rmse_strings'][i])} | {_fmt(pid)} |")
+                lines.append(
+                    f"| {ctl} | {i + 1} | {_fmt(c['rmse_no_load'][i])} | "
+                    f"{_fmt(c['rmse_strings'][i])} | {_fmt(c['pid_rmse_no_load'][i])} | "
+                    f"{_fmt(c['pid_rmse_strings'][i])} | {_fmt(c['iae_no_load'][i])} | "
+                    f"{_fmt(c['iae_strings'][i])} | {_fmt(c['pid_iae_no_load'][i])} | "
+                    f"{_fmt(c['pid_iae_strings'][i])} |")
     (out / "metrics.md").write_text("\n".join(lines) + "\n")
 
 

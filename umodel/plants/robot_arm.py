@@ -329,7 +329,7 @@ class RobotArm(Plant):
         Sample time (s); default 0.1 s. The paper does not state it. The U-model IMC is a
         one-step-ahead inverse, so it can only act when one sample is long enough for the
         input to move the angle by more than the sensor noise; with this arm's mechanical
-        time constants (~0.13 s and ~0.25 s) that needs a sample of the order of 0.1 s
+        time constants (~0.17 s and ~0.11 s) that needs a sample of the order of 0.1 s
         (docs/robot-arm.md shows 0.01 s and 0.05 s too). The PID is tuned at the same dt.
     substeps : int
         RK4 steps per sample (default 8: 12.5 ms steps).
@@ -499,7 +499,8 @@ class RobotArm(Plant):
         from ..control.imc import IMCConfig
         from ..model import A0Spec
         return IMCConfig(degree=3, a0=A0Spec(kind="rbf", rbf_neurons=2, rbf_width=1.0),
-                         estimator="lms", learning_rate=0.05)
+                         estimator="lms", learning_rate=0.05, feedback_filter=1.0,
+                         regressor_outputs="measured")
 
     def no_load(self) -> "RobotArm":
         """The same arm without the strings."""
