@@ -3,7 +3,6 @@ workspace figure (target and tip paths in end-effector coordinates)."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np

@@ -47,16 +47,16 @@ field by field.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
-from functools import lru_cache
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..errors import ConfigError, UnreachableError
 from .base import Plant
-from .kinematics import ArmGeometry, forward
+from .kinematics import ArmGeometry
 
-__all__ = ["ArmParams", "RobotArm", "ARM_DEFAULTS", "arm_energy", "arm_accel"]
+__all__ = ["ArmParams", "RobotArm", "ARM_DEFAULTS", "arm_energy", "arm_accel", "arm_rk4",
+           "string_torque", "check_params", "tune_arm_pid", "pid_itae", "pid_tuning_reference"]
 
 
 @dataclass(frozen=True)
