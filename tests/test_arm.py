@@ -32,14 +32,15 @@ def _run(arm, state, n, u=(0.0, 0.0)):
                                           (9.81, "none")])
 def test_energy_conserved_without_input_and_friction(gravity, load):
     params = _lossless(gravity=gravity)
-    arm = RobotArm(params=params, load=load, motor_torque_off=True, dt=0.01, substeps=4)
+    arm = RobotArm(params=params, load=load, motor_torque_off=True, dt=0.01, substeps=8)
     s0 = (0.3, -0.5, 3.0, -3.0, 0)           # moving, well inside the limits
     states = _run(arm, s0, 40)
     e = np.array([arm_energy(s[:2], s[2:4], arm.effective_params, load == "strings")
                   for s in states])
     q = np.array([s[:2] for s in states])
     assert np.all(np.abs(q[:, 0]) < params.q1_limit)    # no hard stop touched
-    # RK4 at h = 2.5 ms: the local error is O(h^5); drift over 0.4 s stays tiny
+    # RK4 at h = 1.25 ms: the local error is O(h^5), the drift over 0.4 s ~1e-8 relative
+    # (one 0.1 s step per sample drifts by 3e-4: the check can fail)
     assert np.max(np.abs(e - e[0])) < 1e-6 * max(abs(e[0]), 1e-3)
     assert np.ptp(q[:, 1]) > 0.3                          # it really moved
 
