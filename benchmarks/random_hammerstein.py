@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import json
 import time
 from concurrent.futures import ProcessPoolExecutor
 
@@ -51,12 +52,14 @@ def minimum_phase(plant: dict) -> bool:
 
 
 def one(args):
-    index, offset, steps = args
+    index, offset, steps, controller = args
     from umodel.config import parse_config, run
     from umodel.errors import ConfigError
     plant = random_plant(index, offset)
     data = {"steps": steps, "seed": 0, "plant": plant,
             "reference": {"type": "reachable-steps", "hold": 300}}
+    if controller:
+        data["controller"] = dict(controller)
     try:
         cfg = parse_config(copy.deepcopy(data))
     except ConfigError:
@@ -70,10 +73,14 @@ def main(argv=None):
     ap.add_argument("--offset", type=int, default=5000)
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--controller", default="",
+                    help='a [controller] table as JSON, e.g. \'{"probe_after": 0}\'')
     a = ap.parse_args(argv)
+    controller = json.loads(a.controller) if a.controller else None
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as ex:
-        rows = list(ex.map(one, [(i, a.offset, a.steps) for i in range(a.plants)]))
+        rows = list(ex.map(one, [(i, a.offset, a.steps, controller)
+                                  for i in range(a.plants)]))
     print(f"# default controller on random Hammerstein plants (offset {a.offset}, "
           f"{time.perf_counter() - t0:.0f} s)\n")
     print("| plant | size | poly degree | lags a/b | minimum phase | max rel. RMSE | diverged |")

@@ -264,7 +264,7 @@ _IMC_KEYS = {"type", "estimator", "learning_rate", "degree", "a0", "output_lags"
              "newton_max_iter", "newton_tol", "newton_max_step", "newton_restarts",
              "newton_restart_cooldown",
              "excitation_steps", "excitation_hold", "excitation_band", "feedback_filter",
-             "regressor_outputs", "rls_p0"}
+             "regressor_outputs", "rls_p0", "probe_after", "probe_amplitude"}
 _PID_KEYS = {"type", "kp", "ki", "kd", "derivative_filter", "decouple"}
 
 
@@ -344,7 +344,10 @@ def _parse_controller(t: Table, plant) -> dict:
         feedback_filter=get_float(t, "feedback_filter", default=base.feedback_filter,
                                   min_value=0.0, strict_min=True, max_value=1.0),
         regressor_outputs=get_str(t, "regressor_outputs", default=base.regressor_outputs,
-                                  choices=["filtered", "measured"]))
+                                  choices=["filtered", "measured"]),
+        probe_after=get_int(t, "probe_after", default=base.probe_after, min_value=0),
+        probe_amplitude=get_float(t, "probe_amplitude", default=base.probe_amplitude,
+                                  min_value=0.0, max_value=0.5))
     if cfg.inverse == "roots" and (plant.p, plant.m) != (1, 1):
         raise ConfigError(t.key("inverse"), "'roots' is for SISO plants only")
     t.finish(_IMC_KEYS)

@@ -74,6 +74,12 @@ class IMCConfig:
     """``alpha`` of the model-error filter; 1.0 feeds the model error back unfiltered."""
     regressor_outputs: str = "filtered"
     """``filtered`` (``y_m + d_f``) or ``measured`` past outputs in ``A_0``."""
+    probe_after: int = 20
+    """Samples in a row with an unreachable target after which the input is probed (0 =
+    never): a model that believes a target out of reach at an interior input keeps that
+    input constant, and a constant input teaches the estimator nothing about the slope."""
+    probe_amplitude: float = 0.02
+    """Probing square wave amplitude, as a fraction of each input's range."""
 
     def __post_init__(self):
         if self.estimator not in ESTIMATORS:
@@ -105,6 +111,10 @@ class IMCConfig:
             raise ConfigError("controller.excitation_band", "expected 0 < band <= 1")
         if not self.rls_p0 > 0:
             raise ConfigError("controller.rls_p0", "expected a number > 0")
+        if self.probe_after < 0:
+            raise ConfigError("controller.probe_after", "expected an int >= 0")
+        if not 0 <= self.probe_amplitude <= 0.5:
+            raise ConfigError("controller.probe_amplitude", "expected 0 <= amplitude <= 0.5")
 
 
 #: default ``learning_rate`` of each estimator
@@ -190,6 +200,7 @@ class UModelIMC:
         self._y_hi = np.full(model.p, -np.inf)
         self.norm = Normalisation.identity(model.p)
         self._exc_level = None
+        self._stuck = 0
         self.t = 0
         self.diverged = False
 
@@ -279,6 +290,9 @@ class UModelIMC:
                 u, singular, unreachable = res.u, res.singular, not res.converged
             if not np.all(np.isfinite(u)):
                 u, self.diverged = self.u_prev.copy(), True
+            self._stuck = self._stuck + 1 if unreachable else 0
+            if cfg.probe_after and self._stuck >= cfg.probe_after:
+                u = self._probe(u)
         at_limit = bool(np.any((u <= self.u_min) | (u >= self.u_max)))
         phi_next = model.regressor(phi0, u)
         self._ym_next = model.output(self.theta, phi_next)
@@ -287,6 +301,14 @@ class UModelIMC:
         self.t += 1
         return u.copy(), StepInfo(y_m, e, mu, eta, yprime, target, updated, exciting,
                                   singular, unreachable, at_limit, False)
+
+    def _probe(self, u: np.ndarray) -> np.ndarray:
+        """``u`` plus a square wave, period ``2 (2 + k)`` samples on input ``k`` (deterministic,
+        different per input so that the slopes can be told apart), clipped to the limits."""
+        k = np.arange(self.model.m)
+        sign = np.where((self._stuck // (2 + k)) % 2 == 0, 1.0, -1.0)
+        span = self.u_max - self.u_min
+        return np.clip(u + self.config.probe_amplitude * span * sign, self.u_min, self.u_max)
 
     def _excitation(self) -> np.ndarray:
         """Random staircase in the central band of the limits (start-up, see module doc)."""
