@@ -1,0 +1,312 @@
+"""The compiled fast path seen from Python: a controller, a simulator, batches, configs."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..control.imc import StepInfo, UModelIMC
+from ..errors import ConfigError
+from ..simulation.closed_loop import DIVERGENCE_FACTOR, SimulationResult
+from ..simulation.metrics import tracking_metrics
+from . import kernels as K
+from .layout import pack_controller, pack_plant, supports_controller, supports_plant
+
+__all__ = ["FastIMC", "simulate_fast", "simulate_batch", "run_config_fast",
+           "run_configs_fast", "supports", "FLAG_NAMES"]
+
+#: order of the flag columns written by :func:`umodel.fast.kernels.closed_loop`
+FLAG_NAMES = ("exciting", "singular", "unreachable", "at_limit", "rejected", "updated")
+
+
+class FastIMC:
+    """The adaptive U-model IMC of :class:`~umodel.control.imc.UModelIMC`, compiled.
+
+    Same constructor and the same ``step(y, r_next) -> (u, info)``; the state lives in
+    two preallocated arrays and one step is one call of the compiled
+    :func:`~umodel.fast.kernels.imc_step`.
+
+    Parameters
+    ----------
+    model, config, u_min, u_max, rng, u_rest, theta0
+        As :class:`~umodel.control.imc.UModelIMC`. The excitation levels are drawn from
+        ``rng`` at construction (see :mod:`umodel.fast.layout`).
+    info : bool
+        ``True``: ``step`` returns a :class:`~umodel.control.imc.StepInfo` (about 2 us);
+        ``False``: it returns ``None`` (for fixed-rate loops; the same values stay
+        readable in :attr:`last`).
+    """
+
+    def __init__(self, model, config, u_min, u_max, rng, u_rest=None, theta0=None,
+                 info: bool = True):
+        self.model = model
+        self.config = config
+        self.u_min = np.asarray(u_min, float)
+        self.u_max = np.asarray(u_max, float)
+        self._S, self._I = pack_controller(model, config, u_min, u_max, rng, u_rest, theta0)
+        self.with_info = info
+        S, I = self._S, self._I
+        p, m, n = model.p, model.m, model.n_features
+
+        def view(o, size, shape=None):
+            v = S[I[o]:I[o] + size]
+            return v if shape is None else v.reshape(shape)
+
+        self._theta = view(K.O_THETA, p * n, (p, n))
+        self._phi = view(K.O_PHI, n)
+        self._u = view(K.O_OUT_U, m)
+        self._uprev = view(K.O_UPREV, m)
+        self._ym = view(K.O_OUT_YM, p)
+        self._e = view(K.O_OUT_E, p)
+        self._mu = view(K.O_OUT_MU, p)
+        self._yp = view(K.O_OUT_YP, p)
+        self._tg = view(K.O_OUT_TG, p)
+        self.n_excitation = int(I[K.I_NEXC])
+        self._step = K.imc_step
+
+    @classmethod
+    def from_reference(cls, ctrl: UModelIMC, info: bool = True) -> "FastIMC":
+        """The compiled twin of a fresh :class:`UModelIMC` (same model, settings, rng)."""
+        if ctrl.t != 0:
+            raise ConfigError("controller", "only a fresh controller (t = 0) can be copied")
+        return cls(ctrl.model, ctrl.config, ctrl.u_min, ctrl.u_max, ctrl.rng,
+                   u_rest=ctrl.u_prev, theta0=ctrl.theta, info=info)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def theta(self) -> np.ndarray:
+        """Current parameters ``Theta^(t)`` (p x n), a view of the live state."""
+        return self._theta
+
+    @property
+    def t(self) -> int:
+        return int(self._I[K.I_T])
+
+    @property
+    def diverged(self) -> bool:
+        return bool(self._I[K.I_DIVERGED])
+
+    @property
+    def exciting(self) -> bool:
+        return self.t < self.n_excitation
+
+    @property
+    def u_prev(self) -> np.ndarray:
+        return self._uprev.copy()
+
+    @property
+    def _phi_prev(self):
+        """``phi(t)`` built at the last step (None before the first), as UModelIMC."""
+        return self._phi if self._I[K.I_HAS_PHI] else None
+
+    @property
+    def last(self) -> StepInfo:
+        """What the last step saw and did."""
+        I = self._I
+        return StepInfo(self._ym.copy(), self._e.copy(), self._mu.copy(),
+                        float(self._S[K.F_OUT_ETA]), self._yp.copy(), self._tg.copy(),
+                        bool(I[K.I_UPDATED]), bool(I[K.I_EXCITING]), bool(I[K.I_SINGULAR]),
+                        bool(I[K.I_UNREACHABLE]), bool(I[K.I_AT_LIMIT]),
+                        bool(I[K.I_REJECTED]))
+
+    # ------------------------------------------------------------------- step
+    def step(self, y, r_next):
+        """Take ``y(t)`` and ``r(t+1)``; return ``U(t)`` and the step record (or None)."""
+        self._step(self._S, self._I, np.asarray(y, np.float64),
+                   np.asarray(r_next, np.float64))
+        if self.with_info:
+            return self._u.copy(), self.last
+        return self._u.copy(), None
+
+
+def supports(plant, controller_config) -> bool:
+    """Whether the compiled closed loop covers this plant and IMC configuration."""
+    return supports_plant(plant) and supports_controller(controller_config)
+
+
+def _result(plant, reference, steps, warmup, n_done, diverged_at, seconds, rec, TH, PHI):
+    Y0, Y, U, YM, E, MU, ETA, YP, FL = rec
+    sl = slice(0, n_done)
+    ref = reference[:steps][sl]
+    metrics = tracking_metrics(ref, Y0[sl], U[sl], plant.u_min, plant.u_max, warmup,
+                               plant.dt)
+    flags = {k: FL[sl, i].astype(bool) for i, k in enumerate(FLAG_NAMES)}
+    return SimulationResult(
+        time=np.arange(n_done) * plant.dt, reference=ref, output=Y0[sl], measured=Y[sl],
+        inputs=U[sl], model_output=YM[sl], target=E[sl], mu=MU[sl], eta=ETA[sl],
+        yprime=YP[sl], parameters=None if TH is None else TH[sl],
+        regressors=None if PHI is None else PHI[sl], flags=flags, metrics=metrics,
+        diverged=diverged_at >= 0, diverged_at=None if diverged_at < 0 else int(diverged_at),
+        seconds=seconds, dt=plant.dt, output_names=plant.output_names_or_default(),
+        input_names=plant.input_names_or_default())
+
+
+def _extend_reference(reference, steps):
+    reference = np.asarray(reference, float)
+    steps = len(reference) - 1 if steps is None else steps
+    if reference.shape[0] < steps + 1:
+        reference = np.vstack([reference,
+                               reference[-1:].repeat(steps + 1 - len(reference), 0)])
+    return np.ascontiguousarray(reference), steps
+
+
+def _records(shape_lead, p, m):
+    nan = np.nan
+    return (np.full(shape_lead + (p,), nan), np.full(shape_lead + (p,), nan),
+            np.full(shape_lead + (m,), nan), np.full(shape_lead + (p,), nan),
+            np.full(shape_lead + (p,), nan), np.full(shape_lead + (p,), nan),
+            np.full(shape_lead, nan), np.full(shape_lead + (p,), nan),
+            np.zeros(shape_lead + (len(FLAG_NAMES),), np.int64))
+
+
+def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: int = 0,
+                  record_parameters: bool = True) -> SimulationResult:
+    """:func:`umodel.simulation.simulate`, compiled end to end.
+
+    Parameters
+    ----------
+    plant : HammersteinPlant or UModelPlant
+    controller : FastIMC or UModelIMC
+        A fresh controller (``t = 0``); a :class:`UModelIMC` is copied with
+        :meth:`FastIMC.from_reference`. It is advanced by the run (its state is the
+        controller's state after the last sample).
+    reference, noise, steps, warmup, record_parameters
+        As :func:`~umodel.simulation.simulate`.
+    """
+    if not supports_plant(plant):
+        raise ConfigError("plant.type", f"no compiled form of {type(plant).__name__}")
+    if isinstance(controller, UModelIMC):
+        controller = FastIMC.from_reference(controller)
+    if not isinstance(controller, FastIMC):
+        raise ConfigError("controller", "simulate_fast needs a FastIMC or UModelIMC")
+    reference, steps = _extend_reference(reference, steps)
+    p, m = plant.p, plant.m
+    v = (np.zeros((steps, p)) if noise is None
+         else np.ascontiguousarray(np.asarray(noise, float)[:steps]))
+    PS, PI = pack_plant(plant)
+    rec = _records((steps,), p, m)
+    n = controller.model.n_features
+    if record_parameters:
+        TH = np.full((steps, p, n), np.nan)
+        PHI = np.full((steps, n), np.nan)
+    else:
+        TH, PHI = np.empty((1, 1, 1)), np.empty((1, 1))
+    bound = DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(reference))))
+    t0 = time.perf_counter()
+    n_done, diverged_at = K.closed_loop(controller._S, controller._I, PS, PI, reference, v,
+                                        steps, bound, record_parameters, *rec, TH, PHI)
+    seconds = time.perf_counter() - t0
+    if record_parameters and not np.any(rec[-1][:int(n_done), 4] == 0):
+        PHI = None  # phi never built (every sample rejected), as the reference
+    return _result(plant, reference, steps, warmup, int(n_done), int(diverged_at), seconds,
+                   rec, TH if record_parameters else None, PHI if record_parameters else None)
+
+
+def simulate_batch(plants, controllers, references, noises=None, steps=None, warmups=0):
+    """Many independent closed loops advanced together in one compiled call.
+
+    All runs must share the structure (plant class and sizes, U-model layout, number of
+    samples); parameters, learning rates, noise, seeds and references may differ. The
+    runs are spread over the cores with ``numba.prange``.
+
+    Returns
+    -------
+    list of SimulationResult
+        One per run, without parameter records; ``seconds`` is the whole batch's time.
+    """
+    R = len(plants)
+    if R == 0:
+        return []
+    ctrls = [FastIMC.from_reference(c) if isinstance(c, UModelIMC) else c
+             for c in controllers]
+    refs = []
+    for r in references:
+        ref, st = _extend_reference(r, steps)
+        refs.append(ref)
+        steps = st
+    refs = [ref[:steps + 1] for ref in refs]
+    p, m = plants[0].p, plants[0].m
+    packed = [pack_plant(pl) for pl in plants]
+    shapes = {(c._S.size, ps.size, pl.p, pl.m) for c, (ps, _), pl in zip(ctrls, packed,
+                                                                        plants)}
+    if len(shapes) != 1:
+        raise ConfigError("batch", "runs of one batch must share plant and model structure")
+    S = np.stack([c._S for c in ctrls])
+    I = np.stack([c._I for c in ctrls])
+    PS = np.stack([ps for ps, _ in packed])
+    PI = np.stack([pi for _, pi in packed])
+    ref = np.stack(refs)
+    if noises is None:
+        v = np.zeros((R, steps, p))
+    else:
+        v = np.stack([np.zeros((steps, p)) if x is None else np.asarray(x, float)[:steps]
+                      for x in noises])
+    bound = np.array([DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(x)))) for x in refs])
+    rec = _records((R, steps), p, m)
+    n_done = np.zeros(R, np.int64)
+    div = np.zeros(R, np.int64)
+    t0 = time.perf_counter()
+    K.closed_loop_batch(S, I, PS, PI, ref, v, steps, bound, *rec, n_done, div)
+    seconds = time.perf_counter() - t0
+    for c, k in zip(ctrls, range(R)):  # hand the final states back
+        c._S[:] = S[k]
+        c._I[:] = I[k]
+    warmups = np.broadcast_to(np.asarray(warmups), (R,))
+    return [_result(plants[k], refs[k], steps, int(warmups[k]), int(n_done[k]), int(div[k]),
+                    seconds, tuple(x[k] for x in rec), None, None) for k in range(R)]
+
+
+def _imc_spec(cfg):
+    from ..config.run import default_imc
+    spec = cfg.controller or {"type": "umodel-imc", "imc": default_imc(cfg.plant)}
+    return spec
+
+
+def _covered(cfg) -> bool:
+    spec = _imc_spec(cfg)
+    return (spec["type"] == "umodel-imc" and supports_plant(cfg.plant)
+            and supports_controller(spec["imc"]))
+
+
+def run_config_fast(cfg, record_parameters: bool = False) -> SimulationResult:
+    """:func:`umodel.config.run` through the compiled path when it covers the run.
+
+    Plants other than the Hammerstein / heat-exchanger / U-model classes, PID
+    controllers and the SISO ``roots`` inverse fall back to :func:`umodel.config.run`.
+    The metrics agree with the reference path within the tolerance of
+    :mod:`umodel.fast`.
+    """
+    from ..config.run import build, run
+    if not _covered(cfg):
+        return run(cfg, record_parameters=record_parameters)
+    b = build(cfg)
+    return simulate_fast(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup,
+                         record_parameters=record_parameters)
+
+
+def run_configs_fast(cfgs) -> list:
+    """Many run configurations: the covered ones in compiled batches (grouped by
+    structure and length), the others one by one through :func:`umodel.config.run`.
+    Results come back in the order of ``cfgs``; no parameter records."""
+    from ..config.run import build, run
+    out = [None] * len(cfgs)
+    groups = {}
+    for k, cfg in enumerate(cfgs):
+        if not _covered(cfg):
+            out[k] = run(cfg, record_parameters=False)
+            continue
+        b = build(cfg)
+        ctrl = FastIMC.from_reference(b.controller, info=False)
+        PS, _ = pack_plant(b.plant)
+        key = (type(b.plant).__name__, b.plant.p, b.plant.m, ctrl._S.size, PS.size,
+               cfg.steps)
+        groups.setdefault(key, []).append((k, b, ctrl))
+    for members in groups.values():
+        res = simulate_batch([b.plant for _, b, _ in members], [c for _, _, c in members],
+                             [b.reference for _, b, _ in members],
+                             [b.noise for _, b, _ in members], members[0][1].config.steps,
+                             [b.warmup for _, b, _ in members])
+        for (k, _, _), r in zip(members, res):
+            out[k] = r
+    return out

@@ -1,0 +1,982 @@
+"""Compiled kernels of the adaptive U-model IMC loop (numba, ``cache=True``).
+
+One definition of the hot path, written as plain Python on flat ``float64`` / ``int64``
+arrays, so that it runs compiled by numba and, unchanged, as plain Python with
+``NUMBA_DISABLE_JIT=1`` (STYLE.md item 11). The readable reference is
+:class:`umodel.control.imc.UModelIMC` with :class:`umodel.inversion.NewtonSolver`; every
+function here names the reference method and equation it follows, in the same order of
+floating-point operations wherever the reference's own order is known (it is not inside
+BLAS/LAPACK calls, see :mod:`umodel.fast`).
+
+State layout
+------------
+A controller lives in two 1-D arrays made by :mod:`umodel.fast.layout`:
+
+``I`` (int64)
+    configuration (sizes, estimator, remedy, ...), scalar state (``t``, flags) and the
+    offsets of every block of ``S``; the indices are the ``I_*`` constants below.
+``S`` (float64)
+    scalar settings (``F_*`` constants), then the blocks: ``Theta``, RLS ``P``, the
+    regressors, histories, limits, pre-drawn excitation levels, the outputs of the last
+    step and a work area that the step carves into scratch vectors (no allocation).
+
+A plant lives in ``PI`` / ``PS`` the same way (``Q_*`` indices).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:  # numba is a dependency; the import guard only keeps the error message readable
+    from numba import njit, prange
+except ImportError as exc:  # pragma: no cover
+    raise ImportError("umodel.fast needs numba (pip install numba)") from exc
+
+__all__ = ["imc_step", "closed_loop", "closed_loop_batch", "plant_output", "plant_step",
+           "newton_solve"]
+
+# ------------------------------------------------------------ int header I
+I_P, I_M, I_DEG, I_N0, I_N, I_NA, I_NB, I_NAH, I_NBH = 0, 1, 2, 3, 4, 5, 6, 7, 8
+I_HAS_ARX, I_HAS_RBF, I_K, I_EST, I_REMEDY, I_MAXIT, I_RESTARTS = 9, 10, 11, 12, 13, 14, 15
+I_NEXC, I_EXCHOLD, I_MEASURED, I_NLEV = 16, 17, 18, 19
+# state
+I_T, I_HAS_PHI, I_HAS_YH, I_DIVERGED, I_HAS_LINV, I_EXC_IDX, I_HAS_EXC = (20, 21, 22, 23,
+                                                                          24, 25, 26)
+# flags of the last step
+I_UPDATED, I_EXCITING, I_SINGULAR, I_UNREACHABLE, I_AT_LIMIT, I_REJECTED = (27, 28, 29,
+                                                                             30, 31, 32)
+# offsets into S
+(O_THETA, O_P, O_PHI, O_PHI0, O_YMN, O_DF, O_YLO, O_YHI, O_NOFF, O_NSCL, O_YH, O_UH,
+ O_UPREV, O_LINV, O_LEV, O_EXCCUR, O_UMIN, O_UMAX, O_SPAN, O_CENT, O_OUT_U, O_OUT_YM,
+ O_OUT_E, O_OUT_MU, O_OUT_YP, O_OUT_TG, O_WORK) = range(33, 60)
+I_SIZE = 60
+
+# estimator and remedy codes
+EST_LMS, EST_NLMS, EST_EQ38, EST_EQ36, EST_RLS = 0, 1, 2, 3, 4
+REM_PINV, REM_PREVIOUS, REM_REGULARIZE = 0, 1, 2
+
+# -------------------------------------------------------- float header of S
+F_LR, F_TRACE_CAP, F_TOL, F_REG, F_SCOND, F_MAXSTEP, F_ALPHA, F_RBFW, F_BAND = range(9)
+F_OUT_ETA = 9
+F_SIZE = 10
+
+_YPRIME_FLOOR = 1e-6  # umodel.estimation.rates._YPRIME_FLOOR
+
+# ------------------------------------------------------------- plant header
+Q_KIND, Q_P, Q_M, Q_NA, Q_NB, Q_K, Q_DEG = 0, 1, 2, 3, 4, 5, 6
+(Q_O_A, Q_O_B, Q_O_POLY, Q_O_C0, Q_O_C, Q_O_UMIN, Q_O_UMAX, Q_O_YPAST, Q_O_XH,
+ Q_O_WORK) = range(7, 17)
+Q_SIZE = 17
+PLANT_HAMMERSTEIN, PLANT_UMODEL = 0, 1
+
+
+# ================================================================ small helpers
+@njit(cache=True)
+def _maxabs(v, k):
+    """``np.max(np.abs(v[:k]))`` with NaN propagating as numpy does."""
+    mx = abs(v[0])
+    for i in range(1, k):
+        a = abs(v[i])
+        if a > mx or math.isnan(a):
+            if not math.isnan(mx):
+                mx = a
+    return mx
+
+
+@njit(cache=True)
+def _clip1(v, lo, hi):
+    """``np.clip`` of one value (NaN passes through, as in numpy)."""
+    if v < lo:
+        v = lo
+    if v > hi:
+        v = hi
+    return v
+
+
+@njit(cache=True)
+def _all_finite(v, k):
+    for i in range(k):
+        if not math.isfinite(v[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _pairwise_sum(v, k):
+    """numpy's pairwise summation of ``v[:k]`` (``k <= 128``), as in ``np.sum``."""
+    if k < 8:
+        s = 0.0
+        for i in range(k):
+            s += v[i]
+        return s
+    r0, r1, r2, r3 = v[0], v[1], v[2], v[3]
+    r4, r5, r6, r7 = v[4], v[5], v[6], v[7]
+    i = 8
+    while i < k - (k % 8):
+        r0 += v[i]
+        r1 += v[i + 1]
+        r2 += v[i + 2]
+        r3 += v[i + 3]
+        r4 += v[i + 4]
+        r5 += v[i + 5]
+        r6 += v[i + 6]
+        r7 += v[i + 7]
+        i += 8
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < k:
+        s += v[i]
+        i += 1
+    return s
+
+
+# ============================================================= U-model pieces
+@njit(cache=True)
+def _evaluate(c, theta, n0, deg, p, m, u, out):
+    """``F(U) = c + sum_j A_j U^j`` (Eq. 5; ``UModel.evaluate``), ``A_j`` read from theta."""
+    for r in range(p):
+        out[r] = c[r]
+    # uj = uj * u, as the reference (repeated products, not pow)
+    for j in range(deg):
+        for r in range(p):
+            s = 0.0
+            for i in range(m):
+                uj = u[i]
+                for _ in range(j):
+                    uj = uj * u[i]
+                s += theta[r, n0 + j * m + i] * uj
+            out[r] += s
+
+
+@njit(cache=True)
+def _jacobian(theta, n0, deg, p, m, u, J):
+    """``F'(U) = sum_j j A_j diag(U^{j-1})`` (Eq. 10, 37; ``UModel.jacobian``)."""
+    for r in range(p):
+        for i in range(m):
+            J[r, i] = 0.0
+    for j in range(deg):
+        for r in range(p):
+            for i in range(m):
+                uj = 1.0
+                for _ in range(j):
+                    uj = uj * u[i]
+                J[r, i] += ((j + 1) * theta[r, n0 + j * m + i]) * uj
+
+
+@njit(cache=True)
+def _features0(I, S, y_hist, u_hist, noff, nscl, cent, out):
+    """``phi_0`` (Eq. 14; ``UModel.features0``): ``[1, y lags, powers of U lags, RBF]``."""
+    p, m, deg = I[I_P], I[I_M], I[I_DEG]
+    k = 0
+    if I[I_HAS_ARX]:
+        out[0] = 1.0
+        k = 1
+        for lag in range(I[I_NA]):
+            for i in range(p):
+                out[k] = y_hist[lag, i]
+                k += 1
+        for lag in range(I[I_NB]):
+            for j in range(1, deg + 1):
+                for i in range(m):
+                    out[k] = u_hist[lag, i] ** float(j)
+                    k += 1
+    if I[I_HAS_RBF]:
+        w = S[F_RBFW]
+        for c in range(I[I_K]):
+            d2 = 0.0
+            for i in range(p):
+                z = (y_hist[0, i] - noff[i]) / nscl[i]
+                dz = z - cent[c, i]
+                d2 += dz * dz
+            out[k] = math.exp(-d2 / (2.0 * w ** 2))
+            k += 1
+
+
+@njit(cache=True)
+def _regressor(phi0, n0, deg, m, u, phi):
+    """``phi = [phi_0; U; U^2; ...; U^M]`` (Eq. 15; ``UModel.regressor``)."""
+    for k in range(n0):
+        phi[k] = phi0[k]
+    k = n0
+    for j in range(1, deg + 1):
+        for i in range(m):
+            phi[k] = u[i] ** float(j)
+            k += 1
+
+
+@njit(cache=True)
+def _matvec(Mx, rows, cols, v, out):
+    for r in range(rows):
+        s = 0.0
+        for k in range(cols):
+            s += Mx[r, k] * v[k]
+        out[r] = s
+
+
+# ================================================= small dense linear algebra
+@njit(cache=True)
+def _svd(J, p, m, U, s, V):
+    """One-sided Jacobi SVD of ``J`` (p x m, ``p >= m``): ``J = U diag(s) V'``.
+
+    Accurate singular values to high relative accuracy (what ``np.linalg.cond`` needs
+    near the singular threshold); ``U`` is p x m, ``V`` m x m. Columns of zero norm give
+    a zero column of ``U``.
+    """
+    for r in range(p):
+        for i in range(m):
+            U[r, i] = J[r, i]
+    for i in range(m):
+        for k in range(m):
+            V[i, k] = 1.0 if i == k else 0.0
+    for _sweep in range(60):
+        rotated = False
+        for i in range(m - 1):
+            for k in range(i + 1, m):
+                a = 0.0
+                b = 0.0
+                g = 0.0
+                for r in range(p):
+                    a += U[r, i] * U[r, i]
+                    b += U[r, k] * U[r, k]
+                    g += U[r, i] * U[r, k]
+                if g == 0.0 or abs(g) <= 1e-17 * math.sqrt(a * b):
+                    continue
+                rotated = True
+                zeta = (b - a) / (2.0 * g)
+                t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                cs = 1.0 / math.sqrt(1.0 + t * t)
+                sn = cs * t
+                for r in range(p):
+                    ui, uk = U[r, i], U[r, k]
+                    U[r, i] = cs * ui - sn * uk
+                    U[r, k] = sn * ui + cs * uk
+                for r in range(m):
+                    vi, vk = V[r, i], V[r, k]
+                    V[r, i] = cs * vi - sn * vk
+                    V[r, k] = sn * vi + cs * vk
+        if not rotated:
+            break
+    for i in range(m):
+        nrm = 0.0
+        for r in range(p):
+            nrm += U[r, i] * U[r, i]
+        nrm = math.sqrt(nrm)
+        s[i] = nrm
+        if nrm > 0.0:
+            for r in range(p):
+                U[r, i] = U[r, i] / nrm
+
+
+@njit(cache=True)
+def _svd_any(J, p, m, JT, U, s, V):
+    """SVD of a p x m matrix of either shape; returns ``(k, transposed)``.
+
+    For ``p < m`` the SVD of ``J'`` is taken (``J' = U s V'``, so ``J = V s U'``).
+    """
+    if p >= m:
+        _svd(J, p, m, U, s, V)
+        return m, False
+    for r in range(p):
+        for i in range(m):
+            JT[i, r] = J[r, i]
+    _svd(JT, m, p, U, s, V)
+    return p, True
+
+
+@njit(cache=True)
+def _cond(J, p, m, JT, U, s, V):
+    """``np.linalg.cond(J)`` (2-norm): ``s_max / s_min``; ``inf``/NaN as numpy gives."""
+    if not _all_finite(J.ravel(), p * m):
+        return np.inf  # numpy's SVD raises LinAlgError; the reference then uses inf
+    k, _ = _svd_any(J, p, m, JT, U, s, V)
+    smax = s[0]
+    smin = s[0]
+    for i in range(1, k):
+        if s[i] > smax:
+            smax = s[i]
+        if s[i] < smin:
+            smin = s[i]
+    if smin == 0.0:
+        return np.inf if smax > 0.0 else np.nan
+    return smax / smin
+
+
+@njit(cache=True)
+def _pinv_apply(J, p, m, rcond, F, out, JT, U, s, V):
+    """``out = pinv(J, rcond) @ F`` (``np.linalg.pinv``: ``s > rcond * max s`` kept)."""
+    k, transposed = _svd_any(J, p, m, JT, U, s, V)
+    smax = s[0]
+    for i in range(1, k):
+        if s[i] > smax:
+            smax = s[i]
+    cutoff = rcond * smax
+    for i in range(m):
+        out[i] = 0.0
+    # J = Uj diag(s) Vj'  ->  pinv(J) F = Vj diag(1/s) Uj' F
+    for q in range(k):
+        if not s[q] > cutoff:
+            continue
+        proj = 0.0
+        if not transposed:       # Uj = U (p x k), Vj = V (m x k)
+            for r in range(p):
+                proj += U[r, q] * F[r]
+            proj = proj / s[q]
+            for i in range(m):
+                out[i] += V[i, q] * proj
+        else:                    # J' = U s V'  ->  Uj = V (p x k), Vj = U (m x k)
+            for r in range(p):
+                proj += V[r, q] * F[r]
+            proj = proj / s[q]
+            for i in range(m):
+                out[i] += U[i, q] * proj
+
+
+@njit(cache=True)
+def _lu_solve(Am, b, n, x):
+    """Solve ``Am x = b`` (n x n, overwritten) by LU with partial pivoting (as LAPACK gesv)."""
+    for i in range(n):
+        x[i] = b[i]
+    for col in range(n):
+        piv = col
+        big = abs(Am[col, col])
+        for r in range(col + 1, n):
+            if abs(Am[r, col]) > big:
+                big = abs(Am[r, col])
+                piv = r
+        if piv != col:
+            for k in range(n):
+                tmp = Am[col, k]
+                Am[col, k] = Am[piv, k]
+                Am[piv, k] = tmp
+            tmp = x[col]
+            x[col] = x[piv]
+            x[piv] = tmp
+        d = Am[col, col]
+        if d == 0.0:
+            return False
+        inv = 1.0 / d
+        for r in range(col + 1, n):
+            f = Am[r, col] * inv
+            Am[r, col] = f
+            for k in range(col + 1, n):
+                Am[r, k] -= f * Am[col, k]
+            x[r] -= f * x[col]
+    for i in range(n - 1, -1, -1):
+        acc = x[i]
+        for k in range(i + 1, n):
+            acc -= Am[i, k] * x[k]
+        x[i] = acc / Am[i, i]
+    return True
+
+
+@njit(cache=True)
+def _inverse(J, n, W, out):
+    """``out = inv(J)`` (n x n) by Gauss-Jordan with partial pivoting; False if singular."""
+    for r in range(n):
+        for k in range(n):
+            W[r, k] = J[r, k]
+            out[r, k] = 1.0 if r == k else 0.0
+    for col in range(n):
+        piv = col
+        big = abs(W[col, col])
+        for r in range(col + 1, n):
+            if abs(W[r, col]) > big:
+                big = abs(W[r, col])
+                piv = r
+        if big == 0.0:
+            return False
+        if piv != col:
+            for k in range(n):
+                tmp = W[col, k]
+                W[col, k] = W[piv, k]
+                W[piv, k] = tmp
+                tmp = out[col, k]
+                out[col, k] = out[piv, k]
+                out[piv, k] = tmp
+        d = W[col, col]
+        for k in range(n):
+            W[col, k] = W[col, k] / d
+            out[col, k] = out[col, k] / d
+        for r in range(n):
+            if r != col:
+                f = W[r, col]
+                if f != 0.0:
+                    for k in range(n):
+                        W[r, k] -= f * W[col, k]
+                        out[r, k] -= f * out[col, k]
+    return True
+
+
+# ============================================================ Newton inverse
+@njit(cache=True)
+def _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs):
+    """Newton correction ``H`` (Eq. 11) with the singular remedy (``NewtonSolver._step``)."""
+    cond = _cond(J, p, m, JT, U, s, V)
+    singular = (not math.isfinite(cond)) or cond > S[F_SCOND]
+    remedy = I[I_REMEDY]
+    if remedy == REM_REGULARIZE:
+        tr = 0.0
+        for i in range(m):
+            for k in range(m):
+                g = 0.0
+                for r in range(p):
+                    g += J[r, i] * J[r, k]
+                G[i, k] = g
+            rhs[i] = 0.0
+            for r in range(p):
+                rhs[i] += J[r, i] * F[r]
+        for i in range(m):
+            tr += G[i, i]
+        lam = S[F_REG] * max(tr / m, 1e-300)
+        if singular:
+            lam = max(lam, 1e-3 * tr / m, 1e-12)
+        for i in range(m):
+            G[i, i] += lam
+        ok = _lu_solve(G, rhs, m, step)
+        for i in range(m):
+            step[i] = -step[i] if ok else np.nan
+        return singular
+    rcond = 1.0 / S[F_SCOND]
+    if remedy == REM_PINV or p != m:
+        _pinv_apply(J, p, m, rcond, F, step, JT, U, s, V)
+        for i in range(m):
+            step[i] = -step[i]
+        return singular
+    # "previous": invert J while it is well conditioned, else reuse the last inverse
+    if not singular:
+        if _inverse(J, m, G, LINV):
+            I[I_HAS_LINV] = 1
+        else:  # the reference's np.linalg.inv would raise here; cond said regular
+            singular = True
+    if singular and I[I_HAS_LINV] == 0:
+        _pinv_apply(J, p, m, rcond, F, step, JT, U, s, V)
+        for i in range(m):
+            step[i] = -step[i]
+        return True
+    for i in range(m):
+        acc = 0.0
+        for r in range(p):
+            acc += LINV[i, r] * F[r]
+        step[i] = -acc
+    return singular
+
+
+@njit(cache=True)
+def _newton(S, I, c, theta, n0, target, u0, umin, umax, span, u, F, Fn, un, J, step,
+            LINV, JT, U, s, V, G, rhs):
+    """Damped, projected Newton-Raphson from ``u0`` (Eq. 8-12; ``NewtonSolver._newton``).
+
+    Leaves the result in ``u`` and returns ``(residual, iterations, converged, singular)``.
+    """
+    p, m, deg = I[I_P], I[I_M], I[I_DEG]
+    tol, max_step = S[F_TOL], S[F_MAXSTEP]
+    for i in range(m):
+        v = u0[i]
+        if v < umin[i]:
+            v = umin[i]
+        if v > umax[i]:
+            v = umax[i]
+        u[i] = v
+    _evaluate(c, theta, n0, deg, p, m, u, F)
+    for r in range(p):
+        F[r] = F[r] - target[r]
+    scale = 1.0 + _maxabs(target, p)
+    res = _maxabs(F, p)
+    singular = False
+    it = 0
+    while it < I[I_MAXIT] and res > tol * scale:
+        it += 1
+        _jacobian(theta, n0, deg, p, m, u, J)
+        if _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs):
+            singular = True
+        # trust region: no input moves more than max_step of its range
+        big = abs(step[0]) / (max_step * span[0])
+        for i in range(1, m):
+            b = abs(step[i]) / (max_step * span[i])
+            if b > big or math.isnan(b):
+                if not math.isnan(big):
+                    big = b
+        if big > 1.0:
+            for i in range(m):
+                step[i] = step[i] / big
+        # damping: halve until the residual does not grow
+        alpha = 1.0
+        res_new = np.nan
+        for _ in range(8):
+            for i in range(m):
+                v = u[i] + alpha * step[i]
+                if v < umin[i]:
+                    v = umin[i]
+                if v > umax[i]:
+                    v = umax[i]
+                un[i] = v
+            _evaluate(c, theta, n0, deg, p, m, un, Fn)
+            for r in range(p):
+                Fn[r] = Fn[r] - target[r]
+            res_new = _maxabs(Fn, p)
+            if res_new <= res:
+                break
+            alpha *= 0.5
+        same = True
+        for i in range(m):
+            if un[i] != u[i]:
+                same = False
+        if res_new > res or same:
+            break  # no descent left: closest point found (limit or local minimum)
+        for i in range(m):
+            u[i] = un[i]
+        for r in range(p):
+            F[r] = Fn[r]
+        res = res_new
+    return res, it, res <= tol * scale, singular
+
+
+@njit(cache=True)
+def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
+    """``NewtonSolver.solve``: warm start, then restarts from the centre and the corners
+    of the central half of the limits; the best result is left in ``u_out``.
+
+    Returns ``(residual, converged, singular)``. ``W`` is scratch of length
+    ``8 max(p, m) + 5 max(p, m)^2`` at least.
+    """
+    p, m = I[I_P], I[I_M]
+    umin = S[I[O_UMIN]:I[O_UMIN] + m]
+    umax = S[I[O_UMAX]:I[O_UMAX] + m]
+    span = S[I[O_SPAN]:I[O_SPAN] + m]
+    LINV = S[I[O_LINV]:I[O_LINV] + m * p].reshape((m, p))
+    q = max(p, m)
+    o = 0
+    u = W[o:o + q]
+    o += q
+    F = W[o:o + q]
+    o += q
+    Fn = W[o:o + q]
+    o += q
+    un = W[o:o + q]
+    o += q
+    step = W[o:o + q]
+    o += q
+    start = W[o:o + q]
+    o += q
+    s = W[o:o + q]
+    o += q
+    rhs = W[o:o + q]
+    o += q
+    J = W[o:o + p * m].reshape((p, m))
+    o += q * q
+    JT = W[o:o + p * m].reshape((m, p))
+    o += q * q
+    U = W[o:o + q * q].reshape((q, q))
+    o += q * q
+    V = W[o:o + q * q].reshape((q, q))
+    o += q * q
+    G = W[o:o + m * m].reshape((m, m))
+    o += q * q
+
+    best_res, _, best_conv, best_sing = _newton(S, I, c, theta, n0, target, u0, umin, umax,
+                                                span, u_out, F, Fn, un, J, step, LINV, JT,
+                                                U, s, V, G, rhs)
+    if best_conv or I[I_RESTARTS] == 0:
+        return best_res, best_conv, best_sing
+    n_starts = 1 + (2 ** m if m <= 4 else 2 * m)
+    for k in range(n_starts):
+        for i in range(m):
+            mid = 0.5 * (umin[i] + umax[i])
+            quarter = 0.25 * span[i]
+            if k == 0:
+                start[i] = mid
+            elif m <= 4:
+                sign = 1.0 if ((k - 1) >> i) & 1 else -1.0
+                start[i] = mid + sign * quarter
+            else:
+                axis = (k - 1) // 2
+                sign = -1.0 if (k - 1) % 2 == 0 else 1.0
+                start[i] = mid + (sign if i == axis else 0.0) * quarter
+        res, _, conv, sing = _newton(S, I, c, theta, n0, target, start, umin, umax, span,
+                                     u, F, Fn, un, J, step, LINV, JT, U, s, V, G, rhs)
+        if res < best_res * (1 - 1e-12):
+            for i in range(m):
+                u_out[i] = u[i]
+            best_res, best_conv, best_sing = res, conv, best_sing or sing
+        if best_conv:
+            break
+    return best_res, best_conv, best_sing
+
+
+# ============================================================ the IMC step
+@njit(cache=True)
+def imc_step(S, I, y, r_next):
+    """One sample of :meth:`UModelIMC.step <umodel.control.imc.UModelIMC.step>`.
+
+    Takes ``y(t)`` and ``r(t+1)``; leaves ``U(t)`` and the step's record (``y_m``, ``e``,
+    ``mu``, ``eta``, ``|y'|``, ``E(t+1)``, flags) in the output blocks of ``S`` / ``I``.
+    """
+    p, m, deg, n0, n = I[I_P], I[I_M], I[I_DEG], I[I_N0], I[I_N]
+    theta = S[I[O_THETA]:I[O_THETA] + p * n].reshape((p, n))
+    phi_prev = S[I[O_PHI]:I[O_PHI] + n]
+    phi0_prev = S[I[O_PHI0]:I[O_PHI0] + n0]
+    ym_next = S[I[O_YMN]:I[O_YMN] + p]
+    d_f = S[I[O_DF]:I[O_DF] + p]
+    u_prev = S[I[O_UPREV]:I[O_UPREV] + m]
+    umin = S[I[O_UMIN]:I[O_UMIN] + m]
+    umax = S[I[O_UMAX]:I[O_UMAX] + m]
+    out_u = S[I[O_OUT_U]:I[O_OUT_U] + m]
+    out_ym = S[I[O_OUT_YM]:I[O_OUT_YM] + p]
+    out_e = S[I[O_OUT_E]:I[O_OUT_E] + p]
+    out_mu = S[I[O_OUT_MU]:I[O_OUT_MU] + p]
+    out_yp = S[I[O_OUT_YP]:I[O_OUT_YP] + p]
+    out_tg = S[I[O_OUT_TG]:I[O_OUT_TG] + p]
+    W = S[I[O_WORK]:]
+    exciting = I[I_T] < I[I_NEXC]
+
+    for r in range(p):
+        out_ym[r] = ym_next[r]
+        out_e[r] = np.nan
+        out_mu[r] = np.nan
+        out_yp[r] = np.nan
+        out_tg[r] = np.nan
+    S[F_OUT_ETA] = np.nan
+    I[I_UPDATED] = 0
+    I[I_EXCITING] = 1 if exciting else 0
+    I[I_SINGULAR] = 0
+    I[I_UNREACHABLE] = 0
+    I[I_AT_LIMIT] = 0
+    I[I_REJECTED] = 0
+    if not _all_finite(y, p):
+        # a non-finite reading never reaches the parameters: hold the input
+        I[I_T] += 1
+        I[I_REJECTED] = 1
+        for i in range(m):
+            out_u[i] = u_prev[i]
+        return
+
+    if exciting:
+        y_lo = S[I[O_YLO]:I[O_YLO] + p]
+        y_hi = S[I[O_YHI]:I[O_YHI] + p]
+        for r in range(p):
+            y_lo[r] = min(y_lo[r], y[r])
+            y_hi[r] = max(y_hi[r], y[r])
+        if I[I_HAS_RBF]:
+            noff = S[I[O_NOFF]:I[O_NOFF] + p]
+            nscl = S[I[O_NSCL]:I[O_NSCL] + p]
+            for r in range(p):
+                nscl[r] = max(0.5 * (y_hi[r] - y_lo[r]), 1e-6 * (1 + abs(y[r])))
+                noff[r] = 0.5 * (y_hi[r] + y_lo[r])
+
+    # 1. estimation (Eq. 17) with the regressor that predicted y(t)
+    for r in range(p):
+        out_e[r] = y[r] - ym_next[r]
+    o = 0
+    Wtheta = W[o:o + p * n].reshape((p, n))
+    o += p * n
+    Pphi = W[o:o + n]
+    o += n
+    Jy = W[o:o + p * m].reshape((p, m))
+    o += p * m
+    phi0 = W[o:o + n0]
+    o += n0
+    c = W[o:o + p]
+    o += p
+    target = W[o:o + p]
+    o += p
+    u_new = W[o:o + m]
+    o += m
+    Wn = W[o:]
+    if I[I_HAS_PHI]:
+        phi = phi_prev
+        n2 = 0.0
+        for k in range(n):
+            n2 += phi[k] * phi[k]
+        eta = 1.0 / n2 if n2 > 0.0 else np.inf          # Eq. 25 (rates.eta_of)
+        S[F_OUT_ETA] = eta
+        _jacobian(theta, n0, deg, p, m, u_prev, Jy)      # Eq. 37 at U(t-1)
+        for r in range(p):
+            acc = 0.0
+            for i in range(m):
+                acc += Jy[r, i] * Jy[r, i]
+            out_yp[r] = math.sqrt(acc)
+        est, lr = I[I_EST], S[F_LR]
+        if est == EST_RLS:
+            P = S[I[O_P]:I[O_P] + n * n].reshape((n, n))
+            _matvec(P, n, n, phi, Pphi)
+            denom = 0.0
+            for k in range(n):
+                denom += phi[k] * Pphi[k]
+            denom = lr + denom
+            for r in range(p):
+                for k in range(n):
+                    Wtheta[r, k] = theta[r, k] + out_e[r] * (Pphi[k] / denom)
+        else:
+            for r in range(p):
+                if est == EST_LMS:
+                    mu = lr
+                elif est == EST_NLMS:
+                    mu = lr * eta
+                elif est == EST_EQ38:
+                    mu = lr * 2.0 * eta * abs(out_yp[r])
+                else:
+                    mu = lr * 2.0 * eta / max(abs(out_yp[r]), _YPRIME_FLOOR)
+                out_mu[r] = mu
+                g = mu * out_e[r]
+                for k in range(n):
+                    Wtheta[r, k] = theta[r, k] + g * phi[k]
+        if _all_finite(Wtheta.ravel(), p * n):
+            theta[:, :] = Wtheta
+            I[I_UPDATED] = 1
+            if est == EST_RLS:
+                # P <- (P - k Pphi') / lam, symmetrised, trace capped (rls_update)
+                for i in range(n):
+                    ki = Pphi[i] / denom
+                    for k in range(n):
+                        P[i, k] = (P[i, k] - ki * Pphi[k]) / lr
+                for i in range(n):
+                    for k in range(i + 1, n):
+                        v = 0.5 * (P[i, k] + P[k, i])
+                        P[i, k] = v
+                        P[k, i] = v
+                for i in range(n):
+                    Pphi[i] = P[i, i]
+                tr = _pairwise_sum(Pphi, n)
+                cap = S[F_TRACE_CAP]
+                if tr > cap:
+                    f = cap / tr
+                    for i in range(n):
+                        for k in range(n):
+                            P[i, k] *= f
+        else:
+            I[I_DIVERGED] = 1  # the update is rejected: no NaN in the model
+
+    # 2. model error, filtered (the IMC feedback path)
+    alpha = S[F_ALPHA]
+    for r in range(p):
+        d = y[r] - ym_next[r]
+        d_f[r] = d_f[r] + alpha * (d - d_f[r])
+    # past data for A_0 (Eq. 14)
+    nah, nbh = I[I_NAH], I[I_NBH]
+    y_hist = S[I[O_YH]:I[O_YH] + nah * p].reshape((nah, p))
+    u_hist = S[I[O_UH]:I[O_UH] + nbh * m].reshape((nbh, m))
+    measured = exciting or I[I_MEASURED] == 1
+    for lag in range(nah - 1, 0, -1):
+        for r in range(p):
+            y_hist[lag, r] = y_hist[lag - 1, r]
+    for r in range(p):
+        y_hist[0, r] = y[r] if measured else ym_next[r] + d_f[r]
+    if I[I_HAS_YH] == 0:
+        for lag in range(1, nah):
+            for r in range(p):
+                y_hist[lag, r] = y_hist[0, r]
+        I[I_HAS_YH] = 1
+    for lag in range(nbh - 1, 0, -1):
+        for i in range(m):
+            u_hist[lag, i] = u_hist[lag - 1, i]
+    for i in range(m):
+        u_hist[0, i] = u_prev[i]
+    _features0(I, S, y_hist, u_hist, S[I[O_NOFF]:I[O_NOFF] + p],
+               S[I[O_NSCL]:I[O_NSCL] + p],
+               S[I[O_CENT]:I[O_CENT] + max(I[I_K], 1) * p].reshape((max(I[I_K], 1), p)),
+               phi0)
+
+    # 3.-4. controller input and inverse (Eq. 7-12)
+    for r in range(p):
+        target[r] = r_next[r] - d_f[r]
+        out_tg[r] = target[r]
+    if exciting:
+        # random staircase of pre-drawn levels (UModelIMC._excitation)
+        cur = S[I[O_EXCCUR]:I[O_EXCCUR] + m]
+        if I[I_HAS_EXC] == 0 or I[I_T] % I[I_EXCHOLD] == 0:
+            lev = S[I[O_LEV]:I[O_LEV] + I[I_NLEV] * m].reshape((I[I_NLEV], m))
+            j = min(I[I_EXC_IDX], I[I_NLEV] - 1)
+            for i in range(m):
+                cur[i] = lev[j, i]
+            I[I_EXC_IDX] += 1
+            I[I_HAS_EXC] = 1
+        for i in range(m):
+            u_new[i] = cur[i]
+    else:
+        for r in range(p):
+            acc = 0.0
+            for k in range(n0):
+                acc += theta[r, k] * phi0[k]
+            c[r] = acc
+        _, conv, sing = newton_solve(S, I, c, theta, n0, target, u_prev, u_new, Wn)
+        I[I_SINGULAR] = 1 if sing else 0
+        I[I_UNREACHABLE] = 0 if conv else 1
+        if not _all_finite(u_new, m):
+            for i in range(m):
+                u_new[i] = u_prev[i]
+            I[I_DIVERGED] = 1
+    at_limit = 0
+    for i in range(m):
+        if u_new[i] <= umin[i] or u_new[i] >= umax[i]:
+            at_limit = 1
+    I[I_AT_LIMIT] = at_limit
+    _regressor(phi0, n0, deg, m, u_new, phi_prev)
+    _matvec(theta, p, n, phi_prev, ym_next)
+    for k in range(n0):
+        phi0_prev[k] = phi0[k]
+    for i in range(m):
+        u_prev[i] = u_new[i]
+        out_u[i] = u_new[i]
+    I[I_HAS_PHI] = 1
+    I[I_T] += 1
+
+
+# ================================================================== plants
+@njit(cache=True)
+def plant_output(PS, PI, y):
+    """``plant.output(state)``: noise-free ``y°(t)`` (Hammerstein or U-model plant)."""
+    p, m, na = PI[Q_P], PI[Q_M], PI[Q_NA]
+    a = PS[PI[Q_O_A]:PI[Q_O_A] + na * p * p].reshape((na, p, p))
+    nah = max(na, 1)
+    y_past = PS[PI[Q_O_YPAST]:PI[Q_O_YPAST] + nah * p].reshape((nah, p))
+    if PI[Q_KIND] == PLANT_HAMMERSTEIN:
+        nb = PI[Q_NB]
+        b = PS[PI[Q_O_B]:PI[Q_O_B] + nb * p * m].reshape((nb, p, m))
+        x_hist = PS[PI[Q_O_XH]:PI[Q_O_XH] + nb * m].reshape((nb, m))
+        for r in range(p):
+            y[r] = 0.0
+        for k in range(na):
+            for r in range(p):
+                acc = 0.0
+                for q in range(p):
+                    acc += a[k, r, q] * y_past[k, q]
+                y[r] += acc
+        for k in range(nb):
+            for r in range(p):
+                acc = 0.0
+                for i in range(m):
+                    acc += b[k, r, i] * x_hist[k, i]
+                y[r] += acc
+    else:
+        deg = PI[Q_DEG]
+        c0 = PS[PI[Q_O_C0]:PI[Q_O_C0] + p]
+        C = PS[PI[Q_O_C]:PI[Q_O_C] + deg * p * m].reshape((deg, p, m))
+        u_prev = PS[PI[Q_O_XH]:PI[Q_O_XH] + m]
+        for r in range(p):
+            y[r] = c0[r]
+        for j in range(deg):
+            for r in range(p):
+                acc = 0.0
+                for i in range(m):
+                    uj = u_prev[i]
+                    for _ in range(j):
+                        uj = uj * u_prev[i]
+                    acc += C[j, r, i] * uj
+                y[r] += acc
+        for k in range(na):
+            for r in range(p):
+                acc = 0.0
+                for q in range(p):
+                    acc += a[k, r, q] * y_past[k, q]
+                y[r] = y[r] + acc
+
+
+@njit(cache=True)
+def plant_step(PS, PI, u):
+    """``plant.step(state, u)`` in place: apply ``u(t)`` (clipped) for one sample."""
+    p, m, na = PI[Q_P], PI[Q_M], PI[Q_NA]
+    W = PS[PI[Q_O_WORK]:]
+    y_now = W[:p]
+    plant_output(PS, PI, y_now)
+    umin = PS[PI[Q_O_UMIN]:PI[Q_O_UMIN] + m]
+    umax = PS[PI[Q_O_UMAX]:PI[Q_O_UMAX] + m]
+    nah = max(na, 1)
+    y_past = PS[PI[Q_O_YPAST]:PI[Q_O_YPAST] + nah * p].reshape((nah, p))
+    if PI[Q_KIND] == PLANT_HAMMERSTEIN:
+        nb, K = PI[Q_NB], PI[Q_K]
+        poly = PS[PI[Q_O_POLY]:PI[Q_O_POLY] + m * K].reshape((m, K))
+        x_hist = PS[PI[Q_O_XH]:PI[Q_O_XH] + nb * m].reshape((nb, m))
+        if na:
+            for k in range(na - 1, 0, -1):
+                for r in range(p):
+                    y_past[k, r] = y_past[k - 1, r]
+            for r in range(p):
+                y_past[0, r] = y_now[r]
+        for k in range(nb - 1, 0, -1):
+            for i in range(m):
+                x_hist[k, i] = x_hist[k - 1, i]
+        terms = W[p:p + K]
+        for i in range(m):
+            v = _clip1(u[i], umin[i], umax[i])
+            for k in range(K):
+                terms[k] = poly[i, k] * v ** float(k)
+            x_hist[0, i] = _pairwise_sum(terms, K)      # HammersteinPlant.nonlinearity
+    else:
+        for k in range(nah - 1, 0, -1):
+            for r in range(p):
+                y_past[k, r] = y_past[k - 1, r]
+        for r in range(p):
+            y_past[0, r] = y_now[r]
+        u_prev = PS[PI[Q_O_XH]:PI[Q_O_XH] + m]
+        for i in range(m):
+            u_prev[i] = _clip1(u[i], umin[i], umax[i])
+
+
+# ============================================================ closed loops
+@njit(cache=True)
+def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E, MU, ETA,
+                YP, FL, TH, PHI):
+    """``umodel.simulation.simulate`` for a compiled plant and the compiled IMC.
+
+    Fills the record arrays (one row per sample) and returns ``(n_done, diverged_at)``,
+    ``diverged_at = -1`` when the run did not diverge. ``record``: also ``Theta`` and
+    ``phi`` per sample (``TH``, ``PHI``).
+    """
+    p, m, n = I[I_P], I[I_M], I[I_N]
+    y0 = np.empty(p)
+    y = np.empty(p)
+    out_u = S[I[O_OUT_U]:I[O_OUT_U] + m]
+    out_ym = S[I[O_OUT_YM]:I[O_OUT_YM] + p]
+    out_mu = S[I[O_OUT_MU]:I[O_OUT_MU] + p]
+    out_yp = S[I[O_OUT_YP]:I[O_OUT_YP] + p]
+    out_tg = S[I[O_OUT_TG]:I[O_OUT_TG] + p]
+    theta = S[I[O_THETA]:I[O_THETA] + p * n].reshape((p, n))
+    phi = S[I[O_PHI]:I[O_PHI] + n]
+    for t in range(steps):
+        plant_output(PS, PI, y0)
+        if (not _all_finite(y0, p)) or _maxabs(y0, p) > bound:
+            return t, t
+        for r in range(p):
+            y[r] = y0[r] + noise[t, r]
+        imc_step(S, I, y, ref[t + 1])
+        for r in range(p):
+            Y0[t, r] = y0[r]
+            Y[t, r] = y[r]
+            YM[t, r] = out_ym[r]
+            E[t, r] = out_tg[r]
+            MU[t, r] = out_mu[r]
+            YP[t, r] = out_yp[r]
+        for i in range(m):
+            U[t, i] = out_u[i]
+        ETA[t] = S[F_OUT_ETA]
+        FL[t, 0] = I[I_EXCITING]
+        FL[t, 1] = I[I_SINGULAR]
+        FL[t, 2] = I[I_UNREACHABLE]
+        FL[t, 3] = I[I_AT_LIMIT]
+        FL[t, 4] = I[I_REJECTED]
+        FL[t, 5] = I[I_UPDATED]
+        if record:
+            TH[t] = theta
+            if I[I_HAS_PHI]:
+                PHI[t] = phi
+        if I[I_DIVERGED]:
+            return t + 1, t
+        plant_step(PS, PI, out_u)
+    return steps, -1
+
+
+@njit(cache=True, parallel=True)
+def closed_loop_batch(S, I, PS, PI, ref, noise, steps, bound, Y0, Y, U, YM, E, MU, ETA, YP,
+                      FL, n_done, diverged_at):
+    """Many independent closed loops (one row of ``S``/``I``/``PS``/``PI`` each), in
+    parallel over runs (``prange``); no parameter record."""
+    R = S.shape[0]
+    for k in prange(R):
+        TH = np.empty((1, 1, 1))
+        PHI = np.empty((1, 1))
+        nd, da = closed_loop(S[k], I[k], PS[k], PI[k], ref[k], noise[k], steps, bound[k],
+                             False, Y0[k], Y[k], U[k], YM[k], E[k], MU[k], ETA[k], YP[k],
+                             FL[k], TH, PHI)
+        n_done[k] = nd
+        diverged_at[k] = da
