@@ -1,0 +1,244 @@
+"""The compiled fast path (umodel.fast) against the readable reference path.
+
+Tolerances, and why they are not zero: the kernels take the reference's operations in
+the reference's order, but numpy computes ``Theta @ phi`` with BLAS (own summation order,
+FMA), ``u ** j`` and ``exp`` with SIMD routines that differ from libm in the last bit,
+and ``cond``/``solve`` with LAPACK. Single results therefore differ by ~1 ulp. On the
+U-model and generic Hammerstein plants below these stay below ~1e-14 relative for whole
+runs, and ``RTOL = 1e-9`` leaves room for the RLS gain (``P(0) = 1e3 I``) to amplify
+them. The heat exchanger is different: its loop is sensitive in itself (perturbing the
+reference path's noise by 1e-14 relative moves its outputs by ~0.1 after a few hundred
+samples, see the ``perturbed`` reference run below), so there the excitation phase is
+compared sample by sample and the whole run by its metrics.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from umodel.config import build, parse_config, run
+from umodel.control.imc import IMCConfig, UModelIMC
+from umodel.fast import FastIMC, run_config_fast, run_configs_fast, simulate_fast
+from umodel.fast import kernels as K
+from umodel.fast.layout import pack_controller
+from umodel.inversion import NewtonOptions, NewtonSolver
+from umodel.model import A0Spec, UModel
+from umodel.simulation import simulate
+
+RTOL = 1e-9
+
+UMODEL_PLANT = {
+    "steps": 400, "seed": 2,
+    "plant": {"type": "umodel", "c0": [0.1, -0.2], "a": [[[0.5, 0.1], [0.0, 0.3]]],
+              "coefficients": [[[1.0, 0.2], [0.1, 0.8]], [[0.3, 0.0], [0.0, -0.2]],
+                               [[0.05, 0.0], [0.0, 0.1]]],
+              "u_min": [-1, -1], "u_max": [1, 1], "noise_snr_db": 30},
+    "reference": {"type": "reachable-steps", "hold": 100}}
+HAMMERSTEIN = {
+    "steps": 400, "seed": 3,
+    "plant": {"type": "hammerstein", "poly": [[0, 1.0, 0.5, -0.3]], "a": [[[0.6]]],
+              "b": [[[0.4]]], "u_min": [-1], "u_max": [1], "noise_snr_db": 30},
+    "reference": {"type": "reachable-steps", "hold": 100}}
+HEAT_EXCHANGER = {"steps": 800, "seed": 1, "plant": {"type": "heat-exchanger"},
+                  "reference": {"type": "reachable-steps", "hold": 200}}
+
+
+def _cfg(base, **controller):
+    d = copy.deepcopy(base)
+    if controller:
+        d["controller"] = controller
+    return parse_config(d)
+
+
+def _close(a, b, rtol=RTOL):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert a.shape == b.shape
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    ok = ~np.isnan(a)
+    np.testing.assert_allclose(b[ok], a[ok], rtol=rtol, atol=rtol * (1 + np.max(np.abs(
+        a[ok]), initial=0.0)))
+
+
+def _compare_results(ref, fast, rtol=RTOL):
+    assert fast.steps == ref.steps
+    assert fast.diverged == ref.diverged and fast.diverged_at == ref.diverged_at
+    for name in ("output", "measured", "inputs", "model_output", "target", "mu", "eta",
+                 "yprime", "reference"):
+        _close(getattr(ref, name), getattr(fast, name), rtol)
+    for k, v in ref.flags.items():
+        assert np.array_equal(v, fast.flags[k]), k
+    for k in ("rmse", "iae", "ise", "max_abs_error"):
+        _close(ref.metrics[k], fast.metrics[k], rtol)
+    assert ref.metrics["u_saturated_fraction"] == fast.metrics["u_saturated_fraction"]
+
+
+# ------------------------------------------------------------- Newton alone
+@pytest.mark.parametrize("remedy", ["regularize", "pinv", "previous"])
+def test_newton_matches_reference_solver(remedy):
+    """Kernel Newton vs NewtonSolver.solve on random reachable and unreachable targets."""
+    rng = np.random.default_rng(7)
+    model = UModel(2, 2, 3, A0Spec(kind="constant"))
+    cfg = IMCConfig(degree=3, a0=model.a0, estimator="nlms",
+                    newton=NewtonOptions(remedy=remedy))
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
+    W = np.zeros(200)
+    n_conv = 0
+    for _ in range(200):
+        theta = rng.normal(size=(2, model.n_features))
+        c, A = model.split(theta, np.ones(1))
+        u_true = rng.uniform(-1.2, 1.2, 2)          # some of them outside the limits
+        target = UModel.evaluate(c, A, u_true)
+        u0 = rng.uniform(-1, 1, 2)
+        solver = NewtonSolver(lo, hi, cfg.newton)
+        res = solver.solve(c, A, target, u0)
+        u = np.zeros(2)
+        r_fast, conv, sing = K.newton_solve(S, I, c, theta, 1, target, u0, u, W)
+        I[K.I_HAS_LINV] = 0                          # a fresh solver for every problem
+        assert conv == res.converged
+        assert sing == res.singular
+        n_conv += conv
+        if res.converged:
+            np.testing.assert_allclose(u, res.u, rtol=1e-9, atol=1e-9)
+        else:   # a stall point: only its residual is well defined
+            np.testing.assert_allclose(r_fast, res.residual, rtol=1e-6, atol=1e-12)
+    assert 20 < n_conv < 200   # both kinds of problem were met
+
+
+# ------------------------------------------------------- controller, stepwise
+@pytest.mark.parametrize("estimator", ["lms", "nlms", "eq38", "eq36", "rls"])
+@pytest.mark.parametrize("a0", ["arx", "arx+rbf"])
+def test_controller_step_matches_reference(estimator, a0):
+    """FastIMC.step and UModelIMC.step on the same measurements, sample by sample."""
+    cfg = _cfg(UMODEL_PLANT, estimator=estimator, a0=a0, regressor_outputs="filtered")
+    b = build(cfg)
+    ref = b.controller
+    fast = FastIMC.from_reference(build(cfg).controller)
+    plant, state = b.plant, b.plant.initial_state()
+    for t in range(cfg.steps):
+        y = plant.output(state) + b.noise[t]
+        if t == 150:
+            y = y * np.nan       # a lost sample: both hold the input
+        u_r, i_r = ref.step(y, b.reference[t + 1])
+        u_f, i_f = fast.step(y, b.reference[t + 1])
+        _close(u_r, u_f)
+        _close(ref.theta, fast.theta)
+        for name in ("y_model", "error", "mu", "yprime", "target"):
+            _close(getattr(i_r, name), getattr(i_f, name))
+        for name in ("updated", "exciting", "singular", "unreachable", "at_limit",
+                     "rejected"):
+            assert getattr(i_r, name) == getattr(i_f, name), (t, name)
+        state = plant.step(state, u_r)
+    assert fast.t == ref.t and fast.diverged == ref.diverged
+
+
+def test_info_false_returns_none_and_same_input():
+    cfg = _cfg(UMODEL_PLANT)
+    b = build(cfg)
+    a = FastIMC.from_reference(b.controller, info=True)
+    c = FastIMC.from_reference(build(cfg).controller, info=False)
+    y = b.plant.output(b.plant.initial_state())
+    ua, ia = a.step(y, b.reference[1])
+    uc, ic = c.step(y, b.reference[1])
+    assert ic is None and ia is not None
+    assert np.array_equal(ua, uc)
+    assert c.last.exciting
+
+
+# ------------------------------------------------------- whole closed loops
+@pytest.mark.parametrize("base,controller", [
+    (UMODEL_PLANT, {"estimator": "nlms"}),
+    (UMODEL_PLANT, {"estimator": "rls", "singular_remedy": "pinv"}),
+    (HAMMERSTEIN, {"estimator": "rls"}),
+    (HAMMERSTEIN, {"estimator": "lms", "singular_remedy": "previous"}),
+    (HAMMERSTEIN, {"estimator": "eq36"}),
+])
+def test_closed_loop_matches_reference(base, controller):
+    cfg = _cfg(base, **controller)
+    ref = run(cfg, record_parameters=True)
+    fast = run_config_fast(cfg, record_parameters=True)
+    _compare_results(ref, fast)
+    _close(ref.parameters, fast.parameters)
+    _close(ref.regressors, fast.regressors)
+
+
+def test_heat_exchanger_excitation_bitwise_and_metrics_close():
+    cfg = _cfg(HEAT_EXCHANGER)
+    ref = run(cfg)
+    fast = run_config_fast(cfg)
+    n_exc = int(np.sum(ref.flags["exciting"]))
+    assert n_exc > 0 and np.array_equal(ref.flags["exciting"], fast.flags["exciting"])
+    # the staircase is the same draw of the same generator: bit for bit
+    assert np.array_equal(ref.inputs[:n_exc], fast.inputs[:n_exc])
+    _close(ref.output[:n_exc + 1], fast.output[:n_exc + 1], 1e-12)
+    # the whole run: metrics within the spread of the reference path itself (a 1e-14
+    # relative perturbation of its noise moves them by ~1%; here no noise at all)
+    np.testing.assert_allclose(fast.metrics["rmse"], ref.metrics["rmse"], rtol=0.02)
+    assert fast.diverged == ref.diverged
+
+
+def test_simulate_fast_accepts_reference_controller():
+    cfg = _cfg(HAMMERSTEIN)
+    b = build(cfg)
+    ref = simulate(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup)
+    b2 = build(cfg)
+    fast = simulate_fast(b2.plant, b2.controller, b2.reference, b2.noise, cfg.steps,
+                         b2.warmup)
+    _compare_results(ref, fast)
+
+
+# ------------------------------------------------------------------ batches
+def test_batch_equals_single_runs():
+    cfgs = [_cfg(UMODEL_PLANT, estimator="nlms", learning_rate=lr).with_overrides(seed=s)
+            for s, lr in [(0, 0.5), (1, 0.3), (2, 0.8)]]
+    cfgs.append(_cfg(HAMMERSTEIN))
+    batch = run_configs_fast(cfgs)
+    for cfg, res in zip(cfgs, batch):
+        one = run_config_fast(cfg)
+        assert np.array_equal(one.output, res.output)
+        assert np.array_equal(one.inputs, res.inputs)
+        assert one.metrics == res.metrics
+
+
+def test_fallback_for_what_is_not_compiled():
+    """PID and the SISO roots inverse go through the reference path unchanged."""
+    pid = _cfg(HAMMERSTEIN, type="pid", kp=0.5, ki=0.2, kd=0.0)
+    roots = _cfg(HAMMERSTEIN, inverse="roots")
+    for cfg in (pid, roots):
+        assert run_config_fast(cfg).metrics == run(cfg, record_parameters=False).metrics
+    assert [r.metrics for r in run_configs_fast([pid, roots])] == [
+        run(pid).metrics, run(roots).metrics]
+
+
+# -------------------------------------------------------- plain Python kernels
+_SCRIPT = """
+import json, numpy as np, copy
+from umodel.config import parse_config, run
+from umodel.fast import run_config_fast
+import umodel.fast.kernels as K
+cfg = parse_config(json.loads({cfg!r}))
+ref, fast = run(cfg), run_config_fast(cfg)
+print(json.dumps({{"jit": hasattr(K.imc_step, "signatures"),
+                  "dy": float(np.max(np.abs(ref.output - fast.output))),
+                  "du": float(np.max(np.abs(ref.inputs - fast.inputs)))}}))
+"""
+
+
+def test_kernels_run_as_plain_python():
+    d = copy.deepcopy(UMODEL_PLANT)
+    d["steps"] = 90
+    d["controller"] = {"estimator": "rls", "excitation_steps": 50}
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", _SCRIPT.format(cfg=json.dumps(d))],
+                         env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["jit"] is False
+    assert got["dy"] < 1e-9 and got["du"] < 1e-9
