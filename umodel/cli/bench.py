@@ -1,0 +1,354 @@
+"""``umodel bench [--json]``: the performance figures of the compiled fast path.
+
+What is timed (all on the paper's 2x2 heat exchanger under the default adaptive IMC,
+``M = 3``, RLS, the run of ``examples/heat_exchanger.toml``):
+
+``controller_step_us_p50`` / ``_p99``
+    one :class:`~umodel.fast.FastIMC` step called from Python once per sample, as a
+    real-time loop calls it (the plant is stepped outside the timed region);
+``closed_loop_steps_per_s``
+    one whole compiled simulation (:func:`~umodel.fast.simulate_fast`);
+``batch_steps_per_s``, ``batch_size``
+    aggregate of independent runs (different seeds) in one compiled parallel call;
+``compile_s``, ``cached_startup_s``
+    first use in a fresh process with an empty numba cache, then with the cache;
+comparisons
+    the reference Python path (:func:`umodel.simulation.simulate`), the same plant and
+    controller driven by python-control's ``input_output_response`` (if ``control`` is
+    installed), and padasip's per-sample NLMS update (if ``padasip`` is installed).
+
+The machine may be shared: compare the ratios measured in one run, not absolute figures
+across runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+__all__ = ["add_parser", "main", "run_bench"]
+
+_HX = {"steps": 3000, "seed": 0, "plant": {"type": "heat-exchanger", "noise_snr_db": 20},
+       "reference": {"type": "reachable-steps", "hold": 300}}
+
+
+def add_parser(sub):
+    p = sub.add_parser("bench", help="performance figures of the compiled fast path",
+                       description="Time the compiled controller step, closed loop and "
+                                   "batch, with the reference and python-control loops "
+                                   "for comparison.")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--steps", type=int, default=3000,
+                   help="samples of the heat-exchanger run (default 3000)")
+    p.add_argument("--batch", type=int, default=32, help="runs in the batch (default 32)")
+    p.add_argument("--compare-steps", type=int, default=400,
+                   help="samples of the slow reference / python-control loops (default 400)")
+    p.add_argument("--no-compile", action="store_true",
+                   help="skip the (slow) compile-cost measurement in a fresh process")
+    return p
+
+
+def _machine() -> dict:
+    import numba
+    from .. import __version__
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    out = {"umodel": __version__, "python": platform.python_version(),
+           "numpy": np.__version__, "numba": numba.__version__, "cpu": cpu,
+           "cores": os.cpu_count(), "numba_threads": numba.get_num_threads(),
+           "platform": platform.platform()}
+    try:
+        out["load_average_1min"] = os.getloadavg()[0]
+    except OSError:
+        pass
+    for mod in ("control", "padasip"):
+        try:
+            out[mod] = __import__(mod).__version__
+        except Exception:  # noqa: BLE001 - optional comparisons
+            out[mod] = None
+    return out
+
+
+def _cfg(steps, seed=0):
+    from ..config import parse_config
+    d = json.loads(json.dumps(_HX))
+    d["steps"], d["seed"] = steps, seed
+    return parse_config(d)
+
+
+_STARTUP = """
+import json, time
+t0 = time.perf_counter()
+from umodel.config import parse_config
+from umodel.fast import FastIMC, run_config_fast, run_configs_fast
+import numpy as np
+t1 = time.perf_counter()
+d = json.loads({cfg!r})
+cfg = parse_config(d)
+run_config_fast(cfg)
+t2 = time.perf_counter()
+run_configs_fast([cfg, cfg.with_overrides(seed=1)])
+t3 = time.perf_counter()
+print(json.dumps({{"import_s": t1 - t0, "single_s": t2 - t1, "batch_s": t3 - t2,
+                  "total_s": t3 - t0}}))
+"""
+
+
+def _startup_costs() -> dict:
+    """First use in fresh processes: empty numba cache (compile), then warm cache."""
+    d = json.loads(json.dumps(_HX))
+    d["steps"] = 200
+    script = _STARTUP.format(cfg=json.dumps(d))
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for name in ("compile", "cached"):
+            r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                               text=True, timeout=600)
+            if r.returncode != 0:
+                out[name] = {"error": r.stderr.strip().splitlines()[-1:]}
+                continue
+            out[name] = json.loads(r.stdout.strip().splitlines()[-1])
+    return out
+
+
+def _controller_steps(steps):
+    """Per-sample FastIMC.step times (us) in a Python loop, info off and on."""
+    from ..config import build
+    from ..fast import FastIMC
+    cfg = _cfg(steps)
+    res = {}
+    for info in (False, True):
+        b = build(cfg)
+        ctrl = FastIMC.from_reference(b.controller, info=info)
+        plant, state = b.plant, b.plant.initial_state()
+        ref, noise = b.reference, b.noise
+        ctrl.step(plant.output(state) + noise[0], ref[1])   # warm (compiled, cached)
+        b = build(cfg)
+        ctrl = FastIMC.from_reference(b.controller, info=info)
+        ts = np.empty(steps)
+        clock = time.perf_counter_ns
+        for t in range(steps):
+            y = plant.output(state) + noise[t]
+            r = ref[t + 1]
+            t0 = clock()
+            u, _ = ctrl.step(y, r)
+            ts[t] = clock() - t0
+            state = plant.step(state, u)
+        res[info] = (ts / 1e3, ctrl.n_excitation)
+    return res
+
+
+def _closed_loop(steps, repeat=3):
+    from ..config import build
+    from ..fast import simulate_fast
+    cfg = _cfg(steps)
+    best = np.inf
+    for _ in range(repeat):
+        b = build(cfg)
+        r = simulate_fast(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup,
+                          record_parameters=False)
+        best = min(best, r.seconds)
+    return steps / best, r
+
+
+def _batch(steps, size):
+    from ..fast import run_configs_fast
+    cfgs = [_cfg(steps, seed) for seed in range(size)]
+    run_configs_fast(cfgs[:2])                  # warm
+    t0 = time.perf_counter()
+    res = run_configs_fast(cfgs)
+    total = time.perf_counter() - t0
+    kernel = res[0].seconds
+    n = sum(r.steps for r in res)
+    return n / total, n / kernel
+
+
+def _reference_loop(steps):
+    from ..config import build
+    from ..simulation import simulate
+    cfg = _cfg(steps)
+    b = build(cfg)
+    t0 = time.perf_counter()
+    simulate(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup,
+             record_parameters=False)
+    return steps / (time.perf_counter() - t0)
+
+
+def _python_control_loop(steps):
+    """The same plant and controller driven by python-control's discrete-time simulator.
+
+    The closed loop is one ``NonlinearIOSystem`` (dt = 1) whose state is the plant state;
+    its update function measures, calls the reference controller once and steps the plant.
+    """
+    try:
+        import control as ct
+    except ImportError:
+        return None
+    from ..config import build
+    cfg = _cfg(steps)
+    b = build(cfg)
+    plant, ctrl, noise = b.plant, b.controller, b.noise
+    y_past, x_hist = plant.initial_state()
+    na, nb = y_past.shape[0], x_hist.shape[0]
+    calls = [0]
+
+    def unpack(x):
+        return (x[:na * plant.p].reshape(na, plant.p), x[na * plant.p:].reshape(nb, plant.m))
+
+    def update(t, x, r, params):
+        state = unpack(x)
+        k = min(int(round(t)), steps - 1)
+        y = plant.output(state) + noise[k]
+        u, _ = ctrl.step(y, r)
+        calls[0] += 1
+        yp, xh = plant.step(state, u)
+        return np.concatenate([yp.ravel(), xh.ravel()])
+
+    def output(t, x, r, params):
+        return plant.output(unpack(x))
+
+    sys_ = ct.nlsys(update, output, inputs=plant.p, outputs=plant.p,
+                    states=na * plant.p + nb * plant.m, dt=1, name="umodel_loop")
+    T = np.arange(steps + 1, dtype=float)
+    R = np.vstack([b.reference[1:steps + 1], b.reference[steps:steps + 1]]).T  # r(t+1) at t
+    x0 = np.concatenate([y_past.ravel(), x_hist.ravel()])
+    t0 = time.perf_counter()
+    ct.input_output_response(sys_, T, R, x0)
+    seconds = time.perf_counter() - t0
+    return {"steps_per_s": calls[0] / seconds, "controller_calls": calls[0],
+            "version": ct.__version__}
+
+
+def _padasip_nlms(n_features, samples=20000):
+    """padasip's FilterNLMS.adapt per sample (us), regressor length of the controller."""
+    try:
+        import padasip as pa
+    except ImportError:
+        return None
+    rng = np.random.default_rng(0)
+    f = pa.filters.FilterNLMS(n=n_features, mu=0.5, w="zeros")
+    X = rng.normal(size=(samples, n_features))
+    d = rng.normal(size=samples)
+    ts = np.empty(samples)
+    clock = time.perf_counter_ns
+    for k in range(samples):
+        t0 = clock()
+        f.adapt(d[k], X[k])
+        ts[k] = clock() - t0
+    ts /= 1e3
+    return {"update_us_p50": float(np.median(ts)), "update_us_p99": float(np.percentile(ts, 99)),
+            "outputs": 1, "version": pa.__version__ if hasattr(pa, "__version__") else None}
+
+
+def run_bench(steps=3000, batch=32, compare_steps=400, compile_cost=True) -> dict:
+    """All figures as one dict (the object of ``umodel bench --json``)."""
+    from ..model import UModel
+    out = {"machine": _machine(),
+           "note": "the machine may be shared: compare ratios within one run"}
+    if compile_cost:
+        sc = _startup_costs()
+        out["startup"] = sc
+        out["compile_s"] = sc.get("compile", {}).get("total_s")
+        out["cached_startup_s"] = sc.get("cached", {}).get("total_s")
+    cs = _controller_steps(steps)
+    ts, n_exc = cs[False]
+    out["controller_step_us_p50"] = float(np.median(ts))
+    out["controller_step_us_p99"] = float(np.percentile(ts, 99))
+    out["controller_step_us_p50_excitation"] = float(np.median(ts[:n_exc]))
+    out["controller_step_us_p50_closed"] = float(np.median(ts[n_exc:]))
+    out["controller_step_us_mean"] = float(np.mean(ts))
+    ti, _ = cs[True]
+    out["controller_step_with_info_us_p50"] = float(np.median(ti))
+    out["controller_step_with_info_us_p99"] = float(np.percentile(ti, 99))
+    rate, res = _closed_loop(steps)
+    out["closed_loop_steps_per_s"] = rate
+    out["closed_loop_steps"] = steps
+    out["closed_loop_unreachable_steps"] = int(np.sum(res.flags["unreachable"]))
+    agg, kern = _batch(steps, batch)
+    out["batch_size"] = batch
+    out["batch_steps_per_s"] = agg
+    out["batch_kernel_steps_per_s"] = kern
+    # the slow loops over the first compare_steps samples, and the fast one on the same
+    fast_same, _ = _closed_loop(compare_steps)
+    out["compare_steps"] = compare_steps
+    out["closed_loop_steps_per_s_compare_window"] = fast_same
+    ref = _reference_loop(compare_steps)
+    out["reference_steps_per_s"] = ref
+    out["speedup_vs_reference"] = fast_same / ref
+    pc = _python_control_loop(compare_steps)
+    out["python_control"] = pc
+    out["speedup_vs_python_control"] = None if pc is None else fast_same / pc["steps_per_s"]
+    model = UModel(2, 2, 3)
+    pa = _padasip_nlms(model.n_features)
+    out["padasip_nlms"] = pa
+    out["controller_step_over_padasip_nlms_update"] = (
+        None if pa is None else out["controller_step_us_p50"] / pa["update_us_p50"])
+    return out
+
+
+def _human(out) -> str:
+    m = out["machine"]
+    lines = [f"machine: {m['cpu']}, {m['cores']} cores, load {m.get('load_average_1min', 0):.1f}"
+             f"  (numpy {m['numpy']}, numba {m['numba']}, python {m['python']})"]
+    if "compile_s" in out:
+        lines.append(f"compile on first use      {out['compile_s']:.1f} s  "
+                     f"(cached start-up {out['cached_startup_s']:.2f} s)")
+    lines += [
+        f"controller step (Python)  p50 {out['controller_step_us_p50']:.2f} us  "
+        f"p99 {out['controller_step_us_p99']:.1f} us  "
+        f"(with StepInfo p50 {out['controller_step_with_info_us_p50']:.2f} us)",
+        f"closed loop               {out['closed_loop_steps_per_s']:.3g} steps/s "
+        f"({out['closed_loop_steps']} samples, {out['closed_loop_unreachable_steps']} "
+        f"unreachable)",
+        f"batch of {out['batch_size']:<4d}             {out['batch_steps_per_s']:.3g} steps/s"
+        f" (kernel only {out['batch_kernel_steps_per_s']:.3g})",
+        f"reference Python loop     {out['reference_steps_per_s']:.3g} steps/s -> fast is "
+        f"{out['speedup_vs_reference']:.0f}x (first {out['compare_steps']} samples)"]
+    pc = out["python_control"]
+    lines.append("python-control loop       " + (
+        "not installed (pip install 'umodel[bench]')" if pc is None else
+        f"{pc['steps_per_s']:.3g} steps/s -> fast is {out['speedup_vs_python_control']:.0f}x"))
+    pa = out["padasip_nlms"]
+    lines.append("padasip NLMS update       " + (
+        "not installed" if pa is None else
+        f"p50 {pa['update_us_p50']:.2f} us per sample (one output); the whole controller "
+        f"step is {out['controller_step_over_padasip_nlms_update']:.2f}x that"))
+    lines.append(out["note"])
+    return "\n".join(lines)
+
+
+def main(args) -> int:
+    from ..cli.common import print_json
+    from ..errors import ConfigError
+    for name in ("steps", "batch", "compare_steps"):
+        if getattr(args, name) < 1:
+            raise ConfigError(f"--{name.replace('_', '-')}", "expected an integer >= 1")
+    out = run_bench(args.steps, args.batch, args.compare_steps, not args.no_compile)
+    if args.json:
+        print_json(out)
+    else:
+        print(_human(out))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers()
+    add_parser(sub)
+    sys.exit(main(p.parse_args(["bench"] + sys.argv[1:])))
