@@ -76,10 +76,11 @@ def _machine() -> dict:
         out["load_average_1min"] = os.getloadavg()[0]
     except OSError:
         pass
+    from importlib import metadata
     for mod in ("control", "padasip"):
         try:
-            out[mod] = __import__(mod).__version__
-        except Exception:  # noqa: BLE001 - optional comparisons
+            out[mod] = metadata.version(mod)
+        except metadata.PackageNotFoundError:  # optional comparisons
             out[mod] = None
     return out
 
@@ -253,7 +254,7 @@ def _padasip_nlms(n_features, samples=20000):
         ts[k] = clock() - t0
     ts /= 1e3
     return {"update_us_p50": float(np.median(ts)), "update_us_p99": float(np.percentile(ts, 99)),
-            "outputs": 1, "version": pa.__version__ if hasattr(pa, "__version__") else None}
+            "outputs": 1}
 
 
 def run_bench(steps=3000, batch=32, compare_steps=400, compile_cost=True) -> dict:

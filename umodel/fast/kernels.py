@@ -229,7 +229,7 @@ def _svd(J, p, m, U, s, V):
     for i in range(m):
         for k in range(m):
             V[i, k] = 1.0 if i == k else 0.0
-    for _sweep in range(60):
+    for _sweep in range(30):
         rotated = False
         for i in range(m - 1):
             for k in range(i + 1, m):
@@ -240,7 +240,7 @@ def _svd(J, p, m, U, s, V):
                     a += U[r, i] * U[r, i]
                     b += U[r, k] * U[r, k]
                     g += U[r, i] * U[r, k]
-                if g == 0.0 or abs(g) <= 1e-17 * math.sqrt(a * b):
+                if g == 0.0 or abs(g) <= 2.220446049250313e-16 * math.sqrt(a * b):
                     continue
                 rotated = True
                 zeta = (b - a) / (2.0 * g)
@@ -286,9 +286,28 @@ def _svd_any(J, p, m, JT, U, s, V):
 
 @njit(cache=True)
 def _cond(J, p, m, JT, U, s, V):
-    """``np.linalg.cond(J)`` (2-norm): ``s_max / s_min``; ``inf``/NaN as numpy gives."""
-    if not _all_finite(J.ravel(), p * m):
-        return np.inf  # numpy's SVD raises LinAlgError; the reference then uses inf
+    """``np.linalg.cond(J)`` (2-norm): ``s_max / s_min``; ``inf``/NaN as numpy gives.
+
+    1 x 1 and 2 x 2 in closed form (``s_max`` from the two-angle formula, ``s_min`` as
+    ``|det| / s_max``, both to a few ulps of LAPACK's SVD away from the threshold), other
+    shapes by :func:`_svd_any`.
+    """
+    for r in range(p):
+        for i in range(m):
+            if not math.isfinite(J[r, i]):
+                return np.inf  # numpy's SVD raises LinAlgError; the reference uses inf
+    if p == 1 and m == 1:
+        a = abs(J[0, 0])
+        return 1.0 if a > 0.0 else np.nan
+    if p == 2 and m == 2:
+        a, b, c, d = J[0, 0], J[0, 1], J[1, 0], J[1, 1]
+        s1 = math.hypot(a + d, c - b)
+        s2 = math.hypot(a - d, c + b)
+        smax = 0.5 * (s1 + s2)
+        det = abs(a * d - b * c)
+        if det == 0.0:
+            return np.inf if smax > 0.0 else np.nan
+        return smax * smax / det
     k, _ = _svd_any(J, p, m, JT, U, s, V)
     smax = s[0]
     smin = s[0]
@@ -616,26 +635,20 @@ def imc_step(S, I, y, r_next):
     theta = S[I[O_THETA]:I[O_THETA] + p * n].reshape((p, n))
     phi_prev = S[I[O_PHI]:I[O_PHI] + n]
     phi0_prev = S[I[O_PHI0]:I[O_PHI0] + n0]
-    ym_next = S[I[O_YMN]:I[O_YMN] + p]
-    d_f = S[I[O_DF]:I[O_DF] + p]
     u_prev = S[I[O_UPREV]:I[O_UPREV] + m]
-    umin = S[I[O_UMIN]:I[O_UMIN] + m]
-    umax = S[I[O_UMAX]:I[O_UMAX] + m]
-    out_u = S[I[O_OUT_U]:I[O_OUT_U] + m]
-    out_ym = S[I[O_OUT_YM]:I[O_OUT_YM] + p]
-    out_e = S[I[O_OUT_E]:I[O_OUT_E] + p]
-    out_mu = S[I[O_OUT_MU]:I[O_OUT_MU] + p]
-    out_yp = S[I[O_OUT_YP]:I[O_OUT_YP] + p]
-    out_tg = S[I[O_OUT_TG]:I[O_OUT_TG] + p]
+    oumin, oumax = I[O_UMIN], I[O_UMAX]
+    # outputs of the step and small state are written by offset (views cost ~10 ns each)
+    ou, oym, oe, omu = I[O_OUT_U], I[O_OUT_YM], I[O_OUT_E], I[O_OUT_MU]
+    oyp, otg, oymn, odf, oup = I[O_OUT_YP], I[O_OUT_TG], I[O_YMN], I[O_DF], I[O_UPREV]
     W = S[I[O_WORK]:]
     exciting = I[I_T] < I[I_NEXC]
 
     for r in range(p):
-        out_ym[r] = ym_next[r]
-        out_e[r] = np.nan
-        out_mu[r] = np.nan
-        out_yp[r] = np.nan
-        out_tg[r] = np.nan
+        S[oym + r] = S[oymn + r]
+        S[oe + r] = np.nan
+        S[omu + r] = np.nan
+        S[oyp + r] = np.nan
+        S[otg + r] = np.nan
     S[F_OUT_ETA] = np.nan
     I[I_UPDATED] = 0
     I[I_EXCITING] = 1 if exciting else 0
@@ -648,7 +661,7 @@ def imc_step(S, I, y, r_next):
         I[I_T] += 1
         I[I_REJECTED] = 1
         for i in range(m):
-            out_u[i] = u_prev[i]
+            S[ou + i] = u_prev[i]
         return
 
     if exciting:
@@ -666,7 +679,7 @@ def imc_step(S, I, y, r_next):
 
     # 1. estimation (Eq. 17) with the regressor that predicted y(t)
     for r in range(p):
-        out_e[r] = y[r] - ym_next[r]
+        S[oe + r] = y[r] - S[oymn + r]
     o = 0
     Wtheta = W[o:o + p * n].reshape((p, n))
     o += p * n
@@ -695,7 +708,7 @@ def imc_step(S, I, y, r_next):
             acc = 0.0
             for i in range(m):
                 acc += Jy[r, i] * Jy[r, i]
-            out_yp[r] = math.sqrt(acc)
+            S[oyp + r] = math.sqrt(acc)
         est, lr = I[I_EST], S[F_LR]
         if est == EST_RLS:
             P = S[I[O_P]:I[O_P] + n * n].reshape((n, n))
@@ -706,7 +719,7 @@ def imc_step(S, I, y, r_next):
             denom = lr + denom
             for r in range(p):
                 for k in range(n):
-                    Wtheta[r, k] = theta[r, k] + out_e[r] * (Pphi[k] / denom)
+                    Wtheta[r, k] = theta[r, k] + S[oe + r] * (Pphi[k] / denom)
         else:
             for r in range(p):
                 if est == EST_LMS:
@@ -714,14 +727,19 @@ def imc_step(S, I, y, r_next):
                 elif est == EST_NLMS:
                     mu = lr * eta
                 elif est == EST_EQ38:
-                    mu = lr * 2.0 * eta * abs(out_yp[r])
+                    mu = lr * 2.0 * eta * abs(S[oyp + r])
                 else:
-                    mu = lr * 2.0 * eta / max(abs(out_yp[r]), _YPRIME_FLOOR)
-                out_mu[r] = mu
-                g = mu * out_e[r]
+                    mu = lr * 2.0 * eta / max(abs(S[oyp + r]), _YPRIME_FLOOR)
+                S[omu + r] = mu
+                g = mu * S[oe + r]
                 for k in range(n):
                     Wtheta[r, k] = theta[r, k] + g * phi[k]
-        if _all_finite(Wtheta.ravel(), p * n):
+        finite = True
+        for r in range(p):
+            for k in range(n):
+                if not math.isfinite(Wtheta[r, k]):
+                    finite = False
+        if finite:
             theta[:, :] = Wtheta
             I[I_UPDATED] = 1
             if est == EST_RLS:
@@ -750,8 +768,8 @@ def imc_step(S, I, y, r_next):
     # 2. model error, filtered (the IMC feedback path)
     alpha = S[F_ALPHA]
     for r in range(p):
-        d = y[r] - ym_next[r]
-        d_f[r] = d_f[r] + alpha * (d - d_f[r])
+        d = y[r] - S[oymn + r]
+        S[odf + r] = S[odf + r] + alpha * (d - S[odf + r])
     # past data for A_0 (Eq. 14)
     nah, nbh = I[I_NAH], I[I_NBH]
     y_hist = S[I[O_YH]:I[O_YH] + nah * p].reshape((nah, p))
@@ -761,7 +779,7 @@ def imc_step(S, I, y, r_next):
         for r in range(p):
             y_hist[lag, r] = y_hist[lag - 1, r]
     for r in range(p):
-        y_hist[0, r] = y[r] if measured else ym_next[r] + d_f[r]
+        y_hist[0, r] = y[r] if measured else S[oymn + r] + S[odf + r]
     if I[I_HAS_YH] == 0:
         for lag in range(1, nah):
             for r in range(p):
@@ -779,8 +797,8 @@ def imc_step(S, I, y, r_next):
 
     # 3.-4. controller input and inverse (Eq. 7-12)
     for r in range(p):
-        target[r] = r_next[r] - d_f[r]
-        out_tg[r] = target[r]
+        target[r] = r_next[r] - S[odf + r]
+        S[otg + r] = target[r]
     if exciting:
         # random staircase of pre-drawn levels (UModelIMC._excitation)
         cur = S[I[O_EXCCUR]:I[O_EXCCUR] + m]
@@ -808,16 +826,20 @@ def imc_step(S, I, y, r_next):
             I[I_DIVERGED] = 1
     at_limit = 0
     for i in range(m):
-        if u_new[i] <= umin[i] or u_new[i] >= umax[i]:
+        if u_new[i] <= S[oumin + i] or u_new[i] >= S[oumax + i]:
             at_limit = 1
     I[I_AT_LIMIT] = at_limit
     _regressor(phi0, n0, deg, m, u_new, phi_prev)
-    _matvec(theta, p, n, phi_prev, ym_next)
+    for r in range(p):
+        acc = 0.0
+        for k in range(n):
+            acc += theta[r, k] * phi_prev[k]
+        S[oymn + r] = acc                                # y_m(t+1) = Theta phi (Eq. 16)
     for k in range(n0):
         phi0_prev[k] = phi0[k]
     for i in range(m):
         u_prev[i] = u_new[i]
-        out_u[i] = u_new[i]
+        S[ou + i] = u_new[i]
     I[I_HAS_PHI] = 1
     I[I_T] += 1
 
@@ -927,10 +949,7 @@ def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E,
     y0 = np.empty(p)
     y = np.empty(p)
     out_u = S[I[O_OUT_U]:I[O_OUT_U] + m]
-    out_ym = S[I[O_OUT_YM]:I[O_OUT_YM] + p]
-    out_mu = S[I[O_OUT_MU]:I[O_OUT_MU] + p]
-    out_yp = S[I[O_OUT_YP]:I[O_OUT_YP] + p]
-    out_tg = S[I[O_OUT_TG]:I[O_OUT_TG] + p]
+    oym, omu, oyp, otg = I[O_OUT_YM], I[O_OUT_MU], I[O_OUT_YP], I[O_OUT_TG]
     theta = S[I[O_THETA]:I[O_THETA] + p * n].reshape((p, n))
     phi = S[I[O_PHI]:I[O_PHI] + n]
     for t in range(steps):
@@ -943,10 +962,10 @@ def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E,
         for r in range(p):
             Y0[t, r] = y0[r]
             Y[t, r] = y[r]
-            YM[t, r] = out_ym[r]
-            E[t, r] = out_tg[r]
-            MU[t, r] = out_mu[r]
-            YP[t, r] = out_yp[r]
+            YM[t, r] = S[oym + r]
+            E[t, r] = S[otg + r]
+            MU[t, r] = S[omu + r]
+            YP[t, r] = S[oyp + r]
         for i in range(m):
             U[t, i] = out_u[i]
         ETA[t] = S[F_OUT_ETA]
