@@ -301,8 +301,9 @@ def _cond(J, p, m, JT, U, s, V):
         return 1.0 if a > 0.0 else np.nan
     if p == 2 and m == 2:
         a, b, c, d = J[0, 0], J[0, 1], J[1, 0], J[1, 1]
-        s1 = math.hypot(a + d, c - b)
-        s2 = math.hypot(a - d, c + b)
+        e, f, g, h = a + d, c - b, a - d, c + b
+        s1 = math.sqrt(e * e + f * f)
+        s2 = math.sqrt(g * g + h * h)
         smax = 0.5 * (s1 + s2)
         det = abs(a * d - b * c)
         if det == 0.0:
