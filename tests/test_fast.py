@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from umodel.config import build, parse_config, run
-from umodel.control.imc import IMCConfig, UModelIMC
+from umodel.control.imc import IMCConfig
 from umodel.fast import FastIMC, run_config_fast, run_configs_fast, simulate_fast
 from umodel.fast import kernels as K
 from umodel.fast.layout import pack_controller
