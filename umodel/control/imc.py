@@ -74,7 +74,7 @@ class IMCConfig:
     """``alpha`` of the model-error filter; 1.0 feeds the model error back unfiltered."""
     regressor_outputs: str = "filtered"
     """``filtered`` (``y_m + d_f``) or ``measured`` past outputs in ``A_0``."""
-    probe_after: int = 20
+    probe_after: int = 0
     """Samples in a row with an unreachable target after which the input is probed (0 =
     never): a model that believes a target out of reach at an interior input keeps that
     input constant, and a constant input teaches the estimator nothing about the slope."""
