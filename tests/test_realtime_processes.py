@@ -283,7 +283,10 @@ def test_bad_options_exit_2_without_traceback(siso, args, word):
 
 def test_a_rate_the_loop_cannot_hold_leaves_no_log(tmp_path):
     log = tmp_path / "r.csv"
-    p = _run("realtime", HX, "--rate", 20000, "--duration", 3, "--log", log, timeout=60)
+    # the readable reference step (hundreds of us) cannot hold 20 kHz on any machine; the
+    # compiled one (tens of us) sometimes nearly can, so the test pins the engine
+    p = _run("realtime", HX, "--rate", 20000, "--duration", 3, "--log", log,
+             "--engine", "python", timeout=60)
     assert p.returncode == 1
     assert "cannot hold 20000 Hz" in p.stderr and "Traceback" not in p.stderr
     assert not log.exists()

@@ -56,6 +56,9 @@ def add_parser(sub):
                         "missed (default 0.9; 1 never refuses)")
     p.add_argument("--spin-us", type=float, default=200.0, metavar="US",
                    help="spin (busy-wait) this long before each deadline instead of sleeping")
+    p.add_argument("--engine", choices=("auto", "fast", "python"), default="auto",
+                   help="controller step compiled (fast) or the readable reference (python); "
+                        "auto: compiled where it covers the configuration")
     p.add_argument("--live", action="store_true",
                    help="live statistics on stderr every second (default: if stderr is a "
                         "terminal)")
@@ -110,6 +113,7 @@ def main(args: argparse.Namespace) -> int:
     cfg = load_config(args.config).with_overrides(seed=args.seed, steps=samples)
     built = build(cfg)
     plant = built.plant
+    controller = _controller_for(built, args.engine)
     spec = spec_of_plant(plant)
     clock = VirtualClock() if args.virtual_time else RealClock(spin_s=args.spin_us * 1e-6)
     if args.plant_address:
@@ -152,7 +156,7 @@ def main(args: argparse.Namespace) -> int:
                     raise ConfigError("--log", f"cannot write {args.log!r}: "
                                                f"{exc.strerror or exc}")
             try:
-                result = run_loop(hw, built.controller, built.reference, opts, clock, log, live)
+                result = run_loop(hw, controller, built.reference, opts, clock, log, live)
             except RateError:
                 if log is not None:  # a rate refused at start: leave nothing behind
                     log.close()
@@ -179,6 +183,36 @@ def main(args: argparse.Namespace) -> int:
         return 0
     print(f"umodel realtime: stopped: {reason}", file=sys.stderr)
     return 130 if reason.startswith("interrupted") else 1
+
+
+def _controller_for(built, engine: str):
+    """The built controller, or its compiled twin (same algorithm, same state and rng)."""
+    from ..control.imc import UModelIMC
+    ctrl = built.controller
+    if engine == "python" or not isinstance(ctrl, UModelIMC):
+        if engine == "fast" and not isinstance(ctrl, UModelIMC):
+            raise ConfigError("--engine", "the compiled engine is for the U-model IMC only")
+        return ctrl
+    try:
+        from ..fast import FastIMC
+        from ..fast.layout import supports_controller
+    except ImportError as exc:  # numba missing
+        if engine == "fast":
+            raise ConfigError("--engine", f"the compiled engine is unavailable: {exc}")
+        return ctrl
+    if not supports_controller(ctrl.config):
+        if engine == "fast":
+            raise ConfigError("--engine", "the compiled engine does not cover this "
+                                          "controller configuration")
+        return ctrl
+    fast = FastIMC.from_reference(ctrl, info=True)
+    # load (or compile) the kernels before the first deadline: one step of a throwaway
+    # twin with its own generator, so the real controller's state and rng are untouched
+    import numpy as np
+    spare = FastIMC(ctrl.model, ctrl.config, ctrl.u_min, ctrl.u_max,
+                    np.random.default_rng(0), u_rest=ctrl.u_prev, info=True)
+    spare.step(np.zeros(ctrl.model.p), np.zeros(ctrl.model.p))
+    return fast
 
 
 def _fmt(v, unit=""):
