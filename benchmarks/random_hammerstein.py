@@ -5,7 +5,8 @@
 Each plant (SISO, 2x2 or 3x3 in turn) draws: input polynomials of degree 2-4 (linear term
 of magnitude 0.5-2, higher terms up to 0.6), one or two output lags, one or two input taps
 ``b``, limits [-1, 1] or [0, 2]; unstable draws are skipped. The run: reachable steps held
-300 samples, 20 dB noise, 3000 steps, the default controller (no [controller] table).
+``--hold`` samples (300), ``--snr`` dB of noise (20, or ``none``), ``--steps`` (3000), the
+default controller (no [controller] table) unless ``--controller`` gives one.
 
 Each row also says whether the plant's linear block is minimum phase: the transmission
 zeros of ``B0 + B1 z^-1`` are the eigenvalues of ``-B0^-1 B1``. A one-step inverse such as
@@ -52,12 +53,16 @@ def minimum_phase(plant: dict) -> bool:
 
 
 def one(args):
-    index, offset, steps, controller = args
+    index, offset, steps, controller, hold, snr = args
     from umodel.config import parse_config, run
     from umodel.errors import ConfigError
     plant = random_plant(index, offset)
     data = {"steps": steps, "seed": 0, "plant": plant,
-            "reference": {"type": "reachable-steps", "hold": 300}}
+            "reference": {"type": "reachable-steps", "hold": hold}}
+    if snr is None:
+        del plant["noise_snr_db"]
+    else:
+        plant["noise_snr_db"] = snr
     if controller:
         data["controller"] = dict(controller)
     try:
@@ -73,13 +78,16 @@ def main(argv=None):
     ap.add_argument("--offset", type=int, default=5000)
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--hold", type=int, default=300)
+    ap.add_argument("--snr", default="20", help="output SNR in dB, or 'none'")
     ap.add_argument("--controller", default="",
                     help='a [controller] table as JSON, e.g. \'{"probe_after": 0}\'')
     a = ap.parse_args(argv)
     controller = json.loads(a.controller) if a.controller else None
+    snr = None if a.snr.lower() == "none" else float(a.snr)
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as ex:
-        rows = list(ex.map(one, [(i, a.offset, a.steps, controller)
+        rows = list(ex.map(one, [(i, a.offset, a.steps, controller, a.hold, snr)
                                   for i in range(a.plants)]))
     print(f"# default controller on random Hammerstein plants (offset {a.offset}, "
           f"{time.perf_counter() - t0:.0f} s)\n")
