@@ -387,11 +387,25 @@ def build(cfg: RunConfig, controller_override: dict | None = None) -> Built:
     else:
         imc = spec["imc"]
         model = UModel(plant.p, plant.m, imc.degree, imc.a0)
+        if imc.excitation_steps is None and hold > 0:
+            imc = replace(imc, excitation_steps=start_up_length(model, hold))
         controller = UModelIMC(model, imc, plant.u_min, plant.u_max, c_rng,
                                u_rest=plant.rest_input())
         if isinstance(plant, UModelPlant) and model == plant.structure():
             true_theta = plant.true_theta(model)
     return Built(cfg, plant, controller, reference, noise, warmup, model, true_theta)
+
+
+def start_up_length(model: UModel, hold: int) -> int:
+    """Default start-up excitation for a reference that holds each level ``hold`` samples.
+
+    The controller's own default is ``clip(3 n, 30, 300)`` samples (``n`` parameters per
+    output); with a step reference it is also kept within the first hold, so that the loop
+    is closed by the first set-point change, but never below ``2 n`` samples (RLS needs
+    more samples than parameters).
+    """
+    n = model.n_features
+    return int(min(np.clip(3 * n, 30, 300), max(hold, 2 * n)))
 
 
 def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDController:
