@@ -146,7 +146,11 @@ def test_diverging_run_reports_diverged_without_nan(tmp_path, run_cli, via):
     assert "NaN" not in out and "Infinity" not in out
     s = _strict_json(out)
     assert s["diverged"] is True
-    _check_summary(s, 2, 2, s["steps"])
+    # the configured length, and how far the run got before it was declared diverged
+    assert s["steps"] == 60 and 0 <= s["steps_run"] <= 60
+    # metrics over the samples before divergence: finite or null (an empty window)
+    for key in ("rmse", "relative_rmse", "iae", "ise", "max_abs_error"):
+        assert all(v is None or (isinstance(v, float) and math.isfinite(v)) for v in s[key])
 
 
 # ------------------------------------------------------------ section 3

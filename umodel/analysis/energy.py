@@ -58,6 +58,10 @@ def energy_analysis(result, true_theta: np.ndarray | None = None) -> dict:
     eta = result.eta[t_idx]
     yp = result.yprime[t_idx]
     out["updates"] = int(t_idx.size)
+    if t_idx.size == 0 and not np.any(np.isfinite(mu)):
+        out["note"] = ("no LMS-family update in this run (the estimator has no learning "
+                       "rate mu, e.g. rls): Eq. 28-38 are about LMS updates; set "
+                       "controller.estimator to lms, nlms, eq38 or eq36")
     out["steps_mu_below_eta"] = int(np.sum(np.all(mu_u < eta[:, None], axis=1)))
     ratio_mu = mu_u / eta[:, None]
     gain_exact = np.abs(1.0 - ratio_mu)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -47,6 +48,16 @@ def check_output_path(path: str, option: str, suffixes=None):
     if suffixes and p.suffix.lower() not in suffixes:
         raise ConfigError(option, f"expected a file ending in one of {', '.join(suffixes)}, "
                                   f"got {p.name!r}")
+    if p.is_dir():
+        raise ConfigError(option, f"{str(p)!r} is a folder")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ConfigError(option, f"cannot write {str(p)!r} (permission denied)")
+    probe = p.with_name(p.name + ".part")    # outputs are written there, then renamed
+    try:
+        probe.open("w").close()
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(option, f"cannot write in {str(p.parent)!r}: {exc.strerror or exc}")
     return p
 
 

@@ -12,6 +12,8 @@ import argparse
 import importlib
 import sys
 
+import numpy as np
+
 from .. import __version__
 from ..errors import ConfigError, UModelError
 
@@ -53,7 +55,10 @@ def main(argv=None) -> int:
         return 2
     debug = getattr(args, "debug", False)
     try:
-        return int(handlers[args.command](args) or 0)
+        # a diverging run overflows on purpose until it is declared diverged; that is
+        # reported in the results, not as numpy warnings
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            return int(handlers[args.command](args) or 0)
     except ConfigError as exc:
         print(f"umodel {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -69,7 +69,7 @@ def arm_plant(t: Table) -> RobotArm:
 
 
 @register_reference("workspace-steps")
-def workspace_reference(t: Table, plant, check_only=False) -> dict:
+def workspace_reference(t: Table, plant) -> dict:
     """Check a ``workspace-steps`` table; explicit targets are solved here, so a bad one
     fails at load time with its key."""
     if not isinstance(plant, RobotArm):

@@ -26,7 +26,7 @@ from ..signals import random_steps, reachable_steps, steps as steps_reference, w
 from .schema import (Table, get_bool, get_float, get_int, get_matrix, get_matrix_list,
                      get_str, get_table, get_vector)
 
-__all__ = ["RunConfig", "load_config", "parse_config", "build", "run", "Built",
+__all__ = ["RunConfig", "load_config", "read_toml", "parse_config", "build", "run", "Built",
            "PLANTS", "REFERENCES", "register_plant", "register_reference"]
 
 PLANTS: dict[str, Callable[[Table], Any]] = {}
@@ -72,6 +72,11 @@ class RunConfig:
 # ---------------------------------------------------------------- loading
 def load_config(path: str | Path) -> RunConfig:
     """Read and check a run configuration file."""
+    return parse_config(read_toml(path))
+
+
+def read_toml(path: str | Path) -> dict:
+    """Parse a TOML file; an unreadable file or bad TOML is a :class:`ConfigError`."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")   # TOML is UTF-8
@@ -84,7 +89,7 @@ def load_config(path: str | Path) -> RunConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(str(path), f"not valid TOML: {exc}")
-    return parse_config(data)
+    return data
 
 
 def parse_config(data: dict) -> RunConfig:
@@ -94,12 +99,12 @@ def parse_config(data: dict) -> RunConfig:
     seed = get_int(top, "seed", default=0, min_value=0)
     pt = get_table(top, "plant")
     ptype = get_str(pt, "type", choices=sorted(PLANTS))
-    snr = get_float(pt, "noise_snr_db", default=None)
+    snr = get_float(pt, "noise_snr_db", default=None, min_value=-100.0, max_value=300.0)
     plant = PLANTS[ptype](pt)
     pt.finish(pt._used | {"type", "noise_snr_db"})
     rt = get_table(top, "reference")
     rtype = get_str(rt, "type", choices=sorted(REFERENCES))
-    reference = REFERENCES[rtype](rt, plant, check_only=True)
+    reference = REFERENCES[rtype](rt, plant)
     ct = get_table(top, "controller", default=None)
     controller = None
     if ct is not None:
@@ -110,6 +115,9 @@ def parse_config(data: dict) -> RunConfig:
         warmup = get_int(mt, "warmup", default=None, min_value=0)
         mt.finish()
     top.finish({"steps", "seed", "plant", "reference", "controller", "metrics"})
+    if warmup is not None and warmup >= steps:
+        raise ConfigError("metrics.warmup", f"expected fewer samples than steps = {steps}, "
+                                            f"got {warmup}")
     return RunConfig(data, steps, seed, plant, snr, {"type": rtype, **reference},
                      controller, warmup)
 
@@ -186,20 +194,15 @@ def _umodel(t: Table):
     u_min, u_max = _limits(t, m)
     plant = UModelPlant(c0=c0, a=np.asarray(a, float).reshape(-1, p, p),
                         coefficients=np.array(coeffs), u_min=u_min, u_max=u_max)
-    if len(a):
-        na = len(a)
-        comp = np.zeros((na * p, na * p))
-        comp[:p, :] = np.hstack(a)
-        comp[p:, :-p] = np.eye((na - 1) * p)
-        if np.max(np.abs(np.linalg.eigvals(comp))) >= 1.0:
-            raise ConfigError(t.key("a"), "the output recursion is unstable "
-                                          "(spectral radius >= 1)")
+    if not plant.is_stable():
+        raise ConfigError(t.key("a"), "the output recursion is unstable "
+                                      "(spectral radius >= 1)")
     return plant
 
 
 # -------------------------------------------------------------- references
 @register_reference("steps")
-def _steps(t: Table, plant, check_only=False):
+def _steps(t: Table, plant):
     levels = get_matrix(t, "levels", shape=(None, plant.p))
     hold = get_int(t, "hold", min_value=1)
     t.finish({"type", "levels", "hold"})
@@ -207,7 +210,7 @@ def _steps(t: Table, plant, check_only=False):
 
 
 @register_reference("random-steps")
-def _random_steps(t: Table, plant, check_only=False):
+def _random_steps(t: Table, plant):
     low = get_vector(t, "low", length=plant.p)
     high = get_vector(t, "high", length=plant.p)
     if np.any(low > high):
@@ -218,7 +221,7 @@ def _random_steps(t: Table, plant, check_only=False):
 
 
 @register_reference("reachable-steps")
-def _reachable(t: Table, plant, check_only=False):
+def _reachable(t: Table, plant):
     hold = get_int(t, "hold", min_value=1)
     margin = get_float(t, "margin", default=0.1, min_value=0.0, max_value=0.49)
     t.finish({"type", "hold", "margin"})
@@ -378,7 +381,8 @@ def build(cfg: RunConfig, controller_override: dict | None = None) -> Built:
     reference = make_reference(cfg.reference, plant, cfg.steps + 1, r_rng)
     noise = white_noise(reference[:cfg.steps], cfg.noise_snr_db, v_rng)
     hold = reference_hold(cfg.reference, plant)
-    warmup = cfg.warmup if cfg.warmup is not None else hold
+    # default: one hold, but never the whole run (half of it at most)
+    warmup = cfg.warmup if cfg.warmup is not None else min(hold, cfg.steps // 2)
     spec = controller_override or cfg.controller or {"type": "umodel-imc",
                                                      "imc": default_imc(plant)}
     model = true_theta = None

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import ConfigError
 
-__all__ = ["Table", "join", "check_keys", "get_int", "get_float", "get_str", "get_bool",
+__all__ = ["Table", "join", "get_int", "get_float", "get_str", "get_bool",
            "get_vector", "get_matrix", "get_matrix_list", "get_table", "describe"]
 
 _MISSING = object()
@@ -72,10 +72,6 @@ class Table:
             raise ConfigError(join(self.path, extra[0]),
                               "unknown key" + (f" (expected one of: {', '.join(sorted(allowed))})"
                                                if allowed else ""))
-
-
-def check_keys(data: dict, path: str, allowed: Iterable[str]):
-    Table(data, path).finish(allowed)
 
 
 def _number(value, path, integer=False):

@@ -30,7 +30,7 @@ measured outputs are always used (the model is not yet worth anything).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -42,6 +42,9 @@ from ..model import A0Spec, Normalisation, UModel
 __all__ = ["IMCConfig", "UModelIMC", "StepInfo"]
 
 ESTIMATORS = ("lms", "nlms", "eq38", "eq36", "rls")
+
+#: the controller declares divergence when ``|y_m| > DIVERGENCE_FACTOR (1 + max |y|)``
+DIVERGENCE_FACTOR = 1e6
 
 
 @dataclass(frozen=True)
@@ -118,7 +121,7 @@ class IMCConfig:
 
 
 #: default ``learning_rate`` of each estimator
-DEFAULT_RATES = {"lms": 0.05, "nlms": 0.5, "eq38": 0.95, "eq36": 0.5, "rls": 0.995}
+DEFAULT_RATES = {"lms": 0.05, "nlms": 0.5, "eq38": 0.95, "eq36": 0.5, "rls": 0.999}
 
 
 @dataclass
@@ -201,6 +204,7 @@ class UModelIMC:
         self.norm = Normalisation.identity(model.p)
         self._exc_level = None
         self._stuck = 0
+        self._y_scale = 0.0
         self.t = 0
         self.diverged = False
 
@@ -222,11 +226,7 @@ class UModelIMC:
         r_next = np.asarray(r_next, float)
         nan_p = np.full(model.p, np.nan)
         if not np.all(np.isfinite(y)):
-            # a non-finite reading never reaches the parameters: hold the input
-            self.t += 1
-            return self.u_prev.copy(), StepInfo(self._ym_next.copy(), nan_p, nan_p, np.nan,
-                                                nan_p, nan_p, False, self.exciting, False,
-                                                False, False, True)
+            return self._reject()
         exciting = self.exciting
         if exciting:
             self._y_lo = np.minimum(self._y_lo, y)
@@ -296,11 +296,40 @@ class UModelIMC:
         at_limit = bool(np.any((u <= self.u_min) | (u >= self.u_max)))
         phi_next = model.regressor(phi0, u)
         self._ym_next = model.output(self.theta, phi_next)
+        # a model whose prediction leaves the scale of everything measured has diverged
+        # (an LMS rate past its bound grows the parameters geometrically, long before
+        # they overflow)
+        self._y_scale = max(self._y_scale, float(np.max(np.abs(y))))
+        if not np.all(np.abs(self._ym_next) <= DIVERGENCE_FACTOR * (1.0 + self._y_scale)):
+            self.diverged = True
         self._phi_prev, self._phi0_prev = phi_next, phi0
         self.u_prev = u
         self.t += 1
         return u.copy(), StepInfo(y_m, e, mu, eta, yprime, target, updated, exciting,
                                   singular, unreachable, at_limit, False)
+
+    def _reject(self) -> tuple[np.ndarray, StepInfo]:
+        """A missing or non-finite reading: hold the input, leave the parameters alone.
+
+        The model still advances one sample, with its own prediction (plus the filtered
+        model error) standing in for the missing output, so that the next measurement is
+        compared with a prediction of *that* sample, not of this one.
+        """
+        model = self.model
+        nan_p = np.full(model.p, np.nan)
+        y_m = self._ym_next.copy()
+        if self._phi_prev is not None:
+            y_fill = y_m + self._d_f
+            self._y_hist = np.vstack([y_fill[None, :], self._y_hist[:-1]])
+            self._u_hist = np.vstack([self.u_prev[None, :], self._u_hist[:-1]])
+            phi0 = model.features0(self._y_hist, self._u_hist, self.norm)
+            phi_next = model.regressor(phi0, self.u_prev)
+            self._ym_next = model.output(self.theta, phi_next)
+            self._phi_prev, self._phi0_prev = phi_next, phi0
+        exciting = self.exciting
+        self.t += 1
+        return self.u_prev.copy(), StepInfo(y_m, nan_p, nan_p, np.nan, nan_p, nan_p, False,
+                                            exciting, False, False, False, True)
 
     def _probe(self, u: np.ndarray) -> np.ndarray:
         """``u`` plus a square wave, period ``2 (2 + k)`` samples on input ``k`` (deterministic,
@@ -318,6 +347,3 @@ class UModelIMC:
             half = 0.5 * cfg.excitation_band * (self.u_max - self.u_min)
             self._exc_level = self.rng.uniform(mid - half, mid + half)
         return self._exc_level.copy()
-
-    def with_config(self, **changes) -> IMCConfig:
-        return replace(self.config, **changes)

@@ -5,7 +5,7 @@ Per channel ``i`` (output ``i`` paired with virtual input ``i``)::
     e(t)   = r(t+1) - y(t)
     P      = kp e(t)
     I(t)   = I(t-1) + ki e(t)                  (frozen while the input saturates: anti-windup)
-    D(t)   = a D(t-1) - kd (1 - a) N (y(t) - y(t-1)),  a = 1 / (1 + N)   (filtered, on y)
+    D(t)   = a D(t-1) - kd (1 - a) (y(t) - y(t-1)),  a = 1 / (1 + N)    (filtered, on y)
     w(t)   = P + I + D
     u(t)   = clip(u_0 + K w(t), u_min, u_max)
 
@@ -78,7 +78,8 @@ class PIDController:
         e = np.asarray(r_next, float) - y
         a = 1.0 / (1.0 + g.derivative_filter)
         dy = np.zeros(self.p) if self._y_prev is None else y - self._y_prev
-        self._D = a * self._D - g.kd * (1 - a) * g.derivative_filter * dy
+        # backward-Euler kd s / (1 + s/N) per sample: a unit ramp gives D -> -kd
+        self._D = a * self._D - g.kd * (1 - a) * dy
         self._y_prev = y
         I_new = self._I + g.ki * e
         w = g.kp * e + I_new + self._D

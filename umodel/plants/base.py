@@ -19,7 +19,34 @@ import numpy as np
 
 from ..errors import UnreachableError
 
-__all__ = ["Plant"]
+__all__ = ["Plant", "recursion_stable", "recursion_steady_state"]
+
+
+def recursion_stable(a: np.ndarray) -> bool:
+    """Whether ``y(t) = sum_k a[k] y(t-1-k) + w`` is stable (companion spectral radius < 1).
+
+    ``a`` is (na, p, p); no lags is stable.
+    """
+    a = np.asarray(a, float)
+    if a.shape[0] == 0:
+        return True
+    na, p = a.shape[0], a.shape[1]
+    comp = np.zeros((na * p, na * p))
+    comp[:p, :] = np.hstack(list(a))
+    comp[p:, :-p] = np.eye((na - 1) * p)
+    return bool(np.max(np.abs(np.linalg.eigvals(comp))) < 1.0)
+
+
+def recursion_steady_state(a: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Steady state ``(I - sum_k a[k])^{-1} w`` of the output recursion (``w`` a vector or
+    a matrix of columns); :class:`UnreachableError` if ``I - sum a`` is singular."""
+    a = np.asarray(a, float)
+    p = np.shape(w)[0]
+    A = np.eye(p) - (a.sum(axis=0) if a.shape[0] else 0.0)
+    try:
+        return np.linalg.solve(A, w)
+    except np.linalg.LinAlgError:
+        raise UnreachableError("plant: I - sum(a) is singular, no steady state")
 
 
 class Plant(ABC):

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError, UnreachableError
-from .base import Plant
+from ..errors import ConfigError
+from .base import Plant, recursion_stable, recursion_steady_state
 
 __all__ = ["HammersteinPlant", "heat_exchanger", "HEAT_EXCHANGER_POLY",
            "HEAT_EXCHANGER_LIMITS"]
@@ -80,24 +80,14 @@ class HammersteinPlant(Plant):
 
     def dc_gain(self) -> np.ndarray:
         """Steady-state gain ``(I - sum a)^{-1} sum b`` from ``x`` to ``y``."""
-        A = np.eye(self.p) - (self.a.sum(axis=0) if len(self.a) else 0.0)
-        try:
-            return np.linalg.solve(A, self.b.sum(axis=0))
-        except np.linalg.LinAlgError:
-            raise UnreachableError("plant: I - sum(a) is singular, no steady state")
+        return recursion_steady_state(self.a, self.b.sum(axis=0))
 
     def steady_state(self, u):
         return self.dc_gain() @ self.nonlinearity(self.clip(u))
 
     def is_stable(self) -> bool:
         """Spectral radius of the output recursion below 1."""
-        na, p = len(self.a), self.p
-        if na == 0:
-            return True
-        comp = np.zeros((na * p, na * p))
-        comp[:p, :] = np.hstack(list(self.a))
-        comp[p:, :-p] = np.eye((na - 1) * p)
-        return bool(np.max(np.abs(np.linalg.eigvals(comp))) < 1.0)
+        return recursion_stable(self.a)
 
     @classmethod
     def from_arrays(cls, poly, a, b, u_min, u_max, kind="hammerstein"):

@@ -534,8 +534,8 @@ def _pid_arm_run(gains, nfilt, c, h, nsub, ref, noise, lo, lsb, top, err):
             dy1 = dy2 = 0.0
         else:
             dy1, dy2 = y1 - yp1, y2 - yp2
-        D1 = a * D1 - gains[4] * (1 - a) * nfilt * dy1
-        D2 = a * D2 - gains[5] * (1 - a) * nfilt * dy2
+        D1 = a * D1 - gains[4] * (1 - a) * dy1
+        D2 = a * D2 - gains[5] * (1 - a) * dy2
         yp1, yp2 = y1, y2
         In1, In2 = I1 + gains[2] * e1, I2 + gains[3] * e2
         r1 = gains[0] * e1 + In1 + D1

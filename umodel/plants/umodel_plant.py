@@ -13,9 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import UnreachableError
 from ..model.umodel import A0Spec, UModel
-from .base import Plant
+from .base import Plant, recursion_stable, recursion_steady_state
 
 __all__ = ["UModelPlant"]
 
@@ -74,8 +73,8 @@ class UModelPlant(Plant):
         return (y_past, self.clip(u))
 
     def steady_state(self, u):
-        A = np.eye(self.p) - (self.a.sum(axis=0) if len(self.a) else 0.0)
-        try:
-            return np.linalg.solve(A, self._poly(self.clip(u)))
-        except np.linalg.LinAlgError:
-            raise UnreachableError("plant: I - sum(a) is singular, no steady state")
+        return recursion_steady_state(self.a, self._poly(self.clip(u)))
+
+    def is_stable(self) -> bool:
+        """Spectral radius of the output recursion below 1."""
+        return recursion_stable(self.a)

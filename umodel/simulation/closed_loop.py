@@ -61,6 +61,8 @@ class SimulationResult:
     output_names: tuple = ()
     input_names: tuple = ()
     info: dict = field(default_factory=dict)
+    steps_requested: int | None = None
+    """Samples the run was asked for (more than :attr:`steps` if it diverged)."""
 
     @property
     def steps(self) -> int:
@@ -68,8 +70,9 @@ class SimulationResult:
 
     def summary(self) -> dict:
         """The JSON object of ``umodel simulate --json`` (CONTRACT.md section 2)."""
+        asked = self.steps if self.steps_requested is None else self.steps_requested
         out = {"outputs": int(self.output.shape[1]), "inputs": int(self.inputs.shape[1]),
-               "steps": int(self.steps)}
+               "steps": int(asked), "steps_run": int(self.steps)}
         out.update(self.metrics)
         out["diverged"] = bool(self.diverged)
         out["diverged_at"] = self.diverged_at
@@ -178,4 +181,4 @@ def simulate(plant, controller, reference: np.ndarray, noise: np.ndarray | None 
         flags={k: f[sl] for k, f in flags.items()}, metrics=metrics,
         diverged=diverged_at is not None, diverged_at=diverged_at, seconds=seconds,
         dt=plant.dt, output_names=plant.output_names_or_default(),
-        input_names=plant.input_names_or_default())
+        input_names=plant.input_names_or_default(), steps_requested=steps)

@@ -26,7 +26,6 @@ import copy
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -111,16 +110,8 @@ def set_path(data: dict, path: str, value: Any) -> None:
 # ----------------------------------------------------------------- loading
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and check a sweep file (``[base]`` and ``[grid]``)."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(str(path), f"cannot read file: {exc.strerror or exc}")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), f"not valid TOML: {exc}")
-    return parse_sweep(data)
+    from ..config.run import read_toml
+    return parse_sweep(read_toml(path))
 
 
 def parse_sweep(data: dict) -> SweepSpec:
