@@ -1,0 +1,126 @@
+"""Choices of the IMC loop that the paper leaves open: lost readings, divergence,
+the start-up length, probing a stuck input, and the Newton restart cooldown."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from conftest import umodel_2x2_plant
+from umodel.config.run import start_up_length
+from umodel.control import IMCConfig, UModelIMC
+from umodel.inversion import NewtonOptions, NewtonSolver
+from umodel.model import A0Spec, UModel
+from umodel.plants import UModelPlant
+from umodel.signals import reachable_steps
+from umodel.simulation import simulate
+
+
+def _true_model_controller(plant, **cfg):
+    model = plant.structure()
+    imc = IMCConfig(degree=model.degree, a0=model.a0, estimator="nlms", learning_rate=0.5,
+                    excitation_steps=0, **cfg)
+    return UModelIMC(model, imc, plant.u_min, plant.u_max, np.random.default_rng(0),
+                     u_rest=plant.rest_input(), theta0=plant.true_theta(model)), model
+
+
+def test_lost_readings_leave_a_perfect_model_perfect():
+    """A NaN reading holds the input and skips the update; the model advances on its own
+    prediction, so the next real reading is compared with a prediction of *that* sample.
+    With the true parameters (ERRATA 2: zero model error) the estimate must not move."""
+    plant = umodel_2x2_plant()
+    ctl, model = _true_model_controller(plant)
+    T = plant.true_theta(model)
+    r = reachable_steps(plant, 40, 201, np.random.default_rng(1))
+    state, lost = plant.initial_state(), {5, 6, 30, 31, 32, 77}
+    held = []
+    for t in range(200):
+        y = plant.output(state)
+        u_before = ctl.u_prev.copy()
+        u, info = ctl.step(np.full(2, np.nan) if t in lost else y, r[t + 1])
+        if t in lost:
+            assert info.rejected and not info.updated
+            held.append(np.array_equal(u, u_before))
+        state = plant.step(state, u)
+        np.testing.assert_allclose(ctl.theta, T, atol=1e-12)
+    assert all(held)
+
+
+def test_divergence_declared_before_overflow():
+    """LMS far past its bound (mu = 3 against eta ~ 0.1) grows the parameters geometrically;
+    the loop says so as soon as the prediction leaves the measured scale by 1e6."""
+    plant = umodel_2x2_plant()
+    model = plant.structure()
+    imc = IMCConfig(degree=model.degree, a0=model.a0, estimator="lms", learning_rate=3.0,
+                    excitation_steps=20)
+    ctl = UModelIMC(model, imc, plant.u_min, plant.u_max, np.random.default_rng(0),
+                    u_rest=plant.rest_input())
+    r = reachable_steps(plant, 40, 401, np.random.default_rng(1))
+    res = simulate(plant, ctl, r, None, 400, 0)
+    assert res.diverged and res.diverged_at < 100
+    assert np.all(np.isfinite(res.parameters)) and np.all(np.isfinite(res.output))
+
+
+def test_start_up_length_fits_in_the_first_hold():
+    """``clip(3 n, 30, 300)`` samples, within the first hold, but at least ``2 n``."""
+    m3 = UModel(3, 3, 3, A0Spec("arx", 2, 1))      # n = 1 + 6 + 9 + 9 = 25
+    assert m3.n_features == 25
+    assert start_up_length(m3, 300) == 75
+    assert start_up_length(m3, 50) == 50
+    assert start_up_length(m3, 10) == 50            # never below 2 n
+    m2 = UModel(2, 2, 3, A0Spec("arx", 2, 1))      # the heat exchanger's model, n = 17
+    assert start_up_length(m2, 300) == 51
+
+
+def _hump_plant():
+    """SISO U-model plant ``y = 0.5 y(t-1) + 2 u - u^2``: its steady state tops out at
+    ``y = 2`` for ``u = 1`` (a turning point inside the limits [-1, 2])."""
+    return UModelPlant(c0=np.zeros(1), a=np.array([[[0.5]]]),
+                       coefficients=np.array([[[2.0]], [[-1.0]]]),
+                       u_min=np.array([-1.0]), u_max=np.array([2.0]))
+
+
+def test_probing_moves_an_input_stuck_at_an_interior_turning_point():
+    """A target above the hump is unreachable: Newton stops at the turning point u = 1
+    and the input would stay constant. After ``probe_after`` such samples a square wave
+    of ``probe_amplitude`` of the range is added (period 4 on input 0)."""
+    plant = _hump_plant()
+    ctl, _ = _true_model_controller(plant, probe_after=5, probe_amplitude=0.05)
+    r = np.full((61, 1), 3.0)                          # steady state 3 > 2: out of reach
+    res = simulate(plant, ctl, r, None, 60, 0)
+    u = res.inputs[:, 0]
+    stuck = np.flatnonzero(res.flags["unreachable"])
+    assert stuck.size > 20
+    late = u[stuck[10]:]
+    assert np.ptp(late) > 0.2                          # 2 * 0.05 * range 3 = 0.3 swing
+    off, _ = _true_model_controller(plant, probe_after=0)
+    u0 = simulate(plant, off, r, None, 60, 0).inputs[:, 0]
+    assert np.ptp(u0[20:]) < 1e-6                      # without probing: constant
+
+
+def test_restart_cooldown_skips_the_search_after_a_fruitless_one():
+    """With the target out of reach (``F(u) = 2u - u^2 <= 1 < 3``) every call runs the
+    restart search unless a cooldown is set; with ``restart_cooldown = 3`` the search runs
+    on the first call and then on every fourth."""
+
+    class Counting(NewtonSolver):
+        calls = 0
+
+        def _newton(self, *args):
+            Counting.calls += 1
+            return super()._newton(*args)
+
+    A = np.array([[[2.0]], [[-1.0]]])
+    c, target = np.zeros(1), np.array([3.0])
+    searches = {}
+    for cooldown in (0, 3):
+        solver = Counting(np.array([-1.0]), np.array([2.0]),
+                          NewtonOptions(restart_cooldown=cooldown))
+        per_call = []
+        for _ in range(8):
+            before = Counting.calls
+            res = solver.solve(c, A, target, np.array([1.0]))
+            assert not res.converged and abs(res.u[0] - 1.0) < 1e-3   # the turning point
+            per_call.append(Counting.calls - before)
+        searches[cooldown] = [k > 1 for k in per_call]
+    assert searches[0] == [True] * 8
+    assert searches[3] == [True, False, False, False, True, False, False, False]
