@@ -51,7 +51,9 @@ I_UPDATED, I_EXCITING, I_SINGULAR, I_UNREACHABLE, I_AT_LIMIT, I_REJECTED = (27, 
 (O_THETA, O_P, O_PHI, O_PHI0, O_YMN, O_DF, O_YLO, O_YHI, O_NOFF, O_NSCL, O_YH, O_UH,
  O_UPREV, O_LINV, O_LEV, O_EXCCUR, O_UMIN, O_UMAX, O_SPAN, O_CENT, O_OUT_U, O_OUT_YM,
  O_OUT_E, O_OUT_MU, O_OUT_YP, O_OUT_TG, O_WORK) = range(33, 60)
-I_SIZE = 60
+# appended later: restart cooldown and input probing (settings, then state)
+I_RCOOL, I_COOLDOWN, I_PROBE_AFTER, I_STUCK = 60, 61, 62, 63
+I_SIZE = 64
 
 # estimator and remedy codes
 EST_LMS, EST_NLMS, EST_EQ38, EST_EQ36, EST_RLS = 0, 1, 2, 3, 4
@@ -60,7 +62,8 @@ REM_PINV, REM_PREVIOUS, REM_REGULARIZE = 0, 1, 2
 # -------------------------------------------------------- float header of S
 F_LR, F_TRACE_CAP, F_TOL, F_REG, F_SCOND, F_MAXSTEP, F_ALPHA, F_RBFW, F_BAND = range(9)
 F_OUT_ETA = 9
-F_SIZE = 10
+F_PROBE_AMP = 10
+F_SIZE = 11
 
 _YPRIME_FLOOR = 1e-6  # umodel.estimation.rates._YPRIME_FLOOR
 
@@ -162,6 +165,24 @@ def _jacobian(theta, n0, deg, p, m, u, J):
                 for _ in range(j):
                     uj = uj * u[i]
                 J[r, i] += ((j + 1) * theta[r, n0 + j * m + i]) * uj
+
+
+@njit(cache=True)
+def _jacobian_scale(theta, n0, deg, p, m, u):
+    """``||jacobian(|A|, |U|)||_F``: the size of the terms summed into ``F'(U)``
+    (``NewtonSolver._newton``; same accumulation order as :func:`_jacobian`)."""
+    sq = 0.0
+    for r in range(p):
+        for i in range(m):
+            acc = 0.0
+            au = abs(u[i])
+            for j in range(deg):
+                uj = 1.0
+                for _ in range(j):
+                    uj = uj * au
+                acc += ((j + 1) * abs(theta[r, n0 + j * m + i])) * uj
+            sq += acc * acc
+    return math.sqrt(sq)
 
 
 @njit(cache=True)
@@ -285,20 +306,22 @@ def _svd_any(J, p, m, JT, U, s, V):
 
 
 @njit(cache=True)
-def _cond(J, p, m, JT, U, s, V):
-    """``np.linalg.cond(J)`` (2-norm): ``s_max / s_min``; ``inf``/NaN as numpy gives.
+def _svals(J, p, m, JT, U, s, V):
+    """Largest and smallest singular value of ``J`` (``np.linalg.svd(J)[[0, -1]]``).
 
-    1 x 1 and 2 x 2 in closed form (``s_max`` from the two-angle formula, ``s_min`` as
-    ``|det| / s_max``, both to a few ulps of LAPACK's SVD away from the threshold), other
-    shapes by :func:`_svd_any`.
+    Returns ``(s_max, s_min, finite)``; ``finite`` is False for a ``J`` with a non-finite
+    entry (numpy's SVD raises or gives NaN; the reference then counts it singular). 1 x 1
+    and 2 x 2 in closed form (``s_max`` from the two-angle formula, ``s_min`` as
+    ``|det| / s_max``, both to a few ulps of LAPACK's SVD), other shapes by
+    :func:`_svd_any`.
     """
     for r in range(p):
         for i in range(m):
             if not math.isfinite(J[r, i]):
-                return np.inf  # numpy's SVD raises LinAlgError; the reference uses inf
+                return np.nan, np.nan, False
     if p == 1 and m == 1:
         a = abs(J[0, 0])
-        return 1.0 if a > 0.0 else np.nan
+        return a, a, True
     if p == 2 and m == 2:
         a, b, c, d = J[0, 0], J[0, 1], J[1, 0], J[1, 1]
         e, f, g, h = a + d, c - b, a - d, c + b
@@ -306,9 +329,9 @@ def _cond(J, p, m, JT, U, s, V):
         s2 = math.sqrt(g * g + h * h)
         smax = 0.5 * (s1 + s2)
         det = abs(a * d - b * c)
-        if det == 0.0:
-            return np.inf if smax > 0.0 else np.nan
-        return smax * smax / det
+        if smax == 0.0:
+            return 0.0, 0.0, True
+        return smax, det / smax, True
     k, _ = _svd_any(J, p, m, JT, U, s, V)
     smax = s[0]
     smin = s[0]
@@ -317,9 +340,7 @@ def _cond(J, p, m, JT, U, s, V):
             smax = s[i]
         if s[i] < smin:
             smin = s[i]
-    if smin == 0.0:
-        return np.inf if smax > 0.0 else np.nan
-    return smax / smin
+    return smax, smin, True
 
 
 @njit(cache=True)
@@ -430,10 +451,18 @@ def _inverse(J, n, W, out):
 
 # ============================================================ Newton inverse
 @njit(cache=True)
-def _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs):
-    """Newton correction ``H`` (Eq. 11) with the singular remedy (``NewtonSolver._step``)."""
-    cond = _cond(J, p, m, JT, U, s, V)
-    singular = (not math.isfinite(cond)) or cond > S[F_SCOND]
+def _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs, scale):
+    """Newton correction ``H`` (Eq. 11) with the singular remedy (``NewtonSolver._step``).
+
+    ``J`` is singular when its smallest singular value is at most
+    ``max(s_max, scale) / singular_cond`` (``scale``: :func:`_jacobian_scale`); the pinv
+    remedy cuts singular values at that same level.
+    """
+    smax, smin, finite = _svals(J, p, m, JT, U, s, V)
+    ref = (smax if not scale > smax else scale) if finite else np.inf
+    cut = ref / S[F_SCOND]
+    singular = (not math.isfinite(ref)) or smin <= cut
+    rcond = min(cut / smax, 1.0) if (math.isfinite(ref) and smax > 0) else 1.0
     remedy = I[I_REMEDY]
     if remedy == REM_REGULARIZE:
         tr = 0.0
@@ -457,7 +486,6 @@ def _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs):
         for i in range(m):
             step[i] = -step[i] if ok else np.nan
         return singular
-    rcond = 1.0 / S[F_SCOND]
     if remedy == REM_PINV or p != m:
         _pinv_apply(J, p, m, rcond, F, step, JT, U, s, V)
         for i in range(m):
@@ -508,7 +536,9 @@ def _newton(S, I, c, theta, n0, target, u0, umin, umax, span, u, F, Fn, un, J, s
     while it < I[I_MAXIT] and res > tol * scale:
         it += 1
         _jacobian(theta, n0, deg, p, m, u, J)
-        if _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs):
+        # size of the terms summed into J: J ~ 0 by cancellation is singular too
+        j_scale = _jacobian_scale(theta, n0, deg, p, m, u)
+        if _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs, j_scale):
             singular = True
         # trust region: no input moves more than max_step of its range
         big = abs(step[0]) / (max_step * span[0])
@@ -599,6 +629,10 @@ def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
                                                 U, s, V, G, rhs)
     if best_conv or I[I_RESTARTS] == 0:
         return best_res, best_conv, best_sing
+    if I[I_COOLDOWN] > 0:
+        I[I_COOLDOWN] -= 1
+        return best_res, best_conv, best_sing
+    warm_res = best_res
     n_starts = 1 + (2 ** m if m <= 4 else 2 * m)
     for k in range(n_starts):
         for i in range(m):
@@ -621,6 +655,8 @@ def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
             best_res, best_conv, best_sing = res, conv, best_sing or sing
         if best_conv:
             break
+    useful = best_conv or best_res < 0.99 * warm_res
+    I[I_COOLDOWN] = 0 if useful else I[I_RCOOL]
     return best_res, best_conv, best_sing
 
 
@@ -679,8 +715,13 @@ def imc_step(S, I, y, r_next):
                 noff[r] = 0.5 * (y_hi[r] + y_lo[r])
 
     # 1. estimation (Eq. 17) with the regressor that predicted y(t)
+    # the first sample has no prediction: take it as its own (no model error, and the
+    # filtered past outputs of A_0 start from the measurement)
+    if I[I_HAS_PHI] == 0:
+        for r in range(p):
+            S[oym + r] = y[r]
     for r in range(p):
-        S[oe + r] = y[r] - S[oymn + r]
+        S[oe + r] = y[r] - S[oym + r]
     o = 0
     Wtheta = W[o:o + p * n].reshape((p, n))
     o += p * n
@@ -769,7 +810,7 @@ def imc_step(S, I, y, r_next):
     # 2. model error, filtered (the IMC feedback path)
     alpha = S[F_ALPHA]
     for r in range(p):
-        d = y[r] - S[oymn + r]
+        d = y[r] - S[oym + r]
         S[odf + r] = S[odf + r] + alpha * (d - S[odf + r])
     # past data for A_0 (Eq. 14)
     nah, nbh = I[I_NAH], I[I_NBH]
@@ -780,7 +821,7 @@ def imc_step(S, I, y, r_next):
         for r in range(p):
             y_hist[lag, r] = y_hist[lag - 1, r]
     for r in range(p):
-        y_hist[0, r] = y[r] if measured else S[oymn + r] + S[odf + r]
+        y_hist[0, r] = y[r] if measured else S[oym + r] + S[odf + r]
     if I[I_HAS_YH] == 0:
         for lag in range(1, nah):
             for r in range(p):
@@ -825,6 +866,15 @@ def imc_step(S, I, y, r_next):
             for i in range(m):
                 u_new[i] = u_prev[i]
             I[I_DIVERGED] = 1
+        I[I_STUCK] = I[I_STUCK] + 1 if not conv else 0
+        if I[I_PROBE_AFTER] > 0 and I[I_STUCK] >= I[I_PROBE_AFTER]:
+            # square wave of period 2 (2 + i) on input i, clipped (UModelIMC._probe)
+            amp = S[F_PROBE_AMP]
+            for i in range(m):
+                sign = 1.0 if (I[I_STUCK] // (2 + i)) % 2 == 0 else -1.0
+                span_i = S[oumax + i] - S[oumin + i]
+                u_new[i] = _clip1(u_new[i] + amp * span_i * sign, S[oumin + i],
+                                  S[oumax + i])
     at_limit = 0
     for i in range(m):
         if u_new[i] <= S[oumin + i] or u_new[i] >= S[oumax + i]:

@@ -62,7 +62,7 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
     nah, nbh = max(model.a0.na, 1), max(model.a0.nb, 1)
     kk = model.n_rbf
     n_exc = (config.excitation_steps if config.excitation_steps is not None
-             else int(np.clip(5 * n, 50, 400)))
+             else int(np.clip(3 * n, 30, 300)))
     hold = config.excitation_hold
     n_lev = -(-n_exc // hold)
     q = max(p, m)
@@ -95,6 +95,7 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
     S[K.F_ALPHA] = config.feedback_filter
     S[K.F_RBFW] = model.a0.rbf_width
     S[K.F_BAND] = config.excitation_band
+    S[K.F_PROBE_AMP] = config.probe_amplitude
     u_prev = (0.5 * (u_min + u_max) if u_rest is None
               else np.clip(np.asarray(u_rest, float), u_min, u_max))
     put("uprev", u_prev)
@@ -118,7 +119,8 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
            K.I_REMEDY: REMEDY_CODES[config.newton.remedy], K.I_MAXIT: config.newton.max_iter,
            K.I_RESTARTS: int(config.newton.restarts), K.I_NEXC: n_exc, K.I_EXCHOLD: hold,
            K.I_MEASURED: int(config.regressor_outputs == "measured"),
-           K.I_NLEV: max(n_lev, 1)}
+           K.I_NLEV: max(n_lev, 1), K.I_RCOOL: config.newton.restart_cooldown,
+           K.I_PROBE_AFTER: config.probe_after}
     for k, v in hdr.items():
         I[k] = v
     names = [name for name, _ in sizes]
