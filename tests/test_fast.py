@@ -112,6 +112,62 @@ def test_newton_matches_reference_solver(remedy):
     assert 20 < n_conv < 200   # both kinds of problem were met
 
 
+@pytest.mark.parametrize("remedy", ["regularize", "pinv", "previous"])
+def test_newton_vanishing_jacobian_is_singular(remedy):
+    """F(u) = u - u^2 / 2 has F'(1) = 0 by cancellation of terms of size 1: from u0 near 1
+    the 1x1 Jacobian (condition number 1) counts as singular in both solvers."""
+    model = UModel(1, 1, 2, A0Spec(kind="constant"))
+    cfg = IMCConfig(degree=2, a0=model.a0, estimator="nlms",
+                    newton=NewtonOptions(remedy=remedy))
+    lo, hi = np.array([-2.0]), np.array([2.0])
+    S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
+    W = np.zeros(100)
+    theta = np.array([[0.0, 1.0, -0.5]])
+    c, A = model.split(theta, np.ones(1))
+    seen = 0
+    for u0, target in [(1.0 + 1e-14, 0.3), (1.0 - 3e-15, 0.45), (1.0, 0.2), (0.2, 0.1),
+                       (1.0 + 1e-13, 0.7)]:
+        u0 = np.array([u0])
+        res = NewtonSolver(lo, hi, cfg.newton).solve(c, A, np.array([target]), u0)
+        u = np.zeros(1)
+        I[K.I_HAS_LINV] = 0
+        r_fast, conv, sing = K.newton_solve(S, I, c, theta, 1, np.array([target]), u0, u, W)
+        assert (conv, sing) == (res.converged, res.singular)
+        seen += sing
+        np.testing.assert_allclose(u, res.u, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(r_fast, res.residual, rtol=1e-6, atol=1e-12)
+    assert 0 < seen < 5
+
+
+@pytest.mark.parametrize("remedy", ["regularize", "pinv", "previous"])
+def test_newton_3x3_matches_reference_solver(remedy):
+    """The general (Jacobi SVD) path of the singular test, 3 inputs and outputs."""
+    rng = np.random.default_rng(11)
+    model = UModel(3, 3, 2, A0Spec(kind="constant"))
+    cfg = IMCConfig(degree=2, a0=model.a0, estimator="nlms",
+                    newton=NewtonOptions(remedy=remedy))
+    lo, hi = -np.ones(3), np.ones(3)
+    S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
+    W = np.zeros(400)
+    n_conv = 0
+    for _ in range(100):
+        theta = rng.normal(size=(3, model.n_features))
+        c, A = model.split(theta, np.ones(1))
+        target = UModel.evaluate(c, A, rng.uniform(-1.2, 1.2, 3))
+        u0 = rng.uniform(-1, 1, 3)
+        res = NewtonSolver(lo, hi, cfg.newton).solve(c, A, target, u0)
+        u = np.zeros(3)
+        I[K.I_HAS_LINV] = 0
+        r_fast, conv, sing = K.newton_solve(S, I, c, theta, 1, target, u0, u, W)
+        assert (conv, sing) == (res.converged, res.singular)
+        n_conv += conv
+        if res.converged:
+            np.testing.assert_allclose(u, res.u, rtol=1e-9, atol=1e-9)
+        else:
+            np.testing.assert_allclose(r_fast, res.residual, rtol=1e-6, atol=1e-12)
+    assert 10 < n_conv < 100
+
+
 # ------------------------------------------------------- controller, stepwise
 @pytest.mark.parametrize("estimator", ["lms", "nlms", "eq38", "eq36", "rls"])
 @pytest.mark.parametrize("a0", ["arx", "arx+rbf"])
@@ -167,6 +223,44 @@ def test_closed_loop_matches_reference(base, controller):
     _compare_results(ref, fast)
     _close(ref.parameters, fast.parameters)
     _close(ref.regressors, fast.regressors)
+
+
+UNREACHABLE = copy.deepcopy(HAMMERSTEIN)
+# x(u) = u + 0.5 u^2 - 0.3 u^3 on [-1, 1] spans about [-0.36, 1.2] and the static gain
+# b / (1 - a) is 1: the levels 1.5 and -0.8 are out of reach
+UNREACHABLE["reference"] = {"type": "steps", "levels": [[0.5], [1.5], [-0.8], [0.3]],
+                            "hold": 100}
+
+
+@pytest.mark.parametrize("controller", [
+    {"newton_restart_cooldown": 3},
+    {"probe_after": 5, "probe_amplitude": 0.05},
+    {"newton_restart_cooldown": 2, "probe_after": 7, "estimator": "nlms"},
+])
+def test_cooldown_and_probing_match_reference(controller):
+    """restart_cooldown (NewtonOptions) and probe_after (IMCConfig) on unreachable targets:
+    the compiled loop, and FastIMC step by step, against the reference."""
+    cfg = _cfg(UNREACHABLE, **controller)
+    ref = run(cfg, record_parameters=True)
+    fast = run_config_fast(cfg, record_parameters=True)
+    _compare_results(ref, fast)
+    _close(ref.parameters, fast.parameters)
+    assert ref.flags["unreachable"].sum() > 50
+    # the options do act on this run (else the test would prove nothing)
+    plain = run(_cfg(UNREACHABLE, **{k: v for k, v in controller.items()
+                                     if k == "estimator"}))
+    assert not np.array_equal(plain.inputs, ref.inputs)
+    b = build(cfg)
+    ctrl = b.controller
+    fimc = FastIMC.from_reference(build(cfg).controller)
+    plant, state = b.plant, b.plant.initial_state()
+    for t in range(cfg.steps):
+        y = plant.output(state) + b.noise[t]
+        u_r, i_r = ctrl.step(y, b.reference[t + 1])
+        u_f, i_f = fimc.step(y, b.reference[t + 1])
+        _close(u_r, u_f)
+        assert i_r.unreachable == i_f.unreachable, t
+        state = plant.step(state, u_r)
 
 
 def test_heat_exchanger_excitation_bitwise_and_metrics_close():
