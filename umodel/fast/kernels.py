@@ -450,15 +450,156 @@ def _inverse(J, n, W, out):
 
 
 # ============================================================ Newton inverse
+# The Newton kernels keep their scratch vectors in one work array ``W`` at fixed offsets
+# (:func:`_w_offsets`) and index it directly: every array handed to a compiled call, and
+# every view, costs a reference-count increment and decrement (atomic), which dominated
+# an iteration when each helper took its vectors as separate arrays.
 @njit(cache=True)
-def _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs, scale):
-    """Newton correction ``H`` (Eq. 11) with the singular remedy (``NewtonSolver._step``).
+def _w_offsets(q):
+    """Offsets in ``W`` of ``u, F, Fn, un, step, start, s, rhs`` (``q`` each), of
+    ``J, JT, U, V, G`` (``q * q`` each), then of ``c``, ``E`` (``q`` each) and the
+    ``A_j`` (``deg p m``, ``A_j[r, i]`` at ``(j p + r) m + i``): ``10 q + 5 q^2 + deg p m``
+    in all (:func:`newton_work_size`)."""
+    return (0, q, 2 * q, 3 * q, 4 * q, 5 * q, 6 * q, 7 * q, 8 * q, 8 * q + q * q,
+            8 * q + 2 * q * q, 8 * q + 3 * q * q, 8 * q + 4 * q * q, 8 * q + 5 * q * q,
+            9 * q + 5 * q * q, 10 * q + 5 * q * q)
+
+
+@njit(cache=True)
+def newton_work_size(p, m, deg):
+    """Length of the work array of :func:`newton_solve`."""
+    q = max(p, m)
+    return 10 * q + 5 * q * q + deg * p * m
+
+
+@njit(cache=True)
+def _eval_res(W, q, deg, p, m, ou, oF):
+    """``W[oF:] = F(U) - E`` at ``U = W[ou:]`` (:func:`_evaluate` then the target, same
+    operations; ``c``, ``E``, ``A_j`` from ``W``); returns ``max |F(U) - E|`` as
+    :func:`_maxabs`."""
+    oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+    for r in range(p):
+        acc = W[oc + r]
+        for j in range(deg):
+            s = 0.0
+            for i in range(m):
+                ui = W[ou + i]
+                uj = ui
+                for _ in range(j):
+                    uj = uj * ui
+                s += W[oA + (j * p + r) * m + i] * uj
+            acc += s
+        W[oF + r] = acc - W[oE + r]
+    mx = abs(W[oF])
+    for r in range(1, p):
+        a = abs(W[oF + r])
+        if a > mx or math.isnan(a):
+            if not math.isnan(mx):
+                mx = a
+    return mx
+
+
+@njit(cache=True)
+def _jac_w(W, q, deg, p, m, ou, oJ):
+    """:func:`_jacobian` into ``W[oJ:]`` (p x m, row-major) at ``U = W[ou:]``; returns
+    :func:`_jacobian_scale` at the same ``U``."""
+    oA = 10 * q + 5 * q * q
+    sq = 0.0
+    for r in range(p):
+        for i in range(m):
+            acc = 0.0
+            acc_abs = 0.0
+            ui = W[ou + i]
+            au = abs(ui)
+            for j in range(deg):
+                uj = 1.0
+                vj = 1.0
+                for _ in range(j):
+                    uj = uj * ui
+                    vj = vj * au
+                t = W[oA + (j * p + r) * m + i]
+                acc += ((j + 1) * t) * uj
+                acc_abs += ((j + 1) * abs(t)) * vj
+            W[oJ + r * m + i] = acc
+            sq += acc_abs * acc_abs
+    return math.sqrt(sq)
+
+
+@njit(cache=True)
+def _lu_solve_w(W, oA, ob, ox, n):
+    """:func:`_lu_solve` on ``W[oA:]`` (n x n, overwritten), ``W[ob:]`` into ``W[ox:]``."""
+    for i in range(n):
+        W[ox + i] = W[ob + i]
+    for col in range(n):
+        piv = col
+        big = abs(W[oA + col * n + col])
+        for r in range(col + 1, n):
+            if abs(W[oA + r * n + col]) > big:
+                big = abs(W[oA + r * n + col])
+                piv = r
+        if piv != col:
+            for k in range(n):
+                tmp = W[oA + col * n + k]
+                W[oA + col * n + k] = W[oA + piv * n + k]
+                W[oA + piv * n + k] = tmp
+            tmp = W[ox + col]
+            W[ox + col] = W[ox + piv]
+            W[ox + piv] = tmp
+        d = W[oA + col * n + col]
+        if d == 0.0:
+            return False
+        inv = 1.0 / d
+        for r in range(col + 1, n):
+            f = W[oA + r * n + col] * inv
+            W[oA + r * n + col] = f
+            for k in range(col + 1, n):
+                W[oA + r * n + k] -= f * W[oA + col * n + k]
+            W[ox + r] -= f * W[ox + col]
+    for i in range(n - 1, -1, -1):
+        acc = W[ox + i]
+        for k in range(i + 1, n):
+            acc -= W[oA + i * n + k] * W[ox + k]
+        W[ox + i] = acc / W[oA + i * n + i]
+    return True
+
+
+@njit(cache=True)
+def _svals_w(W, oJ, p, m, q):
+    """:func:`_svals` of ``J = W[oJ:]`` (p x m): closed form for 1 x 1 and 2 x 2, else
+    the Jacobi SVD on views of ``W``."""
+    for k in range(p * m):
+        if not math.isfinite(W[oJ + k]):
+            return np.nan, np.nan, False
+    if p == 1 and m == 1:
+        a = abs(W[oJ])
+        return a, a, True
+    if p == 2 and m == 2:
+        a, b, c, d = W[oJ], W[oJ + 1], W[oJ + 2], W[oJ + 3]
+        e, f, g, h = a + d, c - b, a - d, c + b
+        s1 = math.sqrt(e * e + f * f)
+        s2 = math.sqrt(g * g + h * h)
+        smax = 0.5 * (s1 + s2)
+        det = abs(a * d - b * c)
+        if smax == 0.0:
+            return 0.0, 0.0, True
+        return smax, det / smax, True
+    o = _w_offsets(q)
+    return _svals(W[oJ:oJ + p * m].reshape((p, m)), p, m,
+                  W[o[9]:o[9] + p * m].reshape((m, p)), W[o[10]:o[10] + q * q].reshape((q, q)),
+                  W[o[6]:o[6] + q], W[o[11]:o[11] + q * q].reshape((q, q)))
+
+
+@njit(cache=True)
+def _newton_step(S, I, W, q, p, m, scale):
+    """Newton correction ``H`` (Eq. 11) with the singular remedy (``NewtonSolver._step``),
+    from ``J``, ``F`` into ``step`` of ``W``.
 
     ``J`` is singular when its smallest singular value is at most
     ``max(s_max, scale) / singular_cond`` (``scale``: :func:`_jacobian_scale`); the pinv
     remedy cuts singular values at that same level.
     """
-    smax, smin, finite = _svals(J, p, m, JT, U, s, V)
+    _, oF, _, _, ostep, _, os, orhs, oJ, oJT, oU, oV, oG, _, _, _ = _w_offsets(q)
+    smax, smin, finite = _svals_w(W, oJ, p, m, q)
     ref = (smax if not scale > smax else scale) if finite else np.inf
     cut = ref / S[F_SCOND]
     singular = (not math.isfinite(ref)) or smin <= cut
@@ -470,30 +611,40 @@ def _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs, scale):
             for k in range(m):
                 g = 0.0
                 for r in range(p):
-                    g += J[r, i] * J[r, k]
-                G[i, k] = g
-            rhs[i] = 0.0
+                    g += W[oJ + r * m + i] * W[oJ + r * m + k]
+                W[oG + i * m + k] = g
+            acc = 0.0
             for r in range(p):
-                rhs[i] += J[r, i] * F[r]
+                acc += W[oJ + r * m + i] * W[oF + r]
+            W[orhs + i] = acc
         for i in range(m):
-            tr += G[i, i]
+            tr += W[oG + i * m + i]
         lam = S[F_REG] * max(tr / m, 1e-300)
         if singular:
             lam = max(lam, 1e-3 * tr / m, 1e-12)
         for i in range(m):
-            G[i, i] += lam
-        ok = _lu_solve(G, rhs, m, step)
+            W[oG + i * m + i] += lam
+        ok = _lu_solve_w(W, oG, orhs, ostep, m)
         for i in range(m):
-            step[i] = -step[i] if ok else np.nan
+            W[ostep + i] = -W[ostep + i] if ok else np.nan
         return singular
+    # the other remedies on views (each costs a little; the default is above)
+    J = W[oJ:oJ + p * m].reshape((p, m))
+    F = W[oF:oF + q]
+    step = W[ostep:ostep + q]
+    JT = W[oJT:oJT + p * m].reshape((m, p))
+    U = W[oU:oU + q * q].reshape((q, q))
+    V = W[oV:oV + q * q].reshape((q, q))
+    s = W[os:os + q]
     if remedy == REM_PINV or p != m:
         _pinv_apply(J, p, m, rcond, F, step, JT, U, s, V)
         for i in range(m):
             step[i] = -step[i]
         return singular
     # "previous": invert J while it is well conditioned, else reuse the last inverse
+    LINV = S[I[O_LINV]:I[O_LINV] + m * p].reshape((m, p))
     if not singular:
-        if _inverse(J, m, G, LINV):
+        if _inverse(J, m, W[oG:oG + m * m].reshape((m, m)), LINV):
             I[I_HAS_LINV] = 1
         else:  # the reference's np.linalg.inv would raise here; cond said regular
             singular = True
@@ -511,73 +662,68 @@ def _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs, scale):
 
 
 @njit(cache=True)
-def _newton(S, I, c, theta, n0, target, u0, umin, umax, span, u, F, Fn, un, J, step,
-            LINV, JT, U, s, V, G, rhs):
+def _newton(S, I, u0, W, q, scale):
     """Damped, projected Newton-Raphson from ``u0`` (Eq. 8-12; ``NewtonSolver._newton``).
 
-    Leaves the result in ``u`` and returns ``(residual, iterations, converged, singular)``.
+    Leaves the result in ``u`` of ``W`` and returns ``(residual, iterations, converged,
+    singular)``.
     """
     p, m, deg = I[I_P], I[I_M], I[I_DEG]
     tol, max_step = S[F_TOL], S[F_MAXSTEP]
+    ou, oF, oFn, oun, ostep, _, _, _, oJ, _, _, _, _, _, _, _ = _w_offsets(q)
+    oumin, oumax, ospan = I[O_UMIN], I[O_UMAX], I[O_SPAN]
     for i in range(m):
         v = u0[i]
-        if v < umin[i]:
-            v = umin[i]
-        if v > umax[i]:
-            v = umax[i]
-        u[i] = v
-    _evaluate(c, theta, n0, deg, p, m, u, F)
-    for r in range(p):
-        F[r] = F[r] - target[r]
-    scale = 1.0 + _maxabs(target, p)
-    res = _maxabs(F, p)
+        if v < S[oumin + i]:
+            v = S[oumin + i]
+        if v > S[oumax + i]:
+            v = S[oumax + i]
+        W[ou + i] = v
+    res = _eval_res(W, q, deg, p, m, ou, oF)
     singular = False
     it = 0
-    while it < I[I_MAXIT] and res > tol * scale:
+    maxit = I[I_MAXIT]
+    while it < maxit and res > tol * scale:
         it += 1
-        _jacobian(theta, n0, deg, p, m, u, J)
-        # size of the terms summed into J: J ~ 0 by cancellation is singular too
-        j_scale = _jacobian_scale(theta, n0, deg, p, m, u)
-        if _newton_step(S, I, J, F, p, m, step, LINV, JT, U, s, V, G, rhs, j_scale):
+        # J, and the size of the terms summed into it: J ~ 0 by cancellation is singular
+        j_scale = _jac_w(W, q, deg, p, m, ou, oJ)
+        if _newton_step(S, I, W, q, p, m, j_scale):
             singular = True
         # trust region: no input moves more than max_step of its range
-        big = abs(step[0]) / (max_step * span[0])
+        big = abs(W[ostep]) / (max_step * S[ospan])
         for i in range(1, m):
-            b = abs(step[i]) / (max_step * span[i])
+            b = abs(W[ostep + i]) / (max_step * S[ospan + i])
             if b > big or math.isnan(b):
                 if not math.isnan(big):
                     big = b
         if big > 1.0:
             for i in range(m):
-                step[i] = step[i] / big
+                W[ostep + i] = W[ostep + i] / big
         # damping: halve until the residual does not grow
         alpha = 1.0
         res_new = np.nan
         for _ in range(8):
             for i in range(m):
-                v = u[i] + alpha * step[i]
-                if v < umin[i]:
-                    v = umin[i]
-                if v > umax[i]:
-                    v = umax[i]
-                un[i] = v
-            _evaluate(c, theta, n0, deg, p, m, un, Fn)
-            for r in range(p):
-                Fn[r] = Fn[r] - target[r]
-            res_new = _maxabs(Fn, p)
+                v = W[ou + i] + alpha * W[ostep + i]
+                if v < S[oumin + i]:
+                    v = S[oumin + i]
+                if v > S[oumax + i]:
+                    v = S[oumax + i]
+                W[oun + i] = v
+            res_new = _eval_res(W, q, deg, p, m, oun, oFn)
             if res_new <= res:
                 break
             alpha *= 0.5
         same = True
         for i in range(m):
-            if un[i] != u[i]:
+            if W[oun + i] != W[ou + i]:
                 same = False
         if res_new > res or same:
             break  # no descent left: closest point found (limit or local minimum)
         for i in range(m):
-            u[i] = un[i]
+            W[ou + i] = W[oun + i]
         for r in range(p):
-            F[r] = Fn[r]
+            W[oF + r] = W[oFn + r]
         res = res_new
     return res, it, res <= tol * scale, singular
 
@@ -588,56 +734,36 @@ def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
     of the central half of the limits; the best result is left in ``u_out``.
 
     Returns ``(residual, converged, singular)``. ``W`` is scratch of length
-    ``8 max(p, m) + 5 max(p, m)^2`` at least.
+    :func:`newton_work_size` at least; ``c``, ``E`` and the ``A_j`` are copied into it
+    once, so that the iterations index one array.
     """
-    p, m = I[I_P], I[I_M]
-    umin = S[I[O_UMIN]:I[O_UMIN] + m]
-    umax = S[I[O_UMAX]:I[O_UMAX] + m]
-    span = S[I[O_SPAN]:I[O_SPAN] + m]
-    LINV = S[I[O_LINV]:I[O_LINV] + m * p].reshape((m, p))
+    p, m, deg = I[I_P], I[I_M], I[I_DEG]
     q = max(p, m)
-    o = 0
-    u = W[o:o + q]
-    o += q
-    F = W[o:o + q]
-    o += q
-    Fn = W[o:o + q]
-    o += q
-    un = W[o:o + q]
-    o += q
-    step = W[o:o + q]
-    o += q
-    start = W[o:o + q]
-    o += q
-    s = W[o:o + q]
-    o += q
-    rhs = W[o:o + q]
-    o += q
-    J = W[o:o + p * m].reshape((p, m))
-    o += q * q
-    JT = W[o:o + p * m].reshape((m, p))
-    o += q * q
-    U = W[o:o + q * q].reshape((q, q))
-    o += q * q
-    V = W[o:o + q * q].reshape((q, q))
-    o += q * q
-    G = W[o:o + m * m].reshape((m, m))
-    o += q * q
-
-    best_res, _, best_conv, best_sing = _newton(S, I, c, theta, n0, target, u0, umin, umax,
-                                                span, u_out, F, Fn, un, J, step, LINV, JT,
-                                                U, s, V, G, rhs)
+    oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+    for r in range(p):
+        W[oc + r] = c[r]
+        W[oE + r] = target[r]
+        for j in range(deg):
+            for i in range(m):
+                W[oA + (j * p + r) * m + i] = theta[r, n0 + j * m + i]
+    scale = 1.0 + _maxabs(target, p)
+    ou, ostart = 0, 5 * q
+    oumin, oumax, ospan = I[O_UMIN], I[O_UMAX], I[O_SPAN]
+    best_res, _, best_conv, best_sing = _newton(S, I, u0, W, q, scale)
+    for i in range(m):
+        u_out[i] = W[ou + i]
     if best_conv or I[I_RESTARTS] == 0:
         return best_res, best_conv, best_sing
     if I[I_COOLDOWN] > 0:
         I[I_COOLDOWN] -= 1
         return best_res, best_conv, best_sing
     warm_res = best_res
+    start = W[ostart:ostart + q]
     n_starts = 1 + (2 ** m if m <= 4 else 2 * m)
     for k in range(n_starts):
         for i in range(m):
-            mid = 0.5 * (umin[i] + umax[i])
-            quarter = 0.25 * span[i]
+            mid = 0.5 * (S[oumin + i] + S[oumax + i])
+            quarter = 0.25 * S[ospan + i]
             if k == 0:
                 start[i] = mid
             elif m <= 4:
@@ -647,11 +773,10 @@ def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
                 axis = (k - 1) // 2
                 sign = -1.0 if (k - 1) % 2 == 0 else 1.0
                 start[i] = mid + (sign if i == axis else 0.0) * quarter
-        res, _, conv, sing = _newton(S, I, c, theta, n0, target, start, umin, umax, span,
-                                     u, F, Fn, un, J, step, LINV, JT, U, s, V, G, rhs)
+        res, _, conv, sing = _newton(S, I, start, W, q, scale)
         if res < best_res * (1 - 1e-12):
             for i in range(m):
-                u_out[i] = u[i]
+                u_out[i] = W[ou + i]
             best_res, best_conv, best_sing = res, conv, best_sing or sing
         if best_conv:
             break
