@@ -25,8 +25,8 @@ SVD and LU, so single operations can differ in the last bit; the start-up excita
 staircase is bit for bit identical. These last-bit differences stay at the level of
 ``1e-12`` relative over whole runs for stable loops (see ``tests/test_fast.py`` for the
 tolerances tested and why), but a discrete decision taken exactly at a threshold (a
-Newton residual at its tolerance, a condition number at ``singular_cond``) may go the
-other way, so agreement is a tolerance, not an identity.
+Newton residual at its tolerance, a smallest singular value at the singular cut) may go
+the other way, so agreement is a tolerance, not an identity.
 
 The kernels (:mod:`umodel.fast.kernels`) are written once and also run as plain Python
 with ``NUMBA_DISABLE_JIT=1``; they are compiled on first use and cached on disk

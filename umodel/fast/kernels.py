@@ -136,23 +136,6 @@ def _pairwise_sum(v, k):
 
 # ============================================================= U-model pieces
 @njit(cache=True)
-def _evaluate(c, theta, n0, deg, p, m, u, out):
-    """``F(U) = c + sum_j A_j U^j`` (Eq. 5; ``UModel.evaluate``), ``A_j`` read from theta."""
-    for r in range(p):
-        out[r] = c[r]
-    # uj = uj * u, as the reference (repeated products, not pow)
-    for j in range(deg):
-        for r in range(p):
-            s = 0.0
-            for i in range(m):
-                uj = u[i]
-                for _ in range(j):
-                    uj = uj * u[i]
-                s += theta[r, n0 + j * m + i] * uj
-            out[r] += s
-
-
-@njit(cache=True)
 def _jacobian(theta, n0, deg, p, m, u, J):
     """``F'(U) = sum_j j A_j diag(U^{j-1})`` (Eq. 10, 37; ``UModel.jacobian``)."""
     for r in range(p):
@@ -165,24 +148,6 @@ def _jacobian(theta, n0, deg, p, m, u, J):
                 for _ in range(j):
                     uj = uj * u[i]
                 J[r, i] += ((j + 1) * theta[r, n0 + j * m + i]) * uj
-
-
-@njit(cache=True)
-def _jacobian_scale(theta, n0, deg, p, m, u):
-    """``||jacobian(|A|, |U|)||_F``: the size of the terms summed into ``F'(U)``
-    (``NewtonSolver._newton``; same accumulation order as :func:`_jacobian`)."""
-    sq = 0.0
-    for r in range(p):
-        for i in range(m):
-            acc = 0.0
-            au = abs(u[i])
-            for j in range(deg):
-                uj = 1.0
-                for _ in range(j):
-                    uj = uj * au
-                acc += ((j + 1) * abs(theta[r, n0 + j * m + i])) * uj
-            sq += acc * acc
-    return math.sqrt(sq)
 
 
 @njit(cache=True)
@@ -374,44 +339,6 @@ def _pinv_apply(J, p, m, rcond, F, out, JT, U, s, V):
 
 
 @njit(cache=True)
-def _lu_solve(Am, b, n, x):
-    """Solve ``Am x = b`` (n x n, overwritten) by LU with partial pivoting (as LAPACK gesv)."""
-    for i in range(n):
-        x[i] = b[i]
-    for col in range(n):
-        piv = col
-        big = abs(Am[col, col])
-        for r in range(col + 1, n):
-            if abs(Am[r, col]) > big:
-                big = abs(Am[r, col])
-                piv = r
-        if piv != col:
-            for k in range(n):
-                tmp = Am[col, k]
-                Am[col, k] = Am[piv, k]
-                Am[piv, k] = tmp
-            tmp = x[col]
-            x[col] = x[piv]
-            x[piv] = tmp
-        d = Am[col, col]
-        if d == 0.0:
-            return False
-        inv = 1.0 / d
-        for r in range(col + 1, n):
-            f = Am[r, col] * inv
-            Am[r, col] = f
-            for k in range(col + 1, n):
-                Am[r, k] -= f * Am[col, k]
-            x[r] -= f * x[col]
-    for i in range(n - 1, -1, -1):
-        acc = x[i]
-        for k in range(i + 1, n):
-            acc -= Am[i, k] * x[k]
-        x[i] = acc / Am[i, i]
-    return True
-
-
-@njit(cache=True)
 def _inverse(J, n, W, out):
     """``out = inv(J)`` (n x n) by Gauss-Jordan with partial pivoting; False if singular."""
     for r in range(n):
@@ -474,9 +401,9 @@ def newton_work_size(p, m, deg):
 
 @njit(cache=True)
 def _eval_res(W, q, deg, p, m, ou, oF):
-    """``W[oF:] = F(U) - E`` at ``U = W[ou:]`` (:func:`_evaluate` then the target, same
-    operations; ``c``, ``E``, ``A_j`` from ``W``); returns ``max |F(U) - E|`` as
-    :func:`_maxabs`."""
+    """``W[oF:] = F(U) - E`` at ``U = W[ou:]``: ``UModel.evaluate`` (Eq. 5, repeated
+    products for the powers) minus the target, ``c``, ``E``, ``A_j`` read from ``W``;
+    returns ``max |F(U) - E|`` as :func:`_maxabs`."""
     oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
     for r in range(p):
         acc = W[oc + r]
@@ -502,7 +429,8 @@ def _eval_res(W, q, deg, p, m, ou, oF):
 @njit(cache=True)
 def _jac_w(W, q, deg, p, m, ou, oJ):
     """:func:`_jacobian` into ``W[oJ:]`` (p x m, row-major) at ``U = W[ou:]``; returns
-    :func:`_jacobian_scale` at the same ``U``."""
+    ``||jacobian(|A|, |U|)||_F``, the size of the terms summed into ``F'(U)``
+    (``NewtonSolver._newton``)."""
     oA = 10 * q + 5 * q * q
     sq = 0.0
     for r in range(p):
@@ -527,7 +455,9 @@ def _jac_w(W, q, deg, p, m, ou, oJ):
 
 @njit(cache=True)
 def _lu_solve_w(W, oA, ob, ox, n):
-    """:func:`_lu_solve` on ``W[oA:]`` (n x n, overwritten), ``W[ob:]`` into ``W[ox:]``."""
+    """Solve ``A x = b`` by LU with partial pivoting (as LAPACK gesv): ``A = W[oA:]``
+    (n x n, row-major, overwritten), ``b = W[ob:]``, ``x`` into ``W[ox:]``; False if
+    ``A`` is exactly singular."""
     for i in range(n):
         W[ox + i] = W[ob + i]
     for col in range(n):
@@ -585,8 +515,9 @@ def _svals_w(W, oJ, p, m, q):
         return smax, det / smax, True
     o = _w_offsets(q)
     return _svals(W[oJ:oJ + p * m].reshape((p, m)), p, m,
-                  W[o[9]:o[9] + p * m].reshape((m, p)), W[o[10]:o[10] + q * q].reshape((q, q)),
-                  W[o[6]:o[6] + q], W[o[11]:o[11] + q * q].reshape((q, q)))
+                  W[o[9]:o[9] + p * m].reshape((m, p)),
+                  W[o[10]:o[10] + q * q].reshape((q, q)), W[o[6]:o[6] + q],
+                  W[o[11]:o[11] + q * q].reshape((q, q)))
 
 
 @njit(cache=True)
@@ -595,7 +526,7 @@ def _newton_step(S, I, W, q, p, m, scale):
     from ``J``, ``F`` into ``step`` of ``W``.
 
     ``J`` is singular when its smallest singular value is at most
-    ``max(s_max, scale) / singular_cond`` (``scale``: :func:`_jacobian_scale`); the pinv
+    ``max(s_max, scale) / singular_cond`` (``scale``: from :func:`_jac_w`); the pinv
     remedy cuts singular values at that same level.
     """
     _, oF, _, _, ostep, _, os, orhs, oJ, oJT, oU, oV, oG, _, _, _ = _w_offsets(q)
