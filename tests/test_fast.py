@@ -230,25 +230,33 @@ UNREACHABLE = copy.deepcopy(HAMMERSTEIN)
 # b / (1 - a) is 1: the levels 1.5 and -0.8 are out of reach
 UNREACHABLE["reference"] = {"type": "steps", "levels": [[0.5], [1.5], [-0.8], [0.3]],
                             "hold": 100}
+# 2x2: |F(U)| <= 0.1 + 1.35 + 0.15 on the first output, so 3 is out of reach; the second
+# input gets its own probing period
+UNREACHABLE_2X2 = copy.deepcopy(UMODEL_PLANT)
+UNREACHABLE_2X2["reference"] = {"type": "steps", "hold": 100,
+                                "levels": [[0.5, 0.2], [3.0, -0.5], [-0.4, 3.0], [0.2, 0.1]]}
+# past the second level the probed loop is sensitive in itself: scaling y by 1 +- 1e-15
+# in the reference alone moves its inputs by up to 0.06 from sample 224 on
+UNREACHABLE_2X2["steps"] = 210
 
 
-@pytest.mark.parametrize("controller", [
-    {"newton_restart_cooldown": 3},
-    {"probe_after": 5, "probe_amplitude": 0.05},
-    {"newton_restart_cooldown": 2, "probe_after": 7, "estimator": "nlms"},
+@pytest.mark.parametrize("base,controller", [
+    (UNREACHABLE, {"newton_restart_cooldown": 3}),
+    (UNREACHABLE, {"probe_after": 5, "probe_amplitude": 0.05}),
+    (UNREACHABLE, {"newton_restart_cooldown": 2, "probe_after": 7, "estimator": "nlms"}),
+    (UNREACHABLE_2X2, {"newton_restart_cooldown": 4, "probe_after": 6}),
 ])
-def test_cooldown_and_probing_match_reference(controller):
+def test_cooldown_and_probing_match_reference(base, controller):
     """restart_cooldown (NewtonOptions) and probe_after (IMCConfig) on unreachable targets:
     the compiled loop, and FastIMC step by step, against the reference."""
-    cfg = _cfg(UNREACHABLE, **controller)
+    cfg = _cfg(base, **controller)
     ref = run(cfg, record_parameters=True)
     fast = run_config_fast(cfg, record_parameters=True)
     _compare_results(ref, fast)
     _close(ref.parameters, fast.parameters)
     assert ref.flags["unreachable"].sum() > 50
     # the options do act on this run (else the test would prove nothing)
-    plain = run(_cfg(UNREACHABLE, **{k: v for k, v in controller.items()
-                                     if k == "estimator"}))
+    plain = run(_cfg(base, **{k: v for k, v in controller.items() if k == "estimator"}))
     assert not np.array_equal(plain.inputs, ref.inputs)
     b = build(cfg)
     ctrl = b.controller
