@@ -180,8 +180,9 @@ def test_controller_step_matches_reference(estimator, a0):
     plant, state = b.plant, b.plant.initial_state()
     for t in range(cfg.steps):
         y = plant.output(state) + b.noise[t]
-        if t == 150:
-            y = y * np.nan       # a lost sample: both hold the input
+        if t in (10, 150, 151):
+            y = y * np.nan       # lost samples (in excitation, and two in a row): both hold
+            # the input and advance the model on its own prediction
         u_r, i_r = ref.step(y, b.reference[t + 1])
         u_f, i_f = fast.step(y, b.reference[t + 1])
         _close(u_r, u_f)

@@ -132,7 +132,7 @@ def _result(plant, reference, steps, warmup, n_done, diverged_at, seconds, rec, 
     metrics = tracking_metrics(ref, Y0[sl], U[sl], plant.u_min, plant.u_max, warmup,
                                plant.dt)
     flags = {k: FL[sl, i].astype(bool) for i, k in enumerate(FLAG_NAMES)}
-    return SimulationResult(
+    return SimulationResult(steps_requested=steps,
         time=np.arange(n_done) * plant.dt, reference=ref, output=Y0[sl], measured=Y[sl],
         inputs=U[sl], model_output=YM[sl], target=E[sl], mu=MU[sl], eta=ETA[sl],
         yprime=YP[sl], parameters=None if TH is None else TH[sl],

@@ -63,7 +63,11 @@ REM_PINV, REM_PREVIOUS, REM_REGULARIZE = 0, 1, 2
 F_LR, F_TRACE_CAP, F_TOL, F_REG, F_SCOND, F_MAXSTEP, F_ALPHA, F_RBFW, F_BAND = range(9)
 F_OUT_ETA = 9
 F_PROBE_AMP = 10
-F_SIZE = 11
+F_YSCALE = 11          # state: max |y| measured so far (UModelIMC._y_scale)
+F_SIZE = 12
+
+#: umodel.control.imc.DIVERGENCE_FACTOR
+_DIVERGENCE_FACTOR = 1e6
 
 _YPRIME_FLOOR = 1e-6  # umodel.estimation.rates._YPRIME_FLOOR
 
@@ -750,9 +754,37 @@ def imc_step(S, I, y, r_next):
     I[I_AT_LIMIT] = 0
     I[I_REJECTED] = 0
     if not _all_finite(y, p):
-        # a non-finite reading never reaches the parameters: hold the input
-        I[I_T] += 1
+        # a missing or non-finite reading: hold the input, leave the parameters alone;
+        # the model advances one sample on its own prediction (UModelIMC._reject)
         I[I_REJECTED] = 1
+        if I[I_HAS_PHI]:
+            nah, nbh = I[I_NAH], I[I_NBH]
+            y_hist = S[I[O_YH]:I[O_YH] + nah * p].reshape((nah, p))
+            u_hist = S[I[O_UH]:I[O_UH] + nbh * m].reshape((nbh, m))
+            for lag in range(nah - 1, 0, -1):
+                for r in range(p):
+                    y_hist[lag, r] = y_hist[lag - 1, r]
+            for r in range(p):
+                y_hist[0, r] = S[oymn + r] + S[odf + r]
+            for lag in range(nbh - 1, 0, -1):
+                for i in range(m):
+                    u_hist[lag, i] = u_hist[lag - 1, i]
+            for i in range(m):
+                u_hist[0, i] = u_prev[i]
+            phi0 = W[0:n0]
+            _features0(I, S, y_hist, u_hist, S[I[O_NOFF]:I[O_NOFF] + p],
+                       S[I[O_NSCL]:I[O_NSCL] + p],
+                       S[I[O_CENT]:I[O_CENT] + max(I[I_K], 1) * p].reshape(
+                           (max(I[I_K], 1), p)), phi0)
+            _regressor(phi0, n0, deg, m, u_prev, phi_prev)
+            for r in range(p):
+                acc = 0.0
+                for k in range(n):
+                    acc += theta[r, k] * phi_prev[k]
+                S[oymn + r] = acc
+            for k in range(n0):
+                phi0_prev[k] = phi0[k]
+        I[I_T] += 1
         for i in range(m):
             S[ou + i] = u_prev[i]
         return
@@ -942,6 +974,15 @@ def imc_step(S, I, y, r_next):
         for k in range(n):
             acc += theta[r, k] * phi_prev[k]
         S[oymn + r] = acc                                # y_m(t+1) = Theta phi (Eq. 16)
+    # a prediction off the scale of everything measured: diverged (UModelIMC.step)
+    ysc = S[F_YSCALE]
+    for r in range(p):
+        ysc = max(ysc, abs(y[r]))
+    S[F_YSCALE] = ysc
+    bound = _DIVERGENCE_FACTOR * (1.0 + ysc)
+    for r in range(p):
+        if not abs(S[oymn + r]) <= bound:
+            I[I_DIVERGED] = 1
     for k in range(n0):
         phi0_prev[k] = phi0[k]
     for i in range(m):
