@@ -61,6 +61,28 @@ def check_output_path(path: str, option: str, suffixes=None):
     return p
 
 
+def enter_realtime(command: str, rt_priority: int | None):
+    """Prepare a real-time process: tight timer slack, ``SCHED_FIFO`` at ``rt_priority``
+    if asked (a warning, not an error, where the system refuses), and SIGTERM raised as
+    KeyboardInterrupt so that the safe state and the log's close run. Returns the old
+    SIGTERM handler, to be restored by the caller."""
+    import signal
+
+    from ..realtime import request_realtime_priority, tighten_timer_slack
+    tighten_timer_slack()
+    if rt_priority is not None:
+        if not 1 <= rt_priority <= 99:
+            raise ConfigError("--rt-priority", f"expected 1-99, got {rt_priority}")
+        why = request_realtime_priority(rt_priority)
+        if why:
+            print(f"umodel {command}: warning: no real-time priority ({why}); "
+                  f"running under the normal scheduler", file=sys.stderr)
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+    return signal.signal(signal.SIGTERM, _term)
+
+
 def write_log(result, path: str | Path):
     """Write the sampled signals of a run; the format follows the file ending."""
     p = Path(path)

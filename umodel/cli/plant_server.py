@@ -12,13 +12,12 @@ from __future__ import annotations
 import argparse
 import math
 import signal
-import sys
 
 import numpy as np
 
 from ..config import load_config
 from ..errors import ConfigError
-from .common import print_json
+from .common import enter_realtime, print_json
 
 __all__ = ["add_parser", "main"]
 
@@ -70,8 +69,7 @@ def _positive(value, option, allow_none=False):
 
 def main(args: argparse.Namespace) -> int:
     from ..config.run import make_reference
-    from ..realtime import (Faults, PlantServer, parse_udp_address, request_realtime_priority,
-                            tighten_timer_slack)
+    from ..realtime import Faults, PlantServer, parse_udp_address
     from ..signals import noise_std
     cfg = load_config(args.config)
     host, port = parse_udp_address(args.address, "--address")
@@ -91,18 +89,7 @@ def main(args: argparse.Namespace) -> int:
         std = noise_std(ref[:cfg.steps], cfg.noise_snr_db)
     server = PlantServer(plant, host, port, rate, faults, f_rng, noise_std=std,
                          watchdog=args.watchdog_s)
-    tighten_timer_slack()
-    if args.rt_priority is not None:
-        if not 1 <= args.rt_priority <= 99:
-            raise ConfigError("--rt-priority", f"expected 1-99, got {args.rt_priority}")
-        why = request_realtime_priority(args.rt_priority)
-        if why:
-            print(f"umodel plant-server: warning: no real-time priority ({why}); "
-                  f"running under the normal scheduler", file=sys.stderr)
-
-    def _term(signum, frame):
-        raise KeyboardInterrupt
-    old = signal.signal(signal.SIGTERM, _term)
+    old = enter_realtime("plant-server", args.rt_priority)
     try:
         print(f"listening on {server.address} (plant {plant.kind}, {plant.p} outputs, "
               f"{plant.m} inputs, {rate:g} samples/s)", flush=True)

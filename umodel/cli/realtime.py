@@ -19,7 +19,7 @@ import sys
 
 from ..config import build, load_config
 from ..errors import ConfigError
-from .common import check_output_path, print_json
+from .common import check_output_path, enter_realtime, print_json
 
 __all__ = ["add_parser", "main"]
 
@@ -90,8 +90,7 @@ def _live_printer(tty: bool):
 def main(args: argparse.Namespace) -> int:
     from ..realtime import (CsvLogWriter, LoopOptions, RateError, RealClock,
                             SerialHardware, SimulatedHardware, UDPHardware, VirtualClock,
-                            log_columns, parse_udp_address, run_loop, spec_of_plant,
-                            tighten_timer_slack, request_realtime_priority)
+                            log_columns, parse_udp_address, run_loop, spec_of_plant)
     from ..realtime.loop import MAX_RATE
     rate = _check(args.rate, "--rate", high=MAX_RATE)
     duration = _check(args.duration, "--duration")
@@ -129,18 +128,7 @@ def main(args: argparse.Namespace) -> int:
         watchdog=args.watchdog_s, max_miss_fraction=args.max_miss_fraction)
     tty = sys.stderr.isatty()
     live = _live_printer(tty) if (args.live or tty) and not args.virtual_time else None
-    tighten_timer_slack()
-    if args.rt_priority is not None:
-        if not 1 <= args.rt_priority <= 99:
-            raise ConfigError("--rt-priority", f"expected 1-99, got {args.rt_priority}")
-        why = request_realtime_priority(args.rt_priority)
-        if why:
-            print(f"umodel realtime: warning: no real-time priority ({why}); "
-                  f"running under the normal scheduler", file=sys.stderr)
-
-    def _term(signum, frame):
-        raise KeyboardInterrupt
-    old = signal.signal(signal.SIGTERM, _term)
+    old = enter_realtime("realtime", args.rt_priority)
     log = None
     try:
         hw.open()

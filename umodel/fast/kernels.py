@@ -736,7 +736,7 @@ def imc_step(S, I, y, r_next):
     oumin, oumax = I[O_UMIN], I[O_UMAX]
     # outputs of the step and small state are written by offset (views cost ~10 ns each)
     ou, oym, oe, omu = I[O_OUT_U], I[O_OUT_YM], I[O_OUT_E], I[O_OUT_MU]
-    oyp, otg, oymn, odf, oup = I[O_OUT_YP], I[O_OUT_TG], I[O_YMN], I[O_DF], I[O_UPREV]
+    oyp, otg, oymn, odf = I[O_OUT_YP], I[O_OUT_TG], I[O_YMN], I[O_DF]
     W = S[I[O_WORK]:]
     exciting = I[I_T] < I[I_NEXC]
 
