@@ -178,6 +178,7 @@ _CONFORMANCE_TABLES = {
     "umodel": {"type": "umodel", "c0": [0.2, -0.1], "a": [[[0.5, 0.1], [0.0, 0.4]]],
                "coefficients": [[[1.0, 0.3], [0.2, 0.8]], [[0.3, 0.0], [0.0, -0.2]]],
                "u_min": [-1.0, -1.0], "u_max": [1.0, 1.0]},
+    "robot-arm": {"type": "robot-arm", "load": "strings", "pot_noise": 0.0},
 }
 
 
@@ -205,7 +206,9 @@ def test_plant_conformance(kind):
     y0 = plant.output(s0)
     assert y0.shape == (p,) and np.all(np.isfinite(y0))
     # the initial state is at rest under the rest input
-    np.testing.assert_allclose(y0, plant.steady_state(rest), rtol=1e-9, atol=1e-9)
+    # readings are exact up to the sensor's quantisation (half a step, the arm's 12-bit pots)
+    q = 0.5 * plant.output_resolution + 1e-9
+    assert np.all(np.abs(y0 - plant.steady_state(rest)) <= q)
     rng = np.random.default_rng(0)
     state = s0
     for _ in range(20):
@@ -229,7 +232,8 @@ def test_plant_conformance(kind):
     assert ss.shape == (p,)
     for _ in range(500):
         state = plant.step(state, u)
-    np.testing.assert_allclose(plant.output(state), ss, rtol=1e-7, atol=1e-7)
+    assert np.all(np.abs(plant.output(state) - ss) <= 0.5 * plant.output_resolution
+                  + 1e-7 * (1 + np.abs(ss)))
     levels = plant.reachable_levels(np.random.default_rng(1), 3)
     assert levels.shape == (3, p) and np.all(np.isfinite(levels))
     assert len(plant.output_names_or_default()) == p

@@ -77,6 +77,11 @@ class Plant(ABC):
     def step(self, state, u: np.ndarray):
         """State at ``t+1`` after ``u(t)`` (clipped to the limits) acted for one sample."""
 
+    @property
+    def output_resolution(self) -> np.ndarray:
+        """Quantisation step of each output reading (0 for exact outputs)."""
+        return np.zeros(self.p)
+
     def rest_input(self) -> np.ndarray:
         """Input the plant rests at before the run: 0 where inside the limits, else mid-range."""
         mid = 0.5 * (self.u_min + self.u_max)

@@ -426,6 +426,11 @@ class RobotArm(Plant):
         """True joint angles (rad)."""
         return np.array([state[0], state[1]])
 
+    @property
+    def output_resolution(self) -> np.ndarray:
+        """One step of the 12-bit potentiometer reading, per joint (rad)."""
+        return self._lsb.copy()
+
     def output(self, state) -> np.ndarray:
         """Potentiometer readings (rad): true angle + wiper noise, 12-bit quantised."""
         n = self._noise[state[4] % len(self._noise)]
