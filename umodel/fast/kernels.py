@@ -139,71 +139,6 @@ def _pairwise_sum(v, k):
 
 
 # ============================================================= U-model pieces
-@njit(cache=True)
-def _jacobian(theta, n0, deg, p, m, u, J):
-    """``F'(U) = sum_j j A_j diag(U^{j-1})`` (Eq. 10, 37; ``UModel.jacobian``)."""
-    for r in range(p):
-        for i in range(m):
-            J[r, i] = 0.0
-    for j in range(deg):
-        for r in range(p):
-            for i in range(m):
-                uj = 1.0
-                for _ in range(j):
-                    uj = uj * u[i]
-                J[r, i] += ((j + 1) * theta[r, n0 + j * m + i]) * uj
-
-
-@njit(cache=True)
-def _features0(I, S, y_hist, u_hist, noff, nscl, cent, out):
-    """``phi_0`` (Eq. 14; ``UModel.features0``): ``[1, y lags, powers of U lags, RBF]``."""
-    p, m, deg = I[I_P], I[I_M], I[I_DEG]
-    k = 0
-    if I[I_HAS_ARX]:
-        out[0] = 1.0
-        k = 1
-        for lag in range(I[I_NA]):
-            for i in range(p):
-                out[k] = y_hist[lag, i]
-                k += 1
-        for lag in range(I[I_NB]):
-            for j in range(1, deg + 1):
-                for i in range(m):
-                    out[k] = u_hist[lag, i] ** float(j)
-                    k += 1
-    if I[I_HAS_RBF]:
-        w = S[F_RBFW]
-        for c in range(I[I_K]):
-            d2 = 0.0
-            for i in range(p):
-                z = (y_hist[0, i] - noff[i]) / nscl[i]
-                dz = z - cent[c, i]
-                d2 += dz * dz
-            out[k] = math.exp(-d2 / (2.0 * w ** 2))
-            k += 1
-
-
-@njit(cache=True)
-def _regressor(phi0, n0, deg, m, u, phi):
-    """``phi = [phi_0; U; U^2; ...; U^M]`` (Eq. 15; ``UModel.regressor``)."""
-    for k in range(n0):
-        phi[k] = phi0[k]
-    k = n0
-    for j in range(1, deg + 1):
-        for i in range(m):
-            phi[k] = u[i] ** float(j)
-            k += 1
-
-
-@njit(cache=True)
-def _matvec(Mx, rows, cols, v, out):
-    for r in range(rows):
-        s = 0.0
-        for k in range(cols):
-            s += Mx[r, k] * v[k]
-        out[r] = s
-
-
 # ================================================= small dense linear algebra
 @njit(cache=True)
 def _svd(J, p, m, U, s, V):
@@ -432,8 +367,8 @@ def _eval_res(W, q, deg, p, m, ou, oF):
 
 @njit(cache=True)
 def _jac_w(W, q, deg, p, m, ou, oJ):
-    """:func:`_jacobian` into ``W[oJ:]`` (p x m, row-major) at ``U = W[ou:]``; returns
-    ``||jacobian(|A|, |U|)||_F``, the size of the terms summed into ``F'(U)``
+    """``F'(U) = sum_j j A_j diag(U^{j-1})`` (Eq. 10, 37; ``UModel.jacobian``) into
+    ``W[oJ:]`` (p x m, row-major) at ``U = W[ou:]``; returns ``||jacobian(|A|, |U|)||_F``, the size of the terms summed into ``F'(U)``
     (``NewtonSolver._newton``)."""
     oA = 10 * q + 5 * q * q
     sq = 0.0
@@ -597,8 +532,9 @@ def _newton_step(S, I, W, q, p, m, scale):
 
 
 @njit(cache=True)
-def _newton(S, I, u0, W, q, scale):
-    """Damped, projected Newton-Raphson from ``u0`` (Eq. 8-12; ``NewtonSolver._newton``).
+def _newton(S, I, U0, ou0, W, q, scale):
+    """Damped, projected Newton-Raphson from ``u0 = U0[ou0:]`` (Eq. 8-12;
+    ``NewtonSolver._newton``).
 
     Leaves the result in ``u`` of ``W`` and returns ``(residual, iterations, converged,
     singular)``.
@@ -608,7 +544,7 @@ def _newton(S, I, u0, W, q, scale):
     ou, oF, oFn, oun, ostep, _, _, _, oJ, _, _, _, _, _, _, _ = _w_offsets(q)
     oumin, oumax, ospan = I[O_UMIN], I[O_UMAX], I[O_SPAN]
     for i in range(m):
-        v = u0[i]
+        v = U0[ou0 + i]
         if v < S[oumin + i]:
             v = S[oumin + i]
         if v > S[oumax + i]:
@@ -682,36 +618,43 @@ def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
             for i in range(m):
                 W[oA + (j * p + r) * m + i] = theta[r, n0 + j * m + i]
     scale = 1.0 + _maxabs(target, p)
+    return _solve(S, I, W, q, scale, u0, 0, u_out, 0)
+
+
+@njit(cache=True)
+def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
+    """:func:`newton_solve` once ``c``, ``E``, ``A_j`` are in ``W``: from
+    ``u0 = U0[ou0:]``, the best input into ``UO[ouo:]``."""
+    m = I[I_M]
     ou, ostart = 0, 5 * q
     oumin, oumax, ospan = I[O_UMIN], I[O_UMAX], I[O_SPAN]
-    best_res, _, best_conv, best_sing = _newton(S, I, u0, W, q, scale)
+    best_res, _, best_conv, best_sing = _newton(S, I, U0, ou0, W, q, scale)
     for i in range(m):
-        u_out[i] = W[ou + i]
+        UO[ouo + i] = W[ou + i]
     if best_conv or I[I_RESTARTS] == 0:
         return best_res, best_conv, best_sing
     if I[I_COOLDOWN] > 0:
         I[I_COOLDOWN] -= 1
         return best_res, best_conv, best_sing
     warm_res = best_res
-    start = W[ostart:ostart + q]
     n_starts = 1 + (2 ** m if m <= 4 else 2 * m)
     for k in range(n_starts):
         for i in range(m):
             mid = 0.5 * (S[oumin + i] + S[oumax + i])
             quarter = 0.25 * S[ospan + i]
             if k == 0:
-                start[i] = mid
+                W[ostart + i] = mid
             elif m <= 4:
                 sign = 1.0 if ((k - 1) >> i) & 1 else -1.0
-                start[i] = mid + sign * quarter
+                W[ostart + i] = mid + sign * quarter
             else:
                 axis = (k - 1) // 2
                 sign = -1.0 if (k - 1) % 2 == 0 else 1.0
-                start[i] = mid + (sign if i == axis else 0.0) * quarter
-        res, _, conv, sing = _newton(S, I, start, W, q, scale)
+                W[ostart + i] = mid + (sign if i == axis else 0.0) * quarter
+        res, _, conv, sing = _newton(S, I, W, ostart, W, q, scale)
         if res < best_res * (1 - 1e-12):
             for i in range(m):
-                u_out[i] = W[ou + i]
+                UO[ouo + i] = W[ou + i]
             best_res, best_conv, best_sing = res, conv, best_sing or sing
         if best_conv:
             break
@@ -721,6 +664,82 @@ def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
 
 
 # ============================================================ the IMC step
+# The step indexes ``S`` at offsets throughout (no views, no reshapes), for the reason
+# given above the Newton kernels.
+@njit(cache=True)
+def _features0_s(I, S, oyh, ouh, oout):
+    """``phi_0`` (Eq. 14; ``UModel.features0``): ``[1, y lags, powers of U lags, RBF]``
+    from ``y_hist = S[oyh:]`` (nah x p), ``u_hist = S[ouh:]`` (nbh x m), into
+    ``S[oout:]``."""
+    p, m, deg = I[I_P], I[I_M], I[I_DEG]
+    k = oout
+    if I[I_HAS_ARX]:
+        S[k] = 1.0
+        k += 1
+        for lag in range(I[I_NA]):
+            for i in range(p):
+                S[k] = S[oyh + lag * p + i]
+                k += 1
+        for lag in range(I[I_NB]):
+            for j in range(1, deg + 1):
+                fj = float(j)
+                for i in range(m):
+                    x = S[ouh + lag * m + i]
+                    S[k] = x if j == 1 else x ** fj    # pow(x, 1) is x exactly
+                    k += 1
+    if I[I_HAS_RBF]:
+        w = S[F_RBFW]
+        onoff, onscl, ocent = I[O_NOFF], I[O_NSCL], I[O_CENT]
+        for c in range(I[I_K]):
+            d2 = 0.0
+            for i in range(p):
+                z = (S[oyh + i] - S[onoff + i]) / S[onscl + i]
+                dz = z - S[ocent + c * p + i]
+                d2 += dz * dz
+            S[k] = math.exp(-d2 / (2.0 * w ** 2))
+            k += 1
+
+
+@njit(cache=True)
+def _regressor_s(S, ophi0, n0, deg, m, ou, ophi):
+    """``phi = [phi_0; U; U^2; ...; U^M]`` (Eq. 15; ``UModel.regressor``) from
+    ``phi_0 = S[ophi0:]``, ``U = S[ou:]``, into ``S[ophi:]``."""
+    for k in range(n0):
+        S[ophi + k] = S[ophi0 + k]
+    k = ophi + n0
+    for j in range(1, deg + 1):
+        fj = float(j)
+        for i in range(m):
+            x = S[ou + i]
+            S[k] = x if j == 1 else x ** fj            # pow(x, 1) is x exactly
+            k += 1
+
+
+@njit(cache=True)
+def _predict_s(S, oth, n, p, ophi, oout):
+    """``S[oout:] = Theta phi`` (Eq. 16), ``Theta = S[oth:]`` (p x n), ``phi = S[ophi:]``."""
+    for r in range(p):
+        acc = 0.0
+        base = oth + r * n
+        for k in range(n):
+            acc += S[base + k] * S[ophi + k]
+        S[oout + r] = acc
+
+
+@njit(cache=True)
+def _shift_hist(S, oyh, nah, p, ouh, nbh, m, ou):
+    """Shift ``y_hist`` one lag (row 0 left to the caller) and push ``U = S[ou:]`` into
+    ``u_hist`` (Eq. 14 data)."""
+    for lag in range(nah - 1, 0, -1):
+        for r in range(p):
+            S[oyh + lag * p + r] = S[oyh + (lag - 1) * p + r]
+    for lag in range(nbh - 1, 0, -1):
+        for i in range(m):
+            S[ouh + lag * m + i] = S[ouh + (lag - 1) * m + i]
+    for i in range(m):
+        S[ouh + i] = S[ou + i]
+
+
 @njit(cache=True)
 def imc_step(S, I, y, r_next):
     """One sample of :meth:`UModelIMC.step <umodel.control.imc.UModelIMC.step>`.
@@ -729,15 +748,12 @@ def imc_step(S, I, y, r_next):
     ``mu``, ``eta``, ``|y'|``, ``E(t+1)``, flags) in the output blocks of ``S`` / ``I``.
     """
     p, m, deg, n0, n = I[I_P], I[I_M], I[I_DEG], I[I_N0], I[I_N]
-    theta = S[I[O_THETA]:I[O_THETA] + p * n].reshape((p, n))
-    phi_prev = S[I[O_PHI]:I[O_PHI] + n]
-    phi0_prev = S[I[O_PHI0]:I[O_PHI0] + n0]
-    u_prev = S[I[O_UPREV]:I[O_UPREV] + m]
+    oth, ophi, ophi0, oup = I[O_THETA], I[O_PHI], I[O_PHI0], I[O_UPREV]
     oumin, oumax = I[O_UMIN], I[O_UMAX]
-    # outputs of the step and small state are written by offset (views cost ~10 ns each)
     ou, oym, oe, omu = I[O_OUT_U], I[O_OUT_YM], I[O_OUT_E], I[O_OUT_MU]
     oyp, otg, oymn, odf = I[O_OUT_YP], I[O_OUT_TG], I[O_YMN], I[O_DF]
-    W = S[I[O_WORK]:]
+    oyh, ouh, nah, nbh = I[O_YH], I[O_UH], I[I_NAH], I[I_NBH]
+    ow = I[O_WORK]
     exciting = I[I_T] < I[I_NEXC]
 
     for r in range(p):
@@ -758,49 +774,29 @@ def imc_step(S, I, y, r_next):
         # the model advances one sample on its own prediction (UModelIMC._reject)
         I[I_REJECTED] = 1
         if I[I_HAS_PHI]:
-            nah, nbh = I[I_NAH], I[I_NBH]
-            y_hist = S[I[O_YH]:I[O_YH] + nah * p].reshape((nah, p))
-            u_hist = S[I[O_UH]:I[O_UH] + nbh * m].reshape((nbh, m))
-            for lag in range(nah - 1, 0, -1):
-                for r in range(p):
-                    y_hist[lag, r] = y_hist[lag - 1, r]
+            _shift_hist(S, oyh, nah, p, ouh, nbh, m, oup)
             for r in range(p):
-                y_hist[0, r] = S[oymn + r] + S[odf + r]
-            for lag in range(nbh - 1, 0, -1):
-                for i in range(m):
-                    u_hist[lag, i] = u_hist[lag - 1, i]
-            for i in range(m):
-                u_hist[0, i] = u_prev[i]
-            phi0 = W[0:n0]
-            _features0(I, S, y_hist, u_hist, S[I[O_NOFF]:I[O_NOFF] + p],
-                       S[I[O_NSCL]:I[O_NSCL] + p],
-                       S[I[O_CENT]:I[O_CENT] + max(I[I_K], 1) * p].reshape(
-                           (max(I[I_K], 1), p)), phi0)
-            _regressor(phi0, n0, deg, m, u_prev, phi_prev)
-            for r in range(p):
-                acc = 0.0
-                for k in range(n):
-                    acc += theta[r, k] * phi_prev[k]
-                S[oymn + r] = acc
+                S[oyh + r] = S[oymn + r] + S[odf + r]
+            _features0_s(I, S, oyh, ouh, ow)           # phi0 in the work area
+            _regressor_s(S, ow, n0, deg, m, oup, ophi)
+            _predict_s(S, oth, n, p, ophi, oymn)
             for k in range(n0):
-                phi0_prev[k] = phi0[k]
+                S[ophi0 + k] = S[ow + k]
         I[I_T] += 1
         for i in range(m):
-            S[ou + i] = u_prev[i]
+            S[ou + i] = S[oup + i]
         return
 
     if exciting:
-        y_lo = S[I[O_YLO]:I[O_YLO] + p]
-        y_hi = S[I[O_YHI]:I[O_YHI] + p]
+        oylo, oyhi = I[O_YLO], I[O_YHI]
         for r in range(p):
-            y_lo[r] = min(y_lo[r], y[r])
-            y_hi[r] = max(y_hi[r], y[r])
+            S[oylo + r] = min(S[oylo + r], y[r])
+            S[oyhi + r] = max(S[oyhi + r], y[r])
         if I[I_HAS_RBF]:
-            noff = S[I[O_NOFF]:I[O_NOFF] + p]
-            nscl = S[I[O_NSCL]:I[O_NSCL] + p]
+            onoff, onscl = I[O_NOFF], I[O_NSCL]
             for r in range(p):
-                nscl[r] = max(0.5 * (y_hi[r] - y_lo[r]), 1e-6 * (1 + abs(y[r])))
-                noff[r] = 0.5 * (y_hi[r] + y_lo[r])
+                S[onscl + r] = max(0.5 * (S[oyhi + r] - S[oylo + r]), 1e-6 * (1 + abs(y[r])))
+                S[onoff + r] = 0.5 * (S[oyhi + r] + S[oylo + r])
 
     # 1. estimation (Eq. 17) with the regressor that predicted y(t)
     # the first sample has no prediction: take it as its own (no model error, and the
@@ -810,46 +806,56 @@ def imc_step(S, I, y, r_next):
             S[oym + r] = y[r]
     for r in range(p):
         S[oe + r] = y[r] - S[oym + r]
-    o = 0
-    Wtheta = W[o:o + p * n].reshape((p, n))
-    o += p * n
-    Pphi = W[o:o + n]
-    o += n
-    Jy = W[o:o + p * m].reshape((p, m))
-    o += p * m
-    phi0 = W[o:o + n0]
-    o += n0
-    c = W[o:o + p]
-    o += p
-    target = W[o:o + p]
-    o += p
-    u_new = W[o:o + m]
-    o += m
-    Wn = W[o:]
+    # scratch in the work area: Theta candidate, P phi, J(U(t-1)), phi_0, c, E, U(t),
+    # the RLS gain, then the Newton work array
+    owth = ow
+    opphi = owth + p * n
+    ojy = opphi + n
+    ofi0 = ojy + p * m
+    oc = ofi0 + n0
+    otarget = oc + p
+    ounew = otarget + p
+    ogain = ounew + m
+    own = ogain + n
     if I[I_HAS_PHI]:
-        phi = phi_prev
         n2 = 0.0
         for k in range(n):
-            n2 += phi[k] * phi[k]
+            n2 += S[ophi + k] * S[ophi + k]
         eta = 1.0 / n2 if n2 > 0.0 else np.inf          # Eq. 25 (rates.eta_of)
         S[F_OUT_ETA] = eta
-        _jacobian(theta, n0, deg, p, m, u_prev, Jy)      # Eq. 37 at U(t-1)
+        # F'(U(t-1)) = sum_j j A_j diag(U^{j-1}) (Eq. 10, 37), and |y'| per output
         for r in range(p):
             acc = 0.0
             for i in range(m):
-                acc += Jy[r, i] * Jy[r, i]
+                jv = 0.0
+                for j in range(deg):
+                    uj = 1.0
+                    for _ in range(j):
+                        uj = uj * S[oup + i]
+                    jv += ((j + 1) * S[oth + r * n + n0 + j * m + i]) * uj
+                S[ojy + r * m + i] = jv
+                acc += jv * jv
             S[oyp + r] = math.sqrt(acc)
         est, lr = I[I_EST], S[F_LR]
+        denom = 1.0
         if est == EST_RLS:
-            P = S[I[O_P]:I[O_P] + n * n].reshape((n, n))
-            _matvec(P, n, n, phi, Pphi)
+            oP = I[O_P]
+            for r in range(n):
+                acc = 0.0
+                base = oP + r * n
+                for k in range(n):
+                    acc += S[base + k] * S[ophi + k]
+                S[opphi + r] = acc
             denom = 0.0
             for k in range(n):
-                denom += phi[k] * Pphi[k]
+                denom += S[ophi + k] * S[opphi + k]
             denom = lr + denom
+            for k in range(n):                           # gain k = P phi / denom, once
+                S[ogain + k] = S[opphi + k] / denom
             for r in range(p):
+                er = S[oe + r]
                 for k in range(n):
-                    Wtheta[r, k] = theta[r, k] + S[oe + r] * (Pphi[k] / denom)
+                    S[owth + r * n + k] = S[oth + r * n + k] + er * S[ogain + k]
         else:
             for r in range(p):
                 if est == EST_LMS:
@@ -863,35 +869,40 @@ def imc_step(S, I, y, r_next):
                 S[omu + r] = mu
                 g = mu * S[oe + r]
                 for k in range(n):
-                    Wtheta[r, k] = theta[r, k] + g * phi[k]
+                    S[owth + r * n + k] = S[oth + r * n + k] + g * S[ophi + k]
         finite = True
-        for r in range(p):
-            for k in range(n):
-                if not math.isfinite(Wtheta[r, k]):
-                    finite = False
+        for k in range(p * n):
+            if not math.isfinite(S[owth + k]):
+                finite = False
         if finite:
-            theta[:, :] = Wtheta
+            for k in range(p * n):
+                S[oth + k] = S[owth + k]
             I[I_UPDATED] = 1
             if est == EST_RLS:
                 # P <- (P - k Pphi') / lam, symmetrised, trace capped (rls_update)
+                # (both halves of each symmetric pair, then their mean: the operations
+                # of the full update followed by 0.5 (P + P'), in one pass)
+                oP = I[O_P]
                 for i in range(n):
-                    ki = Pphi[i] / denom
-                    for k in range(n):
-                        P[i, k] = (P[i, k] - ki * Pphi[k]) / lr
-                for i in range(n):
+                    gi, pi = S[ogain + i], S[opphi + i]
+                    ii = oP + i * (n + 1)
+                    S[ii] = (S[ii] - gi * pi) / lr
                     for k in range(i + 1, n):
-                        v = 0.5 * (P[i, k] + P[k, i])
-                        P[i, k] = v
-                        P[k, i] = v
+                        ik = oP + i * n + k
+                        ki = oP + k * n + i
+                        a = (S[ik] - gi * S[opphi + k]) / lr
+                        b = (S[ki] - S[ogain + k] * pi) / lr
+                        v = 0.5 * (a + b)
+                        S[ik] = v
+                        S[ki] = v
                 for i in range(n):
-                    Pphi[i] = P[i, i]
-                tr = _pairwise_sum(Pphi, n)
+                    S[ogain + i] = S[oP + i * (n + 1)]
+                tr = _pairwise_sum(S[ogain:ogain + n], n)
                 cap = S[F_TRACE_CAP]
                 if tr > cap:
                     f = cap / tr
-                    for i in range(n):
-                        for k in range(n):
-                            P[i, k] *= f
+                    for k in range(n * n):
+                        S[oP + k] *= f
         else:
             I[I_DIVERGED] = 1  # the update is rejected: no NaN in the model
 
@@ -901,58 +912,64 @@ def imc_step(S, I, y, r_next):
         d = y[r] - S[oym + r]
         S[odf + r] = S[odf + r] + alpha * (d - S[odf + r])
     # past data for A_0 (Eq. 14)
-    nah, nbh = I[I_NAH], I[I_NBH]
-    y_hist = S[I[O_YH]:I[O_YH] + nah * p].reshape((nah, p))
-    u_hist = S[I[O_UH]:I[O_UH] + nbh * m].reshape((nbh, m))
     measured = exciting or I[I_MEASURED] == 1
-    for lag in range(nah - 1, 0, -1):
-        for r in range(p):
-            y_hist[lag, r] = y_hist[lag - 1, r]
+    _shift_hist(S, oyh, nah, p, ouh, nbh, m, oup)
     for r in range(p):
-        y_hist[0, r] = y[r] if measured else S[oym + r] + S[odf + r]
+        S[oyh + r] = y[r] if measured else S[oym + r] + S[odf + r]
     if I[I_HAS_YH] == 0:
         for lag in range(1, nah):
             for r in range(p):
-                y_hist[lag, r] = y_hist[0, r]
+                S[oyh + lag * p + r] = S[oyh + r]
         I[I_HAS_YH] = 1
-    for lag in range(nbh - 1, 0, -1):
-        for i in range(m):
-            u_hist[lag, i] = u_hist[lag - 1, i]
-    for i in range(m):
-        u_hist[0, i] = u_prev[i]
-    _features0(I, S, y_hist, u_hist, S[I[O_NOFF]:I[O_NOFF] + p],
-               S[I[O_NSCL]:I[O_NSCL] + p],
-               S[I[O_CENT]:I[O_CENT] + max(I[I_K], 1) * p].reshape((max(I[I_K], 1), p)),
-               phi0)
+    _features0_s(I, S, oyh, ouh, ofi0)
 
     # 3.-4. controller input and inverse (Eq. 7-12)
     for r in range(p):
-        target[r] = r_next[r] - S[odf + r]
-        S[otg + r] = target[r]
+        S[otarget + r] = r_next[r] - S[odf + r]
+        S[otg + r] = S[otarget + r]
     if exciting:
         # random staircase of pre-drawn levels (UModelIMC._excitation)
-        cur = S[I[O_EXCCUR]:I[O_EXCCUR] + m]
+        ocur = I[O_EXCCUR]
         if I[I_HAS_EXC] == 0 or I[I_T] % I[I_EXCHOLD] == 0:
-            lev = S[I[O_LEV]:I[O_LEV] + I[I_NLEV] * m].reshape((I[I_NLEV], m))
             j = min(I[I_EXC_IDX], I[I_NLEV] - 1)
+            olev = I[O_LEV] + j * m
             for i in range(m):
-                cur[i] = lev[j, i]
+                S[ocur + i] = S[olev + i]
             I[I_EXC_IDX] += 1
             I[I_HAS_EXC] = 1
         for i in range(m):
-            u_new[i] = cur[i]
+            S[ounew + i] = S[ocur + i]
     else:
-        for r in range(p):
+        for r in range(p):                               # c = Theta[:, :n0] phi_0
             acc = 0.0
             for k in range(n0):
-                acc += theta[r, k] * phi0[k]
-            c[r] = acc
-        _, conv, sing = newton_solve(S, I, c, theta, n0, target, u_prev, u_new, Wn)
+                acc += S[oth + r * n + k] * S[ofi0 + k]
+            S[oc + r] = acc
+        q = max(p, m)
+        W = S[own:]
+        woc, woE, woA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+        for r in range(p):
+            W[woc + r] = S[oc + r]
+            W[woE + r] = S[otarget + r]
+            for j in range(deg):
+                for i in range(m):
+                    W[woA + (j * p + r) * m + i] = S[oth + r * n + n0 + j * m + i]
+        mx = abs(S[otarget])
+        for r in range(1, p):
+            a = abs(S[otarget + r])
+            if a > mx or math.isnan(a):
+                if not math.isnan(mx):
+                    mx = a
+        _, conv, sing = _solve(S, I, W, q, 1.0 + mx, S, oup, S, ounew)
         I[I_SINGULAR] = 1 if sing else 0
         I[I_UNREACHABLE] = 0 if conv else 1
-        if not _all_finite(u_new, m):
+        fin = True
+        for i in range(m):
+            if not math.isfinite(S[ounew + i]):
+                fin = False
+        if not fin:
             for i in range(m):
-                u_new[i] = u_prev[i]
+                S[ounew + i] = S[oup + i]
             I[I_DIVERGED] = 1
         I[I_STUCK] = I[I_STUCK] + 1 if not conv else 0
         if I[I_PROBE_AFTER] > 0 and I[I_STUCK] >= I[I_PROBE_AFTER]:
@@ -961,19 +978,15 @@ def imc_step(S, I, y, r_next):
             for i in range(m):
                 sign = 1.0 if (I[I_STUCK] // (2 + i)) % 2 == 0 else -1.0
                 span_i = S[oumax + i] - S[oumin + i]
-                u_new[i] = _clip1(u_new[i] + amp * span_i * sign, S[oumin + i],
-                                  S[oumax + i])
+                S[ounew + i] = _clip1(S[ounew + i] + amp * span_i * sign, S[oumin + i],
+                                      S[oumax + i])
     at_limit = 0
     for i in range(m):
-        if u_new[i] <= S[oumin + i] or u_new[i] >= S[oumax + i]:
+        if S[ounew + i] <= S[oumin + i] or S[ounew + i] >= S[oumax + i]:
             at_limit = 1
     I[I_AT_LIMIT] = at_limit
-    _regressor(phi0, n0, deg, m, u_new, phi_prev)
-    for r in range(p):
-        acc = 0.0
-        for k in range(n):
-            acc += theta[r, k] * phi_prev[k]
-        S[oymn + r] = acc                                # y_m(t+1) = Theta phi (Eq. 16)
+    _regressor_s(S, ofi0, n0, deg, m, ounew, ophi)
+    _predict_s(S, oth, n, p, ophi, oymn)                 # y_m(t+1) = Theta phi (Eq. 16)
     # a prediction off the scale of everything measured: diverged (UModelIMC.step)
     ysc = S[F_YSCALE]
     for r in range(p):
@@ -984,10 +997,10 @@ def imc_step(S, I, y, r_next):
         if not abs(S[oymn + r]) <= bound:
             I[I_DIVERGED] = 1
     for k in range(n0):
-        phi0_prev[k] = phi0[k]
+        S[ophi0 + k] = S[ofi0 + k]
     for i in range(m):
-        u_prev[i] = u_new[i]
-        S[ou + i] = u_new[i]
+        S[oup + i] = S[ounew + i]
+        S[ou + i] = S[ounew + i]
     I[I_HAS_PHI] = 1
     I[I_T] += 1
 
@@ -1070,7 +1083,9 @@ def plant_step(PS, PI, u):
         for i in range(m):
             v = _clip1(u[i], umin[i], umax[i])
             for k in range(K):
-                terms[k] = poly[i, k] * v ** float(k)
+                # pow(v, 0) is 1 and pow(v, 1) is v exactly: no call for those two
+                terms[k] = (poly[i, k] if k == 0 else poly[i, k] * v if k == 1
+                            else poly[i, k] * v ** float(k))
             x_hist[0, i] = _pairwise_sum(terms, K)      # HammersteinPlant.nonlinearity
     else:
         for k in range(nah - 1, 0, -1):

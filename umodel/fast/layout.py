@@ -65,7 +65,7 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
              else int(np.clip(3 * n, 30, 300)))
     hold = config.excitation_hold
     n_lev = -(-n_exc // hold)
-    n_work = (p * n + n + p * m + n0 + 2 * p + m) + K.newton_work_size(p, m, deg)
+    n_work = (p * n + 2 * n + p * m + n0 + 2 * p + m) + K.newton_work_size(p, m, deg)
     sizes = [("theta", p * n), ("P", n * n if config.estimator == "rls" else 1),
              ("phi", n), ("phi0", n0), ("ymn", p), ("df", p), ("ylo", p), ("yhi", p),
              ("noff", p), ("nscl", p), ("yh", nah * p), ("uh", nbh * m), ("uprev", m),
