@@ -368,7 +368,8 @@ def _eval_res(W, q, deg, p, m, ou, oF):
 @njit(cache=True)
 def _jac_w(W, q, deg, p, m, ou, oJ):
     """``F'(U) = sum_j j A_j diag(U^{j-1})`` (Eq. 10, 37; ``UModel.jacobian``) into
-    ``W[oJ:]`` (p x m, row-major) at ``U = W[ou:]``; returns ``||jacobian(|A|, |U|)||_F``, the size of the terms summed into ``F'(U)``
+    ``W[oJ:]`` (p x m, row-major) at ``U = W[ou:]``; returns
+    ``||jacobian(|A|, |U|)||_F``, the size of the terms summed into ``F'(U)``
     (``NewtonSolver._newton``)."""
     oA = 10 * q + 5 * q * q
     sq = 0.0
@@ -1006,96 +1007,97 @@ def imc_step(S, I, y, r_next):
 
 
 # ================================================================== plants
+# The plant kernels index ``PS`` at offsets too (a reshape calls a numba helper, about
+# 40 ns, besides the reference counting of the view).
 @njit(cache=True)
-def plant_output(PS, PI, y):
-    """``plant.output(state)``: noise-free ``y°(t)`` (Hammerstein or U-model plant)."""
+def _plant_output_w(PS, PI, Y, oy):
+    """``plant.output(state)`` into ``Y[oy:oy + p]``."""
     p, m, na = PI[Q_P], PI[Q_M], PI[Q_NA]
-    a = PS[PI[Q_O_A]:PI[Q_O_A] + na * p * p].reshape((na, p, p))
-    nah = max(na, 1)
-    y_past = PS[PI[Q_O_YPAST]:PI[Q_O_YPAST] + nah * p].reshape((nah, p))
+    oa, oyp = PI[Q_O_A], PI[Q_O_YPAST]
     if PI[Q_KIND] == PLANT_HAMMERSTEIN:
-        nb = PI[Q_NB]
-        b = PS[PI[Q_O_B]:PI[Q_O_B] + nb * p * m].reshape((nb, p, m))
-        x_hist = PS[PI[Q_O_XH]:PI[Q_O_XH] + nb * m].reshape((nb, m))
+        nb, ob, oxh = PI[Q_NB], PI[Q_O_B], PI[Q_O_XH]
         for r in range(p):
-            y[r] = 0.0
+            Y[oy + r] = 0.0
         for k in range(na):
             for r in range(p):
                 acc = 0.0
+                base = oa + (k * p + r) * p
                 for q in range(p):
-                    acc += a[k, r, q] * y_past[k, q]
-                y[r] += acc
+                    acc += PS[base + q] * PS[oyp + k * p + q]
+                Y[oy + r] += acc
         for k in range(nb):
             for r in range(p):
                 acc = 0.0
+                base = ob + (k * p + r) * m
                 for i in range(m):
-                    acc += b[k, r, i] * x_hist[k, i]
-                y[r] += acc
+                    acc += PS[base + i] * PS[oxh + k * m + i]
+                Y[oy + r] += acc
     else:
-        deg = PI[Q_DEG]
-        c0 = PS[PI[Q_O_C0]:PI[Q_O_C0] + p]
-        C = PS[PI[Q_O_C]:PI[Q_O_C] + deg * p * m].reshape((deg, p, m))
-        u_prev = PS[PI[Q_O_XH]:PI[Q_O_XH] + m]
+        deg, oc0, oC, oup = PI[Q_DEG], PI[Q_O_C0], PI[Q_O_C], PI[Q_O_XH]
         for r in range(p):
-            y[r] = c0[r]
+            Y[oy + r] = PS[oc0 + r]
         for j in range(deg):
             for r in range(p):
                 acc = 0.0
+                base = oC + (j * p + r) * m
                 for i in range(m):
-                    uj = u_prev[i]
+                    uj = PS[oup + i]
                     for _ in range(j):
-                        uj = uj * u_prev[i]
-                    acc += C[j, r, i] * uj
-                y[r] += acc
+                        uj = uj * PS[oup + i]
+                    acc += PS[base + i] * uj
+                Y[oy + r] += acc
         for k in range(na):
             for r in range(p):
                 acc = 0.0
+                base = oa + (k * p + r) * p
                 for q in range(p):
-                    acc += a[k, r, q] * y_past[k, q]
-                y[r] = y[r] + acc
+                    acc += PS[base + q] * PS[oyp + k * p + q]
+                Y[oy + r] = Y[oy + r] + acc
+
+
+@njit(cache=True)
+def plant_output(PS, PI, y):
+    """``plant.output(state)``: noise-free ``y°(t)`` (Hammerstein or U-model plant)."""
+    _plant_output_w(PS, PI, y, 0)
 
 
 @njit(cache=True)
 def plant_step(PS, PI, u):
     """``plant.step(state, u)`` in place: apply ``u(t)`` (clipped) for one sample."""
     p, m, na = PI[Q_P], PI[Q_M], PI[Q_NA]
-    W = PS[PI[Q_O_WORK]:]
-    y_now = W[:p]
-    plant_output(PS, PI, y_now)
-    umin = PS[PI[Q_O_UMIN]:PI[Q_O_UMIN] + m]
-    umax = PS[PI[Q_O_UMAX]:PI[Q_O_UMAX] + m]
+    ow = PI[Q_O_WORK]
+    _plant_output_w(PS, PI, PS, ow)                    # y(t) into the work area
+    oumin, oumax, oyp = PI[Q_O_UMIN], PI[Q_O_UMAX], PI[Q_O_YPAST]
     nah = max(na, 1)
-    y_past = PS[PI[Q_O_YPAST]:PI[Q_O_YPAST] + nah * p].reshape((nah, p))
     if PI[Q_KIND] == PLANT_HAMMERSTEIN:
-        nb, K = PI[Q_NB], PI[Q_K]
-        poly = PS[PI[Q_O_POLY]:PI[Q_O_POLY] + m * K].reshape((m, K))
-        x_hist = PS[PI[Q_O_XH]:PI[Q_O_XH] + nb * m].reshape((nb, m))
+        nb, K, opoly, oxh = PI[Q_NB], PI[Q_K], PI[Q_O_POLY], PI[Q_O_XH]
         if na:
             for k in range(na - 1, 0, -1):
                 for r in range(p):
-                    y_past[k, r] = y_past[k - 1, r]
+                    PS[oyp + k * p + r] = PS[oyp + (k - 1) * p + r]
             for r in range(p):
-                y_past[0, r] = y_now[r]
+                PS[oyp + r] = PS[ow + r]
         for k in range(nb - 1, 0, -1):
             for i in range(m):
-                x_hist[k, i] = x_hist[k - 1, i]
-        terms = W[p:p + K]
+                PS[oxh + k * m + i] = PS[oxh + (k - 1) * m + i]
+        ot = ow + p
         for i in range(m):
-            v = _clip1(u[i], umin[i], umax[i])
+            v = _clip1(u[i], PS[oumin + i], PS[oumax + i])
             for k in range(K):
                 # pow(v, 0) is 1 and pow(v, 1) is v exactly: no call for those two
-                terms[k] = (poly[i, k] if k == 0 else poly[i, k] * v if k == 1
-                            else poly[i, k] * v ** float(k))
-            x_hist[0, i] = _pairwise_sum(terms, K)      # HammersteinPlant.nonlinearity
+                c = PS[opoly + i * K + k]
+                PS[ot + k] = c if k == 0 else c * v if k == 1 else c * v ** float(k)
+            x = _pairwise_sum(PS[ot:ot + K], K)         # HammersteinPlant.nonlinearity
+            PS[oxh + i] = x
     else:
         for k in range(nah - 1, 0, -1):
             for r in range(p):
-                y_past[k, r] = y_past[k - 1, r]
+                PS[oyp + k * p + r] = PS[oyp + (k - 1) * p + r]
         for r in range(p):
-            y_past[0, r] = y_now[r]
-        u_prev = PS[PI[Q_O_XH]:PI[Q_O_XH] + m]
+            PS[oyp + r] = PS[ow + r]
+        oup = PI[Q_O_XH]
         for i in range(m):
-            u_prev[i] = _clip1(u[i], umin[i], umax[i])
+            PS[oup + i] = _clip1(u[i], PS[oumin + i], PS[oumax + i])
 
 
 # ============================================================ closed loops
