@@ -45,7 +45,7 @@ class FastIMC:
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
         self._S, self._I = pack_controller(model, config, u_min, u_max, rng, u_rest, theta0)
-        self.with_info = info
+        self._with_info = bool(info)
         S, I = self._S, self._I
         p, m, n = model.p, model.m, model.n_features
 
@@ -64,6 +64,44 @@ class FastIMC:
         self._tg = view(K.O_OUT_TG, p)
         self.n_excitation = int(I[K.I_NEXC])
         self._step = K.imc_step
+        self._bind()
+
+    def _bind(self):
+        """Put a closure over the state arrays in front of :meth:`step` (the same
+        call without the attribute and global look-ups, about 0.1 us of a step)."""
+        kernel, S, I, out, asarray, f64 = (K.imc_step, self._S, self._I, self._u,
+                                           np.asarray, np.float64)
+        copy = out.copy
+        if self._with_info:
+            def step(y, r_next):
+                kernel(S, I, asarray(y, f64), asarray(r_next, f64))
+                return copy(), self.last
+        else:
+            def step(y, r_next):
+                kernel(S, I, asarray(y, f64), asarray(r_next, f64))
+                return copy(), None
+        step.__doc__ = FastIMC.step.__doc__
+        self.step = step
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        state.pop("step", None)        # the closure is rebuilt over the copied state
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._bind()
+
+    @property
+    def with_info(self) -> bool:
+        """Whether :meth:`step` builds a :class:`~umodel.control.imc.StepInfo`."""
+        return self._with_info
+
+    @with_info.setter
+    def with_info(self, value: bool):
+        self._with_info = bool(value)
+        if hasattr(self, "_u"):
+            self._bind()
 
     @classmethod
     def from_reference(cls, ctrl: UModelIMC, info: bool = True) -> "FastIMC":
@@ -113,9 +151,10 @@ class FastIMC:
     # ------------------------------------------------------------------- step
     def step(self, y, r_next):
         """Take ``y(t)`` and ``r(t+1)``; return ``U(t)`` and the step record (or None)."""
+        # (instances call the closure of _bind, which does the same)
         self._step(self._S, self._I, np.asarray(y, np.float64),
                    np.asarray(r_next, np.float64))
-        if self.with_info:
+        if self._with_info:
             return self._u.copy(), self.last
         return self._u.copy(), None
 
