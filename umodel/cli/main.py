@@ -2,7 +2,7 @@
 
 Each sub-command lives in its own module of :mod:`umodel.cli` with ``add_parser(sub)``
 and ``main(args) -> int``. A :class:`~umodel.errors.ConfigError` ends with exit status 2
-and one line naming the key (CONTRACT.md section 3); any other failure with exit status 1
+and one line naming the key (docs/contract.md section 3); any other failure with exit status 1
 and a one-line reason, or the traceback with ``--debug``.
 """
 

@@ -1,5 +1,5 @@
 """``umodel simulate CONFIG.toml [--seed N] [--steps N] [--json] [--log FILE] [--plot FILE]``
-(CONTRACT.md section 2)."""
+(docs/contract.md section 2)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """``umodel sweep SWEEP.toml --out RESULTS.parquet [--workers N | --scheduler ADDRESS]``
-(CONTRACT.md section 4).
+(docs/contract.md section 4).
 
 Every run's configuration is checked before anything runs (a bad grid value ends with
 exit status 2 naming it, e.g. ``grid."controller.learning_rate"[2]``). Runs already in the

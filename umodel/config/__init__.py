@@ -1,4 +1,4 @@
-"""Run configurations (CONTRACT.md section 1): checked once at the edge, then built."""
+"""Run configurations (docs/contract.md section 1): checked once at the edge, then built."""
 
 from .run import (PLANTS, REFERENCE_MAKERS, REFERENCES, Built, RunConfig, build, default_imc,
                   load_config, make_reference, parse_config, register_plant,

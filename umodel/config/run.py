@@ -1,4 +1,4 @@
-"""The run configuration (CONTRACT.md section 1): load, check, and build the closed loop.
+"""The run configuration (docs/contract.md section 1): load, check, and build the closed loop.
 
 :func:`load_config` reads and checks a TOML file into a :class:`RunConfig`;
 :func:`build` turns it into a plant, a controller, a reference and noise;
@@ -153,7 +153,7 @@ def _rows_hint(v):
 @register_plant("hammerstein")
 def _hammerstein(t: Table):
     # the shape b must have, from the other keys: p from a[0], m from the limits / poly;
-    # so a 2x2 plant with a 2x3 b[0] is reported on b[0] (CONTRACT.md section 3)
+    # so a 2x2 plant with a 2x3 b[0] is reported on b[0] (docs/contract.md section 3)
     d = t.data
     m_hint = _agreed(_len_hint(d.get("u_min")), _len_hint(d.get("u_max")),
                      _len_hint(d.get("poly")))

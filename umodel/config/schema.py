@@ -1,4 +1,4 @@
-"""Checking TOML tables at the edge: every error names its key path (CONTRACT.md section 3).
+"""Checking TOML tables at the edge: every error names its key path (docs/contract.md section 3).
 
 Each helper takes the table, the key and the dotted path of the table, and either returns a
 clean Python/NumPy value or raises :class:`~umodel.errors.ConfigError` with a message such

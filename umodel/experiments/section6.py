@@ -1,7 +1,7 @@
 """Section 6 of the paper as experiments: the 2-DoF arm (Figs. 5-8) and the heat exchanger
 (Figs. 9-10), plus the project's recommended controller on both plants.
 
-Every experiment is a run configuration (the schema of CONTRACT.md section 1), so any of
+Every experiment is a run configuration (the schema of docs/contract.md section 1), so any of
 them can be written to a TOML file and changed. :func:`reproduce` runs them all, with a
 progress bar, and writes into ``out``:
 
@@ -63,7 +63,7 @@ class Experiment:
     controller: str
     """Short controller label for the tables."""
     config: dict = field(hash=False)
-    """The run configuration (CONTRACT.md section 1)."""
+    """The run configuration (docs/contract.md section 1)."""
 
     @property
     def plant(self) -> str:

@@ -1,6 +1,6 @@
 """MIMO Hammerstein plants, and the paper's heat exchanger (Section 6.2).
 
-A static polynomial per input feeds a linear MIMO ARX block (CONTRACT.md section 1)::
+A static polynomial per input feeds a linear MIMO ARX block (docs/contract.md section 1)::
 
     x_i(t) = sum_k c_ik u_i(t-1)^k
     y(t)   = sum_k a[k] y(t-1-k) + sum_k b[k] x(t-k)

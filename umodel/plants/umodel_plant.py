@@ -1,6 +1,6 @@
 """A plant that is itself a U-model, with known true parameters (for the analysis).
 
-    y(t) = c0 + sum_k a[k] y(t-1-k) + sum_j C_j u(t-1)^j            (CONTRACT.md, Eq. 15)
+    y(t) = c0 + sum_k a[k] y(t-1-k) + sum_j C_j u(t-1)^j            (docs/contract.md, Eq. 15)
 
 The default controller for it uses the same structure (same degree, same output lags, a
 constant in ``A_0``), so the true parameter matrix in the controller's layout is known and

@@ -1,4 +1,4 @@
-"""Output noise at a given signal-to-noise ratio (CONTRACT.md section 1, ERRATA item 3)."""
+"""Output noise at a given signal-to-noise ratio (docs/contract.md section 1, ERRATA item 3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Reference signals ``r(t)``, the set point for ``y(t)`` (CONTRACT.md section 1).
+"""Reference signals ``r(t)``, the set point for ``y(t)`` (docs/contract.md section 1).
 
 Each generator returns an array of shape ``(n, p)``.
 """

@@ -69,7 +69,7 @@ class SimulationResult:
         return len(self.time)
 
     def summary(self) -> dict:
-        """The JSON object of ``umodel simulate --json`` (CONTRACT.md section 2)."""
+        """The JSON object of ``umodel simulate --json`` (docs/contract.md section 2)."""
         asked = self.steps if self.steps_requested is None else self.steps_requested
         out = {"outputs": int(self.output.shape[1]), "inputs": int(self.inputs.shape[1]),
                "steps": int(asked), "steps_run": int(self.steps)}

@@ -1,4 +1,4 @@
-"""Tracking metrics of a run (CONTRACT.md section 2)."""
+"""Tracking metrics of a run (docs/contract.md section 2)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Sweep files: a ``[base]`` run configuration and a ``[grid]`` of dotted paths into it.
 
-A sweep file (CONTRACT.md section 4) is::
+A sweep file (docs/contract.md section 4) is::
 
     [base]                       # a whole run configuration, as for ``umodel simulate``
     steps = 3000
