@@ -210,6 +210,20 @@ def _svd_any(J, p, m, JT, U, s, V):
 
 
 @njit(cache=True)
+def _svals_2x2(a, b, c, d):
+    """``(s_max, s_min, True)`` of ``[[a, b], [c, d]]``: ``s_max`` from the two-angle
+    formula, ``s_min = |det| / s_max`` (both to a few ulps of LAPACK's SVD)."""
+    e, f, g, h = a + d, c - b, a - d, c + b
+    s1 = math.sqrt(e * e + f * f)
+    s2 = math.sqrt(g * g + h * h)
+    smax = 0.5 * (s1 + s2)
+    det = abs(a * d - b * c)
+    if smax == 0.0:
+        return 0.0, 0.0, True
+    return smax, det / smax, True
+
+
+@njit(cache=True)
 def _svals(J, p, m, JT, U, s, V):
     """Largest and smallest singular value of ``J`` (``np.linalg.svd(J)[[0, -1]]``).
 
@@ -227,15 +241,7 @@ def _svals(J, p, m, JT, U, s, V):
         a = abs(J[0, 0])
         return a, a, True
     if p == 2 and m == 2:
-        a, b, c, d = J[0, 0], J[0, 1], J[1, 0], J[1, 1]
-        e, f, g, h = a + d, c - b, a - d, c + b
-        s1 = math.sqrt(e * e + f * f)
-        s2 = math.sqrt(g * g + h * h)
-        smax = 0.5 * (s1 + s2)
-        det = abs(a * d - b * c)
-        if smax == 0.0:
-            return 0.0, 0.0, True
-        return smax, det / smax, True
+        return _svals_2x2(J[0, 0], J[0, 1], J[1, 0], J[1, 1])
     k, _ = _svd_any(J, p, m, JT, U, s, V)
     smax = s[0]
     smin = s[0]
@@ -444,15 +450,7 @@ def _svals_w(W, oJ, p, m, q):
         a = abs(W[oJ])
         return a, a, True
     if p == 2 and m == 2:
-        a, b, c, d = W[oJ], W[oJ + 1], W[oJ + 2], W[oJ + 3]
-        e, f, g, h = a + d, c - b, a - d, c + b
-        s1 = math.sqrt(e * e + f * f)
-        s2 = math.sqrt(g * g + h * h)
-        smax = 0.5 * (s1 + s2)
-        det = abs(a * d - b * c)
-        if smax == 0.0:
-            return 0.0, 0.0, True
-        return smax, det / smax, True
+        return _svals_2x2(W[oJ], W[oJ + 1], W[oJ + 2], W[oJ + 3])
     o = _w_offsets(q)
     return _svals(W[oJ:oJ + p * m].reshape((p, m)), p, m,
                   W[o[9]:o[9] + p * m].reshape((m, p)),
