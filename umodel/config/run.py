@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..control.imc import ESTIMATORS, IMCConfig, UModelIMC
+from ..control.imc import ESTIMATORS, IMCConfig, UModelIMC, default_excitation_steps
 from ..control.pid import PIDController, PIDGains, static_decoupler, tune_pid
 from ..errors import ConfigError, UModelError
 from ..inversion import REMEDIES, NewtonOptions
@@ -409,7 +409,7 @@ def start_up_length(model: UModel, hold: int) -> int:
     more samples than parameters).
     """
     n = model.n_features
-    return int(min(np.clip(3 * n, 30, 300), max(hold, 2 * n)))
+    return int(min(default_excitation_steps(n), max(hold, 2 * n)))
 
 
 def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDController:

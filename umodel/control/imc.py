@@ -120,6 +120,12 @@ class IMCConfig:
             raise ConfigError("controller.probe_amplitude", "expected 0 <= amplitude <= 0.5")
 
 
+def default_excitation_steps(n: int) -> int:
+    """Default start-up excitation length: ``clip(3 n, 30, 300)`` samples for ``n``
+    parameters per output row."""
+    return int(np.clip(3 * n, 30, 300))
+
+
 #: default ``learning_rate`` of each estimator
 DEFAULT_RATES = {"lms": 0.05, "nlms": 0.5, "eq38": 0.95, "eq36": 0.5, "rls": 0.999}
 
@@ -180,7 +186,7 @@ class UModelIMC:
         self.rng = rng
         n = model.n_features
         self.n_excitation = (config.excitation_steps if config.excitation_steps is not None
-                             else int(np.clip(3 * n, 30, 300)))
+                             else default_excitation_steps(n))
         theta = model.zeros() if theta0 is None else np.array(theta0, float)
         if config.estimator == "rls":
             self._est = RLSState.initial(theta, config.rls_p0)

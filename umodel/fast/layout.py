@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..control.imc import IMCConfig
+from ..control.imc import IMCConfig, default_excitation_steps
 from ..errors import ConfigError
 from ..model import UModel
 from ..plants import HammersteinPlant, UModelPlant
@@ -62,7 +62,7 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
     nah, nbh = max(model.a0.na, 1), max(model.a0.nb, 1)
     kk = model.n_rbf
     n_exc = (config.excitation_steps if config.excitation_steps is not None
-             else int(np.clip(3 * n, 30, 300)))
+             else default_excitation_steps(n))
     hold = config.excitation_hold
     n_lev = -(-n_exc // hold)
     n_work = (p * n + 2 * n + p * m + n0 + 2 * p + m) + K.newton_work_size(p, m, deg)
