@@ -256,20 +256,27 @@ def test_cooldown_and_probing_match_reference(base, controller):
     _compare_results(ref, fast)
     _close(ref.parameters, fast.parameters)
     assert ref.flags["unreachable"].sum() > 50
-    # the options do act on this run (else the test would prove nothing)
-    plain = run(_cfg(base, **{k: v for k, v in controller.items() if k == "estimator"}))
-    assert not np.array_equal(plain.inputs, ref.inputs)
+    # the options do act on this run (else the test would prove nothing): probing moves
+    # the inputs; the cooldown skips searches (which, when the grid search finds nothing
+    # better than the warm start, leaves the inputs as they were)
+    if "probe_after" in controller:
+        plain = run(_cfg(base, **{k: v for k, v in controller.items() if k == "estimator"}))
+        assert not np.array_equal(plain.inputs, ref.inputs)
     b = build(cfg)
     ctrl = b.controller
     fimc = FastIMC.from_reference(build(cfg).controller)
     plant, state = b.plant, b.plant.initial_state()
+    cooling = 0
     for t in range(cfg.steps):
         y = plant.output(state) + b.noise[t]
         u_r, i_r = ctrl.step(y, b.reference[t + 1])
         u_f, i_f = fimc.step(y, b.reference[t + 1])
         _close(u_r, u_f)
         assert i_r.unreachable == i_f.unreachable, t
+        cooling += ctrl.solver._cooldown > 0
         state = plant.step(state, u_r)
+    if controller.get("newton_restart_cooldown", 0):
+        assert cooling > 10
 
 
 def test_heat_exchanger_excitation_bitwise_and_metrics_close():

@@ -99,15 +99,15 @@ def test_probing_moves_an_input_stuck_at_an_interior_turning_point():
 
 def test_restart_cooldown_skips_the_search_after_a_fruitless_one():
     """With the target out of reach (``F(u) = 2u - u^2 <= 1 < 3``) every call runs the
-    restart search unless a cooldown is set; with ``restart_cooldown = 3`` the search runs
+    global search unless a cooldown is set; with ``restart_cooldown = 3`` the search runs
     on the first call and then on every fourth."""
 
     class Counting(NewtonSolver):
         calls = 0
 
-        def _newton(self, *args):
+        def _restart_points(self, *args):
             Counting.calls += 1
-            return super()._newton(*args)
+            return super()._restart_points(*args)
 
     A = np.array([[[2.0]], [[-1.0]]])
     c, target = np.zeros(1), np.array([3.0])
@@ -121,6 +121,6 @@ def test_restart_cooldown_skips_the_search_after_a_fruitless_one():
             res = solver.solve(c, A, target, np.array([1.0]))
             assert not res.converged and abs(res.u[0] - 1.0) < 1e-3   # the turning point
             per_call.append(Counting.calls - before)
-        searches[cooldown] = [k > 1 for k in per_call]
+        searches[cooldown] = [k > 0 for k in per_call]
     assert searches[0] == [True] * 8
     assert searches[3] == [True, False, False, False, True, False, False, False]

@@ -14,6 +14,7 @@ from hypothesis import assume, given, settings, strategies as st
 
 from umodel.errors import ConfigError
 from umodel.inversion import REMEDIES, NewtonOptions, NewtonSolver, roots_inverse
+from umodel.inversion.newton import grid_search, grid_size
 from umodel.model import UModel
 from umodel.plants.hammerstein import HEAT_EXCHANGER_POLY
 
@@ -174,6 +175,63 @@ def test_mimo_newton_recovers_known_solution(m, seed):
     assert res.converged and not res.singular and not res.at_limit
     np.testing.assert_allclose(res.u, u_true, atol=1e-8)
     np.testing.assert_allclose(UModel.evaluate(c, A, res.u), target, atol=1e-8)
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 4])
+@pytest.mark.parametrize("seed", range(3))
+def test_grid_search_is_the_brute_force_minimum(m, seed):
+    """The separable tabulation picks the grid point that evaluating ``F`` (Eq. 5,
+    ``UModel.evaluate``) at every point of the grid and taking the least residual picks."""
+    rng = np.random.default_rng(seed)
+    p, M = m, 3
+    A = rng.normal(size=(M, p, m))
+    c, target = rng.normal(size=p), 3.0 * rng.normal(size=p)
+    lo, hi = -rng.uniform(0.5, 2, m), rng.uniform(0.5, 2, m)
+    u, res = grid_search(c, A, target, lo, hi)
+    G = grid_size(m)
+    axes = [np.linspace(lo[i], hi[i], G) for i in range(m)]
+    pts = np.array(np.meshgrid(*axes, indexing="ij")).reshape(m, -1).T
+    brute = np.array([np.linalg.norm(UModel.evaluate(c, A, q) - target) for q in pts])
+    assert res == pytest.approx(brute.min(), rel=1e-12)
+    k = int(np.argmin(brute))
+    np.testing.assert_allclose(u, pts[k], atol=1e-12)
+
+
+# F_i(u) = u_i^3 - 3 u_i plus a weak coupling, on [-2, 2.5]^2: a local maximum F = 2 at
+# u = -1, and one branch above it, right of u = 2
+_CUBIC = np.zeros((3, 2, 2))
+_CUBIC[0] = -3.0 * np.eye(2) + 0.01 * np.array([[0.0, 1.0], [1.0, 0.0]])
+_CUBIC[2] = np.eye(2)
+_LO, _HI = -2.0 * np.ones(2), 2.5 * np.ones(2)
+
+
+def test_global_search_finds_the_far_branch_mimo():
+    """Target (5, 1) from a warm start left of the local maximum: Newton alone stalls at
+    ``u_1 ~ -1``; the solution has ``u_1`` near the real root of ``u^3 - 3u - 5``
+    (numpy.roots), on the other branch, which the grid search reaches."""
+    c, target, u0 = np.zeros(2), np.array([5.0, 1.0]), np.array([-1.5, -1.5])
+    stalled = NewtonSolver(_LO, _HI, NewtonOptions(restarts=False)).solve(c, _CUBIC, target, u0)
+    assert not stalled.converged and stalled.u[0] < 0
+    res = NewtonSolver(_LO, _HI).solve(c, _CUBIC, target, u0)
+    assert res.converged
+    np.testing.assert_allclose(UModel.evaluate(c, _CUBIC, res.u), target, atol=1e-8)
+    r = np.roots([1.0, 0.0, -3.0, -5.0])
+    root = float(r[np.abs(r.imag) < 1e-9].real[0])
+    assert res.u[0] == pytest.approx(root, abs=0.05)
+
+
+def test_global_search_limitation_is_never_worse_than_the_warm_start():
+    """Target (2.5, 1): the far branch (root of ``u^3 - 3u - 2.5`` near 2.07) is steep, so
+    on the grid (step 0.28) it looks worse than the stall at the local maximum (residual
+    0.5); the one restart of the search goes elsewhere and the root is missed (the
+    documented limitation). The result is still in the limits and no worse than the warm
+    start's."""
+    c, target, u0 = np.zeros(2), np.array([2.5, 1.0]), np.array([-1.5, -1.5])
+    warm = NewtonSolver(_LO, _HI, NewtonOptions(restarts=False)).solve(c, _CUBIC, target, u0)
+    res = NewtonSolver(_LO, _HI).solve(c, _CUBIC, target, u0)
+    assert not res.converged
+    assert res.residual <= warm.residual
+    assert np.all((res.u >= _LO) & (res.u <= _HI))
 
 
 def test_newton_stays_inside_limits_from_outside_start():

@@ -337,18 +337,108 @@ def _w_offsets(q):
             9 * q + 5 * q * q, 10 * q + 5 * q * q)
 
 
+#: umodel.inversion.newton.GRID_MAX_INPUTS and grid_size
+_GRID_MAX_INPUTS = 4
+
+
+@njit(cache=True)
+def _grid_size(m):
+    """``umodel.inversion.newton.grid_size``: 33, 17, 7, 5 points per input for 1..4
+    inputs."""
+    if m == 1:
+        return 33
+    if m == 2:
+        return 17
+    if m == 3:
+        return 7
+    return 5
+
+
 @njit(cache=True)
 def newton_work_size(p, m, deg):
-    """Length of the work array of :func:`newton_solve`."""
+    """Length of the work array of :func:`newton_solve`: the blocks of
+    :func:`_w_offsets`, then the grid search's ``P`` (``p m G``) and points (``m G``).
+    """
     q = max(p, m)
-    return 10 * q + 5 * q * q + deg * p * m
+    n = 10 * q + 5 * q * q + deg * p * m
+    if m <= _GRID_MAX_INPUTS:
+        G = _grid_size(m)
+        n += p * m * G + m * G
+    return n
+
+
+@njit(cache=True)
+def _grid_search(S, I, W, q, ostart, UA, oua):
+    """``umodel.inversion.newton.grid_search``: the grid point of least
+    ``||F(u) - E||_2`` away from ``u = UA[oua:]`` (not within one grid index of its
+    nearest point on every input) into ``W[ostart:]``; returns its residual (``inf``:
+    no point left).
+
+    ``F_r(u) = c_r + sum_i P_ri(u_i)`` is separable (Eq. 5): ``P`` is tabulated once per
+    input and grid point, then the points are visited with the first input fastest, the
+    same operations in the same order as the reference.
+    """
+    p, m, deg = I[I_P], I[I_M], I[I_DEG]
+    oumin, ospan = I[O_UMIN], I[O_SPAN]
+    G = _grid_size(m)
+    oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+    oP = oA + deg * p * m                 # P[r, i, g] at (r m + i) G + g
+    ox = oP + p * m * G                   # x[i, g] at i G + g
+    for i in range(m):
+        for g in range(G):
+            W[ox + i * G + g] = S[oumin + i] + S[ospan + i] * (g / (G - 1))
+    for r in range(p):
+        for i in range(m):
+            for g in range(G):
+                x = W[ox + i * G + g]
+                xj = 1.0
+                acc = 0.0
+                for j in range(deg):
+                    xj = xj * x
+                    acc = acc + W[oA + (j * p + r) * m + i] * xj
+                W[oP + (r * m + i) * G + g] = acc
+    K = 1
+    for i in range(m):
+        K *= G
+    best_res = np.inf
+    best_k = 0
+    for k in range(K):
+        kk = k
+        near = True
+        for i in range(m):
+            g_near = math.floor((UA[oua + i] - S[oumin + i]) / S[ospan + i] * (G - 1) + 0.5)
+            if abs(kk % G - g_near) > 1:
+                near = False
+            kk //= G
+        if near:
+            continue
+        res = 0.0
+        for r in range(p):
+            F = W[oc + r]
+            kk = k
+            for i in range(m):            # g_i = (k // G^i) % G: first input fastest
+                F = F + W[oP + (r * m + i) * G + kk % G]
+                kk //= G
+            a = F - W[oE + r]
+            res += a * a
+        res = math.sqrt(res)
+        if res < best_res:
+            best_res = res
+            best_k = k
+    if best_res == np.inf:
+        return best_res
+    for i in range(m):
+        g = best_k % G
+        best_k //= G
+        W[ostart + i] = W[ox + i * G + g]
+    return best_res
 
 
 @njit(cache=True)
 def _eval_res(W, q, deg, p, m, ou, oF):
     """``W[oF:] = F(U) - E`` at ``U = W[ou:]``: ``UModel.evaluate`` (Eq. 5, repeated
     products for the powers) minus the target, ``c``, ``E``, ``A_j`` read from ``W``;
-    returns ``max |F(U) - E|`` as :func:`_maxabs`."""
+    returns ``||F(U) - E||_2`` (``newton._norm``: squares summed in order)."""
     oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
     for r in range(p):
         acc = W[oc + r]
@@ -362,13 +452,10 @@ def _eval_res(W, q, deg, p, m, ou, oF):
                 s += W[oA + (j * p + r) * m + i] * uj
             acc += s
         W[oF + r] = acc - W[oE + r]
-    mx = abs(W[oF])
+    s2 = W[oF] * W[oF]
     for r in range(1, p):
-        a = abs(W[oF + r])
-        if a > mx or math.isnan(a):
-            if not math.isnan(mx):
-                mx = a
-    return mx
+        s2 += W[oF + r] * W[oF + r]
+    return math.sqrt(s2)
 
 
 @njit(cache=True)
@@ -600,8 +687,9 @@ def _newton(S, I, U0, ou0, W, q, scale):
 
 @njit(cache=True)
 def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
-    """``NewtonSolver.solve``: warm start, then restarts from the centre and the corners
-    of the central half of the limits; the best result is left in ``u_out``.
+    """``NewtonSolver.solve``: warm start, then (not converged) a global search over a
+    grid of the limits and a restart from its best point; the best result is left in
+    ``u_out``.
 
     Returns ``(residual, converged, singular)``. ``W`` is scratch of length
     :func:`newton_work_size` at least; ``c``, ``E`` and the ``A_j`` are copied into it
@@ -636,20 +724,23 @@ def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
         I[I_COOLDOWN] -= 1
         return best_res, best_conv, best_sing
     warm_res = best_res
-    n_starts = 1 + (2 ** m if m <= 4 else 2 * m)
+    if m <= _GRID_MAX_INPUTS:
+        # global search: the best grid point away from the warm start's result
+        # (NewtonSolver._restart_points)
+        n_starts = 1 if _grid_search(S, I, W, q, ostart, UO, ouo) < np.inf else 0
+    else:
+        n_starts = 1 + 2 * m
     for k in range(n_starts):
-        for i in range(m):
-            mid = 0.5 * (S[oumin + i] + S[oumax + i])
-            quarter = 0.25 * S[ospan + i]
-            if k == 0:
-                W[ostart + i] = mid
-            elif m <= 4:
-                sign = 1.0 if ((k - 1) >> i) & 1 else -1.0
-                W[ostart + i] = mid + sign * quarter
-            else:
-                axis = (k - 1) // 2
-                sign = -1.0 if (k - 1) % 2 == 0 else 1.0
-                W[ostart + i] = mid + (sign if i == axis else 0.0) * quarter
+        if m > _GRID_MAX_INPUTS:
+            for i in range(m):
+                mid = 0.5 * (S[oumin + i] + S[oumax + i])
+                quarter = 0.25 * S[ospan + i]
+                if k == 0:
+                    W[ostart + i] = mid
+                else:
+                    axis = (k - 1) // 2
+                    sign = -1.0 if (k - 1) % 2 == 0 else 1.0
+                    W[ostart + i] = mid + (sign if i == axis else 0.0) * quarter
         res, _, conv, sing = _newton(S, I, W, ostart, W, q, scale)
         if res < best_res * (1 - 1e-12):
             for i in range(m):

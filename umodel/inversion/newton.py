@@ -6,9 +6,13 @@ Solve ``F(U) = c + sum_j A_j U^j = E`` (Eq. 7, 9) for ``U`` inside box limits::
 
 made robust for a control loop:
 
-* warm start from the previous sample's input;
+* warm start from the previous sample's input, and a global search over a grid of the
+  limits when it does not converge (a limit, or the wrong branch of a non-monotone
+  polynomial);
 * an iteration cap and a tolerance on ``||F(U) - E||``;
-* damped steps: each step is halved until the residual does not grow (backtracking),
+* damped steps: each step is halved until the residual ``||F(U) - E||_2`` does not grow
+  (backtracking; the 2-norm, which the Gauss-Newton / Levenberg-Marquardt step descends,
+  so that an unreachable target has a well-defined closest point),
   and no step moves an input by more than ``max_step`` of its range;
 * actuator limits: every iterate is projected onto ``[u_min, u_max]``;
 * the three singular-Jacobian remedies of the paper's Remarks, selectable:
@@ -22,6 +26,7 @@ Non-square models (``p != m``) are solved in the least-squares sense.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,9 +34,63 @@ import numpy as np
 from ..errors import ConfigError
 from ..model.umodel import UModel
 
-__all__ = ["NewtonOptions", "NewtonResult", "NewtonSolver", "REMEDIES"]
+__all__ = ["NewtonOptions", "NewtonResult", "NewtonSolver", "REMEDIES", "grid_size",
+           "grid_search", "GRID_MAX_INPUTS"]
 
 REMEDIES = ("pinv", "previous", "regularize")
+
+#: The global search evaluates a grid for at most this many inputs.
+GRID_MAX_INPUTS = 4
+_GRID_POINTS = (33, 17, 7, 5)
+
+
+def _norm(F) -> float:
+    """``||F||_2``, the merit of the Newton iterations (squares summed in order, as the
+    compiled ``_eval_res``)."""
+    return math.sqrt(float(np.sum(F * F)))
+
+
+def grid_size(m: int) -> int:
+    """Grid points per input of the global search for ``m`` inputs: 33, 17, 7, 5 for
+    1..4 inputs (33, 289, 343, 625 points)."""
+    return _GRID_POINTS[m - 1]
+
+
+def grid_search(c, A, target, u_min, u_max, u_away=None):
+    """The grid point of least ``||F(u) - E||_2`` over the limits, and its residual.
+
+    ``G = grid_size(m)`` points per input, ``u_min + k (u_max - u_min) / (G - 1)``.
+    ``u_away``: leave out the grid points next to it (within one grid index of its
+    nearest point on every input), to look for another basin than the one it lies in;
+    returns ``(None, inf)`` if that leaves no point. The points are visited with the
+    first input varying fastest and the first of equal residuals is kept (the compiled
+    ``_grid_search`` does the same operations in the same order, so both pick the same
+    point).
+    """
+    deg, p, m = A.shape
+    G = grid_size(m)
+    span = u_max - u_min
+    x = u_min[:, None] + span[:, None] * (np.arange(G) / (G - 1))[None, :]   # (m, G)
+    P = np.zeros((p, m, G))            # P[r, i, g] = sum_j A_j[r, i] x_ig^j
+    xj = np.ones((m, G))
+    for j in range(deg):
+        xj = xj * x
+        P += A[j][:, :, None] * xj[None, :, :]
+    K = G ** m
+    gk = (np.arange(K)[None, :] // (G ** np.arange(m))[:, None]) % G        # (m, K)
+    F = np.repeat(np.asarray(c, float)[:, None], K, axis=1)
+    for i in range(m):
+        F = F + P[:, i, gk[i]]
+    D = F - np.asarray(target, float)[:, None]
+    res = np.sqrt(np.sum(D * D, axis=0))
+    if u_away is not None:
+        near = np.floor((np.asarray(u_away, float) - u_min) / span * (G - 1) + 0.5)
+        res[np.all(np.abs(gk - near[:, None]) <= 1, axis=0)] = np.inf
+    best_k = int(np.argmin(res))          # the first of equal residuals
+    if not np.isfinite(res[best_k]):
+        return None, np.inf
+    g = gk[:, best_k]
+    return x[np.arange(m), g], float(res[best_k])
 
 
 @dataclass(frozen=True)
@@ -41,7 +100,7 @@ class NewtonOptions:
     max_iter: int = 20
     """Iteration cap per sample."""
     tol: float = 1e-9
-    """Stop when ``||F(U) - E||_inf <= tol * (1 + ||E||_inf)``."""
+    """Stop when ``||F(U) - E||_2 <= tol * (1 + ||E||_inf)``."""
     remedy: str = "regularize"
     """Singular-Jacobian remedy: ``"pinv"``, ``"previous"`` or ``"regularize"``."""
     regularization: float = 1e-6
@@ -52,8 +111,11 @@ class NewtonOptions:
     """Largest move of one input in one iteration, as a fraction of its range."""
     restarts: bool = True
     """When the warm start does not converge (a limit or a local minimum of the residual,
-    e.g. the wrong branch of a non-monotone polynomial), restart from the centre and the
-    corners of the central half of the limits and keep the best result."""
+    e.g. the wrong branch of a non-monotone polynomial), search globally: evaluate the
+    residual on a grid over the limits (:func:`grid_size` points per input, limits
+    included), restart from the best grid point away from the warm start's result, and
+    keep the better result. (More than four inputs: restarts from the centre and from the centre
+    moved a quarter range along each axis.)"""
     restart_cooldown: int = 0
     """After a restart search that found nothing better than the warm start (the target
     is simply out of reach, e.g. noise at the edge of the reachable set), skip the search
@@ -81,7 +143,7 @@ class NewtonResult:
     u: np.ndarray
     """The input found (inside the limits)."""
     residual: float
-    """``||F(u) - E||_inf`` at ``u``."""
+    """``||F(u) - E||_2`` at ``u``."""
     iterations: int
     converged: bool
     """Residual within tolerance."""
@@ -125,7 +187,7 @@ class NewtonSolver:
         if self._cooldown > 0:
             self._cooldown -= 1
             return best
-        for start in self._restart_points():
+        for start in self._restart_points(c, A, target, warm):
             res = self._newton(c, A, target, start)
             if res.residual < best.residual * (1 - 1e-12):
                 best = NewtonResult(res.u, res.residual, best.iterations + res.iterations,
@@ -137,22 +199,33 @@ class NewtonSolver:
         self._cooldown = 0 if useful else self.options.restart_cooldown
         return best
 
-    def _restart_points(self):
-        """Centre of the limits, then the corners of their central half."""
+    def _restart_points(self, c, A, target, warm):
+        """Where to restart Newton after a warm start that did not converge.
+
+        Up to four inputs: the grid point of least residual ``||F(u) - E||_2`` away from
+        the warm start's result (outside its basin, or at least its grid cell: the warm
+        start already found the best point near it). ``F`` is separable,
+        ``F_r(u) = c_r + sum_i P_ri(u_i)`` with ``P_ri`` the polynomial of input ``i``
+        in output ``r`` (Eq. 5), so the grid costs ``p m G`` polynomial evaluations and
+        ``p m G^m`` additions. One restart: a solution that needs several inputs to
+        change branch at once, where the grid sees a smaller residual with only one of
+        them changed, can be missed (the result is then the better local minimum).
+        More inputs: the centre and the centre moved a quarter range along each axis.
+        """
+        m = self.u_min.size
+        if m <= GRID_MAX_INPUTS:
+            u, _ = grid_search(c, A, target, self.u_min, self.u_max, u_away=warm.u)
+            if u is not None:
+                yield u
+            return
         mid = 0.5 * (self.u_min + self.u_max)
         quarter = 0.25 * self._span
         yield mid
-        m = mid.size
-        if m <= 4:
-            for k in range(2 ** m):
-                signs = np.array([1.0 if (k >> i) & 1 else -1.0 for i in range(m)])
-                yield mid + signs * quarter
-        else:
-            for i in range(m):
-                for s in (-1.0, 1.0):
-                    e = np.zeros(m)
-                    e[i] = s
-                    yield mid + e * quarter
+        for i in range(m):
+            for s in (-1.0, 1.0):
+                e = np.zeros(m)
+                e[i] = s
+                yield mid + e * quarter
 
     def _newton(self, c, A, target, u0) -> NewtonResult:
         """Damped, projected Newton-Raphson from ``u0`` (Eq. 8-12)."""
@@ -160,7 +233,7 @@ class NewtonSolver:
         u = np.clip(np.asarray(u0, float), self.u_min, self.u_max)
         F = UModel.evaluate(c, A, u) - target
         scale = 1.0 + float(np.max(np.abs(target)))
-        res = float(np.max(np.abs(F)))
+        res = _norm(F)
         singular = False
         it = 0
         while it < opt.max_iter and res > opt.tol * scale:
@@ -179,7 +252,7 @@ class NewtonSolver:
             for _ in range(8):
                 u_new = np.clip(u + alpha * step, self.u_min, self.u_max)
                 F_new = UModel.evaluate(c, A, u_new) - target
-                res_new = float(np.max(np.abs(F_new)))
+                res_new = _norm(F_new)
                 if res_new <= res:
                     break
                 alpha *= 0.5
