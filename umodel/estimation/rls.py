@@ -39,8 +39,8 @@ def rls_update(state: RLSState, phi: np.ndarray, error: np.ndarray, lam: float) 
     denom = lam + float(phi @ Pphi)
     k = Pphi / denom
     theta = state.theta + np.outer(error, k)
-    P = (P - np.outer(k, Pphi)) / lam
-    P = 0.5 * (P + P.T)
+    P = P - np.outer(k, Pphi)
+    P = (P + P.T) * (0.5 / lam)           # symmetrised; one product, no division per entry
     tr = float(np.trace(P))
     if tr > state.trace_cap:
         P *= state.trace_cap / tr

@@ -30,9 +30,16 @@ import math
 import numpy as np
 
 try:  # numba is a dependency; the import guard only keeps the error message readable
-    from numba import njit, prange
+    from numba import njit as _njit, prange
 except ImportError as exc:  # pragma: no cover
     raise ImportError("umodel.fast needs numba (pip install numba)") from exc
+
+
+def njit(*args, **kwargs):
+    """``numba.njit`` with NumPy's error model: a division by zero gives inf / nan (which
+    the step checks for) instead of the test and branch that raising would need."""
+    kwargs.setdefault("error_model", "numpy")
+    return _njit(*args, **kwargs)
 
 __all__ = ["imc_step", "closed_loop", "closed_loop_batch", "plant_output", "plant_step",
            "newton_solve"]
@@ -80,7 +87,7 @@ PLANT_HAMMERSTEIN, PLANT_UMODEL = 0, 1
 
 
 # ================================================================ small helpers
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _maxabs(v, k):
     """``np.max(np.abs(v[:k]))`` with NaN propagating as numpy does."""
     mx = abs(v[0])
@@ -92,7 +99,7 @@ def _maxabs(v, k):
     return mx
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _clip1(v, lo, hi):
     """``np.clip`` of one value (NaN passes through, as in numpy)."""
     if v < lo:
@@ -102,7 +109,7 @@ def _clip1(v, lo, hi):
     return v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _all_finite(v, k):
     for i in range(k):
         if not math.isfinite(v[i]):
@@ -209,7 +216,7 @@ def _svd_any(J, p, m, JT, U, s, V):
     return p, True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _svals_2x2(a, b, c, d):
     """``(s_max, s_min, True)`` of ``[[a, b], [c, d]]``: ``s_max`` from the two-angle
     formula, ``s_min = |det| / s_max`` (both to a few ulps of LAPACK's SVD)."""
@@ -326,7 +333,7 @@ def _inverse(J, n, W, out):
 # (:func:`_w_offsets`) and index it directly: every array handed to a compiled call, and
 # every view, costs a reference-count increment and decrement (atomic), which dominated
 # an iteration when each helper took its vectors as separate arrays.
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _w_offsets(q):
     """Offsets in ``W`` of ``u, F, Fn, un, step, start, s, rhs`` (``q`` each), of
     ``J, JT, U, V, G`` (``q * q`` each), then of ``c``, ``E`` (``q`` each) and the
@@ -337,11 +344,18 @@ def _w_offsets(q):
             9 * q + 5 * q * q, 10 * q + 5 * q * q)
 
 
+#: umodel.inversion.newton.BOOST_MIN, BOOST_FLOOR
+_BOOST_MIN = 1e-3
+_BOOST_FLOOR = 1e-7
+
+#: umodel.inversion.newton.STALL
+_STALL = 1e-6
+
 #: umodel.inversion.newton.GRID_MAX_INPUTS and grid_size
 _GRID_MAX_INPUTS = 4
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _grid_size(m):
     """``umodel.inversion.newton.grid_size``: 33, 17, 7, 5 points per input for 1..4
     inputs."""
@@ -397,44 +411,65 @@ def _grid_search(S, I, W, q, ostart, UA, oua):
                     xj = xj * x
                     acc = acc + W[oA + (j * p + r) * m + i] * xj
                 W[oP + (r * m + i) * G + g] = acc
-    K = 1
+    # Q[r, g] = c_r + P[r, 0, g] (the reference's first addition), over P[r, 0, :]
+    for r in range(p):
+        base = oP + r * m * G
+        for g in range(G):
+            W[base + g] = W[oc + r] + W[base + g]
+    near = np.empty(m, np.int64)          # the grid index nearest to u_away, per input
+    idx = np.zeros(m, np.int64)           # odometer over inputs 1 .. m-1
     for i in range(m):
-        K *= G
+        near[i] = int(math.floor((UA[oua + i] - S[oumin + i]) / S[ospan + i] * (G - 1)
+                                 + 0.5))
+    n_outer = 1
+    for i in range(1, m):
+        n_outer *= G
+    res = np.empty(G)                     # squared residuals of one row of the grid
+    row = np.empty(G)                     # F_r over that row
     best_res = np.inf
     best_k = 0
-    for k in range(K):
-        kk = k
-        near = True
-        for i in range(m):
-            g_near = math.floor((UA[oua + i] - S[oumin + i]) / S[ospan + i] * (G - 1) + 0.5)
-            if abs(kk % G - g_near) > 1:
-                near = False
-            kk //= G
-        if near:
-            continue
-        res = 0.0
+    for outer in range(n_outer):
+        # one row: inputs 1 .. m-1 fixed at idx, the first input over its G points
+        # (loops over the row that the compiler vectorises)
+        for g0 in range(G):
+            res[g0] = 0.0
         for r in range(p):
-            F = W[oc + r]
-            kk = k
-            for i in range(m):            # g_i = (k // G^i) % G: first input fastest
-                F = F + W[oP + (r * m + i) * G + kk % G]
-                kk //= G
-            a = F - W[oE + r]
-            res += a * a
-        res = math.sqrt(res)
-        if res < best_res:
-            best_res = res
-            best_k = k
+            base = oP + r * m * G
+            for g0 in range(G):
+                row[g0] = W[base + g0]
+            for i in range(1, m):
+                v = W[base + i * G + idx[i]]
+                for g0 in range(G):
+                    row[g0] = row[g0] + v
+            e = W[oE + r]
+            for g0 in range(G):
+                a = row[g0] - e
+                res[g0] += a * a
+        outer_near = True
+        for i in range(1, m):
+            if abs(idx[i] - near[i]) > 1:
+                outer_near = False
+        for g0 in range(G):               # the first input fastest: k = g0 + G outer
+            if outer_near and abs(g0 - near[0]) <= 1:
+                continue
+            if res[g0] < best_res:        # squared: the pick of the reference
+                best_res = res[g0]
+                best_k = g0 + G * outer
+        for i in range(1, m):             # odometer over inputs 1 .. m-1
+            idx[i] += 1
+            if idx[i] < G:
+                break
+            idx[i] = 0
     if best_res == np.inf:
         return best_res
     for i in range(m):
         g = best_k % G
         best_k //= G
         W[ostart + i] = W[ox + i * G + g]
-    return best_res
+    return math.sqrt(best_res)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _eval_res(W, q, deg, p, m, ou, oF):
     """``W[oF:] = F(U) - E`` at ``U = W[ou:]``: ``UModel.evaluate`` (Eq. 5, repeated
     products for the powers) minus the target, ``c``, ``E``, ``A_j`` read from ``W``;
@@ -458,7 +493,7 @@ def _eval_res(W, q, deg, p, m, ou, oF):
     return math.sqrt(s2)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _jac_w(W, q, deg, p, m, ou, oJ):
     """``F'(U) = sum_j j A_j diag(U^{j-1})`` (Eq. 10, 37; ``UModel.jacobian``) into
     ``W[oJ:]`` (p x m, row-major) at ``U = W[ou:]``; returns
@@ -486,7 +521,7 @@ def _jac_w(W, q, deg, p, m, ou, oJ):
     return math.sqrt(sq)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lu_solve_w(W, oA, ob, ox, n):
     """Solve ``A x = b`` by LU with partial pivoting (as LAPACK gesv): ``A = W[oA:]``
     (n x n, row-major, overwritten), ``b = W[ob:]``, ``x`` into ``W[ox:]``; False if
@@ -526,7 +561,7 @@ def _lu_solve_w(W, oA, ob, ox, n):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _svals_w(W, oJ, p, m, q):
     """:func:`_svals` of ``J = W[oJ:]`` (p x m): closed form for 1 x 1 and 2 x 2, else
     the Jacobi SVD on views of ``W``."""
@@ -545,8 +580,8 @@ def _svals_w(W, oJ, p, m, q):
                   W[o[11]:o[11] + q * q].reshape((q, q)))
 
 
-@njit(cache=True)
-def _newton_step(S, I, W, q, p, m, scale):
+@njit(cache=True, inline="always")
+def _newton_step(S, I, W, q, p, m, scale, boost):
     """Newton correction ``H`` (Eq. 11) with the singular remedy (``NewtonSolver._step``),
     from ``J``, ``F`` into ``step`` of ``W``.
 
@@ -578,6 +613,7 @@ def _newton_step(S, I, W, q, p, m, scale):
         lam = S[F_REG] * max(tr / m, 1e-300)
         if singular:
             lam = max(lam, 1e-3 * tr / m, 1e-12)
+        lam = max(lam, boost * tr / m)
         for i in range(m):
             W[oG + i * m + i] += lam
         ok = _lu_solve_w(W, oG, orhs, ostep, m)
@@ -640,11 +676,12 @@ def _newton(S, I, U0, ou0, W, q, scale):
     singular = False
     it = 0
     maxit = I[I_MAXIT]
+    boost = 0.0
     while it < maxit and res > tol * scale:
         it += 1
         # J, and the size of the terms summed into it: J ~ 0 by cancellation is singular
         j_scale = _jac_w(W, q, deg, p, m, ou, oJ)
-        if _newton_step(S, I, W, q, p, m, j_scale):
+        if _newton_step(S, I, W, q, p, m, j_scale, boost):
             singular = True
         # trust region: no input moves more than max_step of its range
         big = abs(W[ostep]) / (max_step * S[ospan])
@@ -671,17 +708,25 @@ def _newton(S, I, U0, ou0, W, q, scale):
             if res_new <= res:
                 break
             alpha *= 0.5
+        # adaptive Levenberg-Marquardt lambda (NewtonSolver._newton)
+        if alpha < 1.0:
+            boost = max(10.0 * boost, _BOOST_MIN)
+        else:
+            boost = 0.1 * boost if boost > _BOOST_FLOOR else 0.0
         same = True
         for i in range(m):
             if W[oun + i] != W[ou + i]:
                 same = False
         if res_new > res or same:
             break  # no descent left: closest point found (limit or local minimum)
+        stalled = res - res_new <= _STALL * res
         for i in range(m):
             W[ou + i] = W[oun + i]
         for r in range(p):
             W[oF + r] = W[oFn + r]
         res = res_new
+        if stalled:
+            break  # a stationary point (an unreachable target's closest point)
     return res, it, res <= tol * scale, singular
 
 
@@ -969,20 +1014,19 @@ def imc_step(S, I, y, r_next):
                 S[oth + k] = S[owth + k]
             I[I_UPDATED] = 1
             if est == EST_RLS:
-                # P <- (P - k Pphi') / lam, symmetrised, trace capped (rls_update)
-                # (both halves of each symmetric pair, then their mean: the operations
-                # of the full update followed by 0.5 (P + P'), in one pass)
+                # P <- (P - k Pphi' + (P - k Pphi')') (0.5 / lam), trace capped
+                # (rls_update: the same operations, both halves of each pair at once)
                 oP = I[O_P]
+                h = 0.5 / lr
                 for i in range(n):
                     gi, pi = S[ogain + i], S[opphi + i]
                     ii = oP + i * (n + 1)
-                    S[ii] = (S[ii] - gi * pi) / lr
+                    a = S[ii] - gi * pi
+                    S[ii] = (a + a) * h
                     for k in range(i + 1, n):
                         ik = oP + i * n + k
                         ki = oP + k * n + i
-                        a = (S[ik] - gi * S[opphi + k]) / lr
-                        b = (S[ki] - S[ogain + k] * pi) / lr
-                        v = 0.5 * (a + b)
+                        v = ((S[ik] - gi * S[opphi + k]) + (S[ki] - S[ogain + k] * pi)) * h
                         S[ik] = v
                         S[ki] = v
                 for i in range(n):

@@ -9,7 +9,8 @@ made robust for a control loop:
 * warm start from the previous sample's input, and a global search over a grid of the
   limits when it does not converge (a limit, or the wrong branch of a non-monotone
   polynomial);
-* an iteration cap and a tolerance on ``||F(U) - E||``;
+* an iteration cap, a tolerance on ``||F(U) - E||`` and a stop at a stationary point
+  (:data:`STALL`);
 * damped steps: each step is halved until the residual ``||F(U) - E||_2`` does not grow
   (backtracking; the 2-norm, which the Gauss-Newton / Levenberg-Marquardt step descends,
   so that an unreachable target has a well-defined closest point),
@@ -19,7 +20,8 @@ made robust for a control loop:
   ``"pinv"`` (Moore-Penrose pseudoinverse), ``"previous"`` (the inverse of the last
   well-conditioned Jacobian), ``"regularize"`` (``(J'J + lambda I)^{-1} J'``, a
   Levenberg-Marquardt step that also finds the closest reachable point when ``E`` has
-  no solution inside the limits).
+  no solution inside the limits; its ``lambda`` adapts, :data:`BOOST_MIN`, which keeps
+  the iterations from zig-zagging across a curved valley of the residual).
 
 Non-square models (``p != m``) are solved in the least-squares sense.
 """
@@ -38,6 +40,17 @@ __all__ = ["NewtonOptions", "NewtonResult", "NewtonSolver", "REMEDIES", "grid_si
            "grid_search", "GRID_MAX_INPUTS"]
 
 REMEDIES = ("pinv", "previous", "regularize")
+
+#: Newton stops when an iteration lowers the residual by less than this fraction of it
+#: (a stationary point: the closest point to an unreachable target, reached in a few
+#: iterations instead of the whole iteration cap).
+STALL = 1e-6
+
+#: The adaptive Levenberg-Marquardt ``lambda`` of the ``"regularize"`` remedy starts at
+#: this fraction of ``trace(J'J) / m`` after a shortened step and grows tenfold per
+#: shortened step; full steps shrink it tenfold (to zero below ``BOOST_FLOOR``).
+BOOST_MIN = 1e-3
+BOOST_FLOOR = 1e-7
 
 #: The global search evaluates a grid for at most this many inputs.
 GRID_MAX_INPUTS = 4
@@ -82,7 +95,7 @@ def grid_search(c, A, target, u_min, u_max, u_away=None):
     for i in range(m):
         F = F + P[:, i, gk[i]]
     D = F - np.asarray(target, float)[:, None]
-    res = np.sqrt(np.sum(D * D, axis=0))
+    res = np.sum(D * D, axis=0)           # squared: compared, then one square root
     if u_away is not None:
         near = np.floor((np.asarray(u_away, float) - u_min) / span * (G - 1) + 0.5)
         res[np.all(np.abs(gk - near[:, None]) <= 1, axis=0)] = np.inf
@@ -90,7 +103,7 @@ def grid_search(c, A, target, u_min, u_max, u_away=None):
     if not np.isfinite(res[best_k]):
         return None, np.inf
     g = gk[:, best_k]
-    return x[np.arange(m), g], float(res[best_k])
+    return x[np.arange(m), g], math.sqrt(float(res[best_k]))
 
 
 @dataclass(frozen=True)
@@ -236,12 +249,13 @@ class NewtonSolver:
         res = _norm(F)
         singular = False
         it = 0
+        boost = 0.0
         while it < opt.max_iter and res > opt.tol * scale:
             it += 1
             J = UModel.jacobian(A, u)
             # size of the terms summed into J: J ~ 0 by cancellation is singular too
             J_scale = float(np.linalg.norm(UModel.jacobian(np.abs(A), np.abs(u))))
-            step, was_singular = self._step(J, F, J_scale)
+            step, was_singular = self._step(J, F, J_scale, boost)
             singular |= was_singular
             # trust region: no input moves more than max_step of its range
             big = np.max(np.abs(step) / (opt.max_step * self._span))
@@ -256,19 +270,29 @@ class NewtonSolver:
                 if res_new <= res:
                     break
                 alpha *= 0.5
+            # Levenberg-Marquardt: a step that had to be shortened raises lambda for the
+            # next one (towards gradient descent), a full step lowers it again
+            if alpha < 1.0:
+                boost = max(10.0 * boost, BOOST_MIN)
+            else:
+                boost = 0.1 * boost if boost > BOOST_FLOOR else 0.0
             if res_new > res or np.array_equal(u_new, u):
                 break  # no descent left: closest point found (limit or local minimum)
+            stalled = res - res_new <= STALL * res
             u, F, res = u_new, F_new, res_new
+            if stalled:
+                break  # a stationary point (an unreachable target's closest point)
         at_limit = bool(np.any((u <= self.u_min) | (u >= self.u_max)))
         return NewtonResult(u, res, it, res <= opt.tol * scale, singular, at_limit)
 
-    def _step(self, J: np.ndarray, F: np.ndarray, scale: float = 0.0):
+    def _step(self, J: np.ndarray, F: np.ndarray, scale: float = 0.0, boost: float = 0.0):
         """Newton correction ``H`` of Eq. 11 with the selected singular remedy.
 
         ``J`` counts as singular when its smallest singular value is below
         ``max(s_max, scale) / singular_cond``: the condition number, and also a Jacobian
         that is small against ``scale`` (the size of its terms), since the condition
-        number of a 1x1 matrix is always 1.
+        number of a 1x1 matrix is always 1. ``boost``: the adaptive part of the
+        ``"regularize"`` remedy's ``lambda``, relative to ``trace(J'J) / m``.
         """
         opt = self.options
         square = J.shape[0] == J.shape[1]
@@ -285,6 +309,7 @@ class NewtonSolver:
             lam = opt.regularization * max(np.trace(JtJ) / J.shape[1], 1e-300)
             if singular:
                 lam = max(lam, 1e-3 * np.trace(JtJ) / J.shape[1], 1e-12)
+            lam = max(lam, boost * np.trace(JtJ) / J.shape[1])
             return -np.linalg.solve(JtJ + lam * np.eye(J.shape[1]), J.T @ F), singular
         if opt.remedy == "pinv" or not square:
             return -np.linalg.pinv(J, rcond=rcond) @ F, singular
