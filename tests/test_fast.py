@@ -89,7 +89,7 @@ def test_newton_matches_reference_solver(remedy):
                     newton=NewtonOptions(remedy=remedy))
     lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
     S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
-    W = np.zeros(200)
+    W = np.zeros(K.newton_work_size(2, 2, model.degree))
     n_conv = 0
     for _ in range(200):
         theta = rng.normal(size=(2, model.n_features))
@@ -121,7 +121,7 @@ def test_newton_vanishing_jacobian_is_singular(remedy):
                     newton=NewtonOptions(remedy=remedy))
     lo, hi = np.array([-2.0]), np.array([2.0])
     S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
-    W = np.zeros(100)
+    W = np.zeros(K.newton_work_size(1, 1, model.degree))
     theta = np.array([[0.0, 1.0, -0.5]])
     c, A = model.split(theta, np.ones(1))
     seen = 0
@@ -148,7 +148,7 @@ def test_newton_3x3_matches_reference_solver(remedy):
                     newton=NewtonOptions(remedy=remedy))
     lo, hi = -np.ones(3), np.ones(3)
     S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
-    W = np.zeros(400)
+    W = np.zeros(K.newton_work_size(3, 3, model.degree))
     n_conv = 0
     for _ in range(100):
         theta = rng.normal(size=(3, model.n_features))

@@ -187,7 +187,7 @@ def test_grid_search_is_the_brute_force_minimum(m, seed):
     A = rng.normal(size=(M, p, m))
     c, target = rng.normal(size=p), 3.0 * rng.normal(size=p)
     lo, hi = -rng.uniform(0.5, 2, m), rng.uniform(0.5, 2, m)
-    u, res = grid_search(c, A, target, lo, hi)
+    [(u, res)] = grid_search(c, A, target, lo, hi)
     G = grid_size(m)
     axes = [np.linspace(lo[i], hi[i], G) for i in range(m)]
     pts = np.array(np.meshgrid(*axes, indexing="ij")).reshape(m, -1).T
@@ -205,33 +205,25 @@ _CUBIC[2] = np.eye(2)
 _LO, _HI = -2.0 * np.ones(2), 2.5 * np.ones(2)
 
 
-def test_global_search_finds_the_far_branch_mimo():
-    """Target (5, 1) from a warm start left of the local maximum: Newton alone stalls at
-    ``u_1 ~ -1``; the solution has ``u_1`` near the real root of ``u^3 - 3u - 5``
-    (numpy.roots), on the other branch, which the grid search reaches."""
-    c, target, u0 = np.zeros(2), np.array([5.0, 1.0]), np.array([-1.5, -1.5])
+@pytest.mark.parametrize("t1", [5.0, 2.5])
+def test_global_search_finds_the_far_branch_mimo(t1):
+    """Target (t1, 1) from a warm start left of the local maximum: Newton alone stalls at
+    ``u_1 ~ -1``; the solution has ``u_1`` near the real root of ``u^3 - 3u - t1``
+    (numpy.roots), on the other branch, which the grid search reaches. With t1 = 2.5 the
+    branch is steep (F' ~ 10 at the root), and on the grid (step 0.28) it looks worse
+    than the stall (residual 0.5): the best grid point alone would miss it, the further
+    candidates in other basins do not."""
+    c, target, u0 = np.zeros(2), np.array([t1, 1.0]), np.array([-1.5, -1.5])
     stalled = NewtonSolver(_LO, _HI, NewtonOptions(restarts=False)).solve(c, _CUBIC, target, u0)
     assert not stalled.converged and stalled.u[0] < 0
+    [(g, _)] = grid_search(c, _CUBIC, target, _LO, _HI, u_away=stalled.u)
+    assert (g[0] > 1.5) == (t1 == 5.0)          # what the best grid point alone sees
     res = NewtonSolver(_LO, _HI).solve(c, _CUBIC, target, u0)
     assert res.converged
     np.testing.assert_allclose(UModel.evaluate(c, _CUBIC, res.u), target, atol=1e-8)
-    r = np.roots([1.0, 0.0, -3.0, -5.0])
+    r = np.roots([1.0, 0.0, -3.0, -t1])
     root = float(r[np.abs(r.imag) < 1e-9].real[0])
     assert res.u[0] == pytest.approx(root, abs=0.05)
-
-
-def test_global_search_limitation_is_never_worse_than_the_warm_start():
-    """Target (2.5, 1): the far branch (root of ``u^3 - 3u - 2.5`` near 2.07) is steep, so
-    on the grid (step 0.28) it looks worse than the stall at the local maximum (residual
-    0.5); the one restart of the search goes elsewhere and the root is missed (the
-    documented limitation). The result is still in the limits and no worse than the warm
-    start's."""
-    c, target, u0 = np.zeros(2), np.array([2.5, 1.0]), np.array([-1.5, -1.5])
-    warm = NewtonSolver(_LO, _HI, NewtonOptions(restarts=False)).solve(c, _CUBIC, target, u0)
-    res = NewtonSolver(_LO, _HI).solve(c, _CUBIC, target, u0)
-    assert not res.converged
-    assert res.residual <= warm.residual
-    assert np.all((res.u >= _LO) & (res.u <= _HI))
 
 
 def test_newton_stays_inside_limits_from_outside_start():

@@ -15,7 +15,10 @@ What is timed (all on the paper's 2x2 heat exchanger under the default adaptive 
 comparisons
     the reference Python path (:func:`umodel.simulation.simulate`), the same plant and
     controller driven by python-control's ``input_output_response`` (if ``control`` is
-    installed), and padasip's per-sample NLMS update (if ``padasip`` is installed).
+    installed; ``speedup_vs_python_control``), python-control driving the compiled
+    controller (``speedup_vs_python_control_compiled_controller``: the cost of the
+    simulator loop alone), and padasip's per-sample NLMS update (if ``padasip`` is
+    installed).
 
 The machine may be shared: compare the ratios measured in one run, not absolute figures
 across runs.
@@ -191,11 +194,14 @@ def _reference_loop(steps):
     return steps / (time.perf_counter() - t0)
 
 
-def _python_control_loop(steps):
+def _python_control_loop(steps, compiled=False):
     """The same plant and controller driven by python-control's discrete-time simulator.
 
     The closed loop is one ``NonlinearIOSystem`` (dt = 1) whose state is the plant state;
-    its update function measures, calls the reference controller once and steps the plant.
+    its update function measures, calls the controller once and steps the plant. The
+    controller is the reference one, or with ``compiled`` its compiled twin
+    (:class:`~umodel.fast.FastIMC`): then the figure is python-control's own cost of
+    driving a loop.
     """
     try:
         import control as ct
@@ -205,6 +211,9 @@ def _python_control_loop(steps):
     cfg = _cfg(steps)
     b = build(cfg)
     plant, ctrl, noise = b.plant, b.controller, b.noise
+    if compiled:
+        from ..fast import FastIMC
+        ctrl = FastIMC.from_reference(ctrl, info=False)
     y_past, x_hist = plant.initial_state()
     na, nb = y_past.shape[0], x_hist.shape[0]
     calls = [0]
@@ -295,6 +304,11 @@ def run_bench(steps=3000, batch=32, compare_steps=400, compile_cost=True) -> dic
     pc = _python_control_loop(compare_steps)
     out["python_control"] = pc
     out["speedup_vs_python_control"] = None if pc is None else fast_same / pc["steps_per_s"]
+    # python-control driving the compiled controller: the simulators alone compared
+    pcc = _python_control_loop(steps, compiled=True)
+    out["python_control_compiled_controller"] = pcc
+    out["speedup_vs_python_control_compiled_controller"] = (
+        None if pcc is None else rate / pcc["steps_per_s"])
     model = UModel(2, 2, 3)
     pa = _padasip_nlms(model.n_features)
     out["padasip_nlms"] = pa
@@ -325,6 +339,11 @@ def _human(out) -> str:
     lines.append("python-control loop       " + (
         "not installed (pip install 'umodel[bench]')" if pc is None else
         f"{pc['steps_per_s']:.3g} steps/s -> fast is {out['speedup_vs_python_control']:.0f}x"))
+    pcc = out["python_control_compiled_controller"]
+    if pcc is not None:
+        lines.append(f"  same, compiled controller {pcc['steps_per_s']:.3g} steps/s -> fast is "
+                     f"{out['speedup_vs_python_control_compiled_controller']:.0f}x "
+                     f"(python-control's own cost; all {out['closed_loop_steps']} samples)")
     pa = out["padasip_nlms"]
     lines.append("padasip NLMS update       " + (
         "not installed" if pa is None else

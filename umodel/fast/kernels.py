@@ -351,8 +351,9 @@ _BOOST_FLOOR = 1e-7
 #: umodel.inversion.newton.STALL
 _STALL = 1e-6
 
-#: umodel.inversion.newton.GRID_MAX_INPUTS and grid_size
+#: umodel.inversion.newton.GRID_MAX_INPUTS, GRID_CANDIDATES and grid_size
 _GRID_MAX_INPUTS = 4
+_GRID_CANDIDATES = 3
 
 
 @njit(cache=True, inline="always")
@@ -371,33 +372,63 @@ def _grid_size(m):
 @njit(cache=True)
 def newton_work_size(p, m, deg):
     """Length of the work array of :func:`newton_solve`: the blocks of
-    :func:`_w_offsets`, then the grid search's ``P`` (``p m G``) and points (``m G``).
+    :func:`_w_offsets`, then the grid search's candidates (``m`` each), ``P``
+    (``p m G``), points (``m G``) and squared residuals (``G^m``).
     """
     q = max(p, m)
     n = 10 * q + 5 * q * q + deg * p * m
     if m <= _GRID_MAX_INPUTS:
         G = _grid_size(m)
-        n += p * m * G + m * G
+        K = 1
+        for _ in range(m):
+            K *= G
+        n += _GRID_CANDIDATES * m + p * m * G + m * G + K
     return n
 
 
+@njit(cache=True, inline="always")
+def _grid_mark(W, ores, G, m, g):
+    """Set the squared residuals of the grid points within one index of ``g`` (every
+    input) to ``inf``: ``res[all(|gk - g| <= 1)] = inf`` of the reference, by visiting
+    the ``3^m`` neighbours."""
+    n = 1
+    for _ in range(m):
+        n *= 3
+    for d in range(n):
+        k = 0
+        stride = 1
+        dd = d
+        inside = True
+        for i in range(m):
+            gi = g[i] + dd % 3 - 1
+            dd //= 3
+            if gi < 0 or gi >= G:
+                inside = False
+            k += gi * stride
+            stride *= G
+        if inside:
+            W[ores + k] = np.inf
+
+
 @njit(cache=True)
-def _grid_search(S, I, W, q, ostart, UA, oua):
-    """``umodel.inversion.newton.grid_search``: the grid point of least
-    ``||F(u) - E||_2`` away from ``u = UA[oua:]`` (not within one grid index of its
-    nearest point on every input) into ``W[ostart:]``; returns its residual (``inf``:
-    no point left).
+def _grid_search(S, I, W, q, ocand, UA, oua, count):
+    """``umodel.inversion.newton.grid_search``: up to ``count`` grid points of least
+    ``||F(u) - E||_2``, best first, each not within one grid index (on every input) of
+    ``u = UA[oua:]`` or of a point picked before, into ``W[ocand + j m:]``; returns how
+    many were found.
 
     ``F_r(u) = c_r + sum_i P_ri(u_i)`` is separable (Eq. 5): ``P`` is tabulated once per
-    input and grid point, then the points are visited with the first input fastest, the
-    same operations in the same order as the reference.
+    input and grid point, then the squared residuals of all points are computed row by
+    row (the first input fastest; the same operations in the same order as the
+    reference) and kept, and the picks scan them.
     """
     p, m, deg = I[I_P], I[I_M], I[I_DEG]
     oumin, ospan = I[O_UMIN], I[O_SPAN]
     G = _grid_size(m)
     oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
-    oP = oA + deg * p * m                 # P[r, i, g] at (r m + i) G + g
+    oP = ocand + count * m                # P[r, i, g] at (r m + i) G + g
     ox = oP + p * m * G                   # x[i, g] at i G + g
+    ores = ox + m * G                     # squared residual of point k = sum g_i G^i
     for i in range(m):
         for g in range(G):
             W[ox + i * G + g] = S[oumin + i] + S[ospan + i] * (g / (G - 1))
@@ -416,23 +447,15 @@ def _grid_search(S, I, W, q, ostart, UA, oua):
         base = oP + r * m * G
         for g in range(G):
             W[base + g] = W[oc + r] + W[base + g]
-    near = np.empty(m, np.int64)          # the grid index nearest to u_away, per input
-    idx = np.zeros(m, np.int64)           # odometer over inputs 1 .. m-1
-    for i in range(m):
-        near[i] = int(math.floor((UA[oua + i] - S[oumin + i]) / S[ospan + i] * (G - 1)
-                                 + 0.5))
+    idx = np.zeros(m, np.int64)           # odometer over inputs 1 .. m-1, then a pick
     n_outer = 1
     for i in range(1, m):
         n_outer *= G
-    res = np.empty(G)                     # squared residuals of one row of the grid
-    row = np.empty(G)                     # F_r over that row
-    best_res = np.inf
-    best_k = 0
+    row = np.empty(G)                     # F_r over one row (contiguous: vectorised)
     for outer in range(n_outer):
-        # one row: inputs 1 .. m-1 fixed at idx, the first input over its G points
-        # (loops over the row that the compiler vectorises)
+        orow = ores + G * outer
         for g0 in range(G):
-            res[g0] = 0.0
+            W[orow + g0] = 0.0
         for r in range(p):
             base = oP + r * m * G
             for g0 in range(G):
@@ -444,29 +467,34 @@ def _grid_search(S, I, W, q, ostart, UA, oua):
             e = W[oE + r]
             for g0 in range(G):
                 a = row[g0] - e
-                res[g0] += a * a
-        outer_near = True
+                W[orow + g0] += a * a
         for i in range(1, m):
-            if abs(idx[i] - near[i]) > 1:
-                outer_near = False
-        for g0 in range(G):               # the first input fastest: k = g0 + G outer
-            if outer_near and abs(g0 - near[0]) <= 1:
-                continue
-            if res[g0] < best_res:        # squared: the pick of the reference
-                best_res = res[g0]
-                best_k = g0 + G * outer
-        for i in range(1, m):             # odometer over inputs 1 .. m-1
             idx[i] += 1
             if idx[i] < G:
                 break
             idx[i] = 0
-    if best_res == np.inf:
-        return best_res
-    for i in range(m):
-        g = best_k % G
-        best_k //= G
-        W[ostart + i] = W[ox + i * G + g]
-    return math.sqrt(best_res)
+    K = G * n_outer
+    for i in range(m):                    # the grid index nearest to u_away
+        idx[i] = int(math.floor((UA[oua + i] - S[oumin + i]) / S[ospan + i] * (G - 1)
+                                + 0.5))
+    _grid_mark(W, ores, G, m, idx)
+    found = 0
+    for j in range(count):
+        best_res = np.inf
+        best_k = 0
+        for k in range(K):
+            if W[ores + k] < best_res:    # the first of equal residuals
+                best_res = W[ores + k]
+                best_k = k
+        if best_res == np.inf:
+            break
+        for i in range(m):
+            idx[i] = best_k % G
+            best_k //= G
+            W[ocand + j * m + i] = W[ox + i * G + idx[i]]
+        _grid_mark(W, ores, G, m, idx)
+        found += 1
+    return found
 
 
 @njit(cache=True, inline="always")
@@ -757,8 +785,9 @@ def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
 def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
     """:func:`newton_solve` once ``c``, ``E``, ``A_j`` are in ``W``: from
     ``u0 = U0[ou0:]``, the best input into ``UO[ouo:]``."""
-    m = I[I_M]
+    p, m, deg = I[I_P], I[I_M], I[I_DEG]
     ou, ostart = 0, 5 * q
+    ocand = 10 * q + 5 * q * q + deg * p * m          # after c, E, A_j: the candidates
     oumin, oumax, ospan = I[O_UMIN], I[O_UMAX], I[O_SPAN]
     best_res, _, best_conv, best_sing = _newton(S, I, U0, ou0, W, q, scale)
     for i in range(m):
@@ -770,13 +799,16 @@ def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
         return best_res, best_conv, best_sing
     warm_res = best_res
     if m <= _GRID_MAX_INPUTS:
-        # global search: the best grid point away from the warm start's result
-        # (NewtonSolver._restart_points)
-        n_starts = 1 if _grid_search(S, I, W, q, ostart, UO, ouo) < np.inf else 0
+        # global search: the best grid points away from the warm start's result, in
+        # different basins (NewtonSolver._restart_points)
+        n_starts = _grid_search(S, I, W, q, ocand, UO, ouo, _GRID_CANDIDATES)
     else:
         n_starts = 1 + 2 * m
     for k in range(n_starts):
-        if m > _GRID_MAX_INPUTS:
+        if m <= _GRID_MAX_INPUTS:
+            for i in range(m):
+                W[ostart + i] = W[ocand + k * m + i]
+        else:
             for i in range(m):
                 mid = 0.5 * (S[oumin + i] + S[oumax + i])
                 quarter = 0.25 * S[ospan + i]

@@ -52,6 +52,10 @@ STALL = 1e-6
 BOOST_MIN = 1e-3
 BOOST_FLOOR = 1e-7
 
+#: Newton restarts from this many grid points of the global search (in different
+#: basins), and the best result is kept.
+GRID_CANDIDATES = 3
+
 #: The global search evaluates a grid for at most this many inputs.
 GRID_MAX_INPUTS = 4
 _GRID_POINTS = (33, 17, 7, 5)
@@ -69,16 +73,16 @@ def grid_size(m: int) -> int:
     return _GRID_POINTS[m - 1]
 
 
-def grid_search(c, A, target, u_min, u_max, u_away=None):
-    """The grid point of least ``||F(u) - E||_2`` over the limits, and its residual.
+def grid_search(c, A, target, u_min, u_max, u_away=None, count=1):
+    """Grid points of least ``||F(u) - E||_2`` over the limits, with their residuals.
 
     ``G = grid_size(m)`` points per input, ``u_min + k (u_max - u_min) / (G - 1)``.
-    ``u_away``: leave out the grid points next to it (within one grid index of its
-    nearest point on every input), to look for another basin than the one it lies in;
-    returns ``(None, inf)`` if that leaves no point. The points are visited with the
-    first input varying fastest and the first of equal residuals is kept (the compiled
+    Returns up to ``count`` points as a list of ``(u, residual)``, best first, each not
+    next to (within one grid index on every input of) ``u_away`` or a point picked
+    before it: candidates in different basins. The points are visited with the first
+    input varying fastest and the first of equal residuals is kept (the compiled
     ``_grid_search`` does the same operations in the same order, so both pick the same
-    point).
+    points).
     """
     deg, p, m = A.shape
     G = grid_size(m)
@@ -99,11 +103,15 @@ def grid_search(c, A, target, u_min, u_max, u_away=None):
     if u_away is not None:
         near = np.floor((np.asarray(u_away, float) - u_min) / span * (G - 1) + 0.5)
         res[np.all(np.abs(gk - near[:, None]) <= 1, axis=0)] = np.inf
-    best_k = int(np.argmin(res))          # the first of equal residuals
-    if not np.isfinite(res[best_k]):
-        return None, np.inf
-    g = gk[:, best_k]
-    return x[np.arange(m), g], math.sqrt(float(res[best_k]))
+    picks = []
+    for _ in range(count):
+        best_k = int(np.argmin(res))      # the first of equal residuals
+        if not np.isfinite(res[best_k]):
+            break
+        g = gk[:, best_k]
+        picks.append((x[np.arange(m), g], math.sqrt(float(res[best_k]))))
+        res[np.all(np.abs(gk - g[:, None]) <= 1, axis=0)] = np.inf
+    return picks
 
 
 @dataclass(frozen=True)
@@ -126,8 +134,8 @@ class NewtonOptions:
     """When the warm start does not converge (a limit or a local minimum of the residual,
     e.g. the wrong branch of a non-monotone polynomial), search globally: evaluate the
     residual on a grid over the limits (:func:`grid_size` points per input, limits
-    included), restart from the best grid point away from the warm start's result, and
-    keep the better result. (More than four inputs: restarts from the centre and from the centre
+    included), restart from the best grid points away from the warm start's result
+    (:data:`GRID_CANDIDATES`, in different basins), and keep the best result. (More than four inputs: restarts from the centre and from the centre
     moved a quarter range along each axis.)"""
     restart_cooldown: int = 0
     """After a restart search that found nothing better than the warm start (the target
@@ -215,20 +223,19 @@ class NewtonSolver:
     def _restart_points(self, c, A, target, warm):
         """Where to restart Newton after a warm start that did not converge.
 
-        Up to four inputs: the grid point of least residual ``||F(u) - E||_2`` away from
-        the warm start's result (outside its basin, or at least its grid cell: the warm
-        start already found the best point near it). ``F`` is separable,
-        ``F_r(u) = c_r + sum_i P_ri(u_i)`` with ``P_ri`` the polynomial of input ``i``
-        in output ``r`` (Eq. 5), so the grid costs ``p m G`` polynomial evaluations and
-        ``p m G^m`` additions. One restart: a solution that needs several inputs to
-        change branch at once, where the grid sees a smaller residual with only one of
-        them changed, can be missed (the result is then the better local minimum).
-        More inputs: the centre and the centre moved a quarter range along each axis.
+        Up to four inputs: the :data:`GRID_CANDIDATES` grid points of least residual
+        ``||F(u) - E||_2`` in different basins (not next to each other), away from the
+        warm start's result (which already found the best point near it). ``F`` is
+        separable, ``F_r(u) = c_r + sum_i P_ri(u_i)`` with ``P_ri`` the polynomial of
+        input ``i`` in output ``r`` (Eq. 5), so the grid costs ``p m G`` polynomial
+        evaluations and ``p m G^m`` additions. Several candidates, because on a coarse
+        grid a steep branch can look worse than a stall elsewhere. More inputs: the
+        centre and the centre moved a quarter range along each axis.
         """
         m = self.u_min.size
         if m <= GRID_MAX_INPUTS:
-            u, _ = grid_search(c, A, target, self.u_min, self.u_max, u_away=warm.u)
-            if u is not None:
+            for u, _ in grid_search(c, A, target, self.u_min, self.u_max, u_away=warm.u,
+                                    count=GRID_CANDIDATES):
                 yield u
             return
         mid = 0.5 * (self.u_min + self.u_max)
