@@ -117,7 +117,7 @@ def _all_finite(v, k):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _pairwise_sum(v, k):
     """numpy's pairwise summation of ``v[:k]`` (``k <= 128``), as in ``np.sum``."""
     if k < 8:
@@ -833,7 +833,7 @@ def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
 # ============================================================ the IMC step
 # The step indexes ``S`` at offsets throughout (no views, no reshapes), for the reason
 # given above the Newton kernels.
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _features0_s(I, S, oyh, ouh, oout):
     """``phi_0`` (Eq. 14; ``UModel.features0``): ``[1, y lags, powers of U lags, RBF]``
     from ``y_hist = S[oyh:]`` (nah x p), ``u_hist = S[ouh:]`` (nbh x m), into
@@ -867,7 +867,7 @@ def _features0_s(I, S, oyh, ouh, oout):
             k += 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _regressor_s(S, ophi0, n0, deg, m, ou, ophi):
     """``phi = [phi_0; U; U^2; ...; U^M]`` (Eq. 15; ``UModel.regressor``) from
     ``phi_0 = S[ophi0:]``, ``U = S[ou:]``, into ``S[ophi:]``."""
@@ -882,7 +882,7 @@ def _regressor_s(S, ophi0, n0, deg, m, ou, ophi):
             k += 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _predict_s(S, oth, n, p, ophi, oout):
     """``S[oout:] = Theta phi`` (Eq. 16), ``Theta = S[oth:]`` (p x n), ``phi = S[ophi:]``."""
     for r in range(p):
@@ -893,7 +893,7 @@ def _predict_s(S, oth, n, p, ophi, oout):
         S[oout + r] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _shift_hist(S, oyh, nah, p, ouh, nbh, m, ou):
     """Shift ``y_hist`` one lag (row 0 left to the caller) and push ``U = S[ou:]`` into
     ``u_hist`` (Eq. 14 data)."""
