@@ -279,7 +279,7 @@ def test_cooldown_and_probing_match_reference(base, controller):
         assert cooling > 10
 
 
-def test_heat_exchanger_excitation_bitwise_and_metrics_close():
+def test_heat_exchanger_excitation_bitwise_and_whole_run_close():
     cfg = _cfg(HEAT_EXCHANGER)
     ref = run(cfg)
     fast = run_config_fast(cfg)
@@ -288,9 +288,14 @@ def test_heat_exchanger_excitation_bitwise_and_metrics_close():
     # the staircase is the same draw of the same generator: bit for bit
     assert np.array_equal(ref.inputs[:n_exc], fast.inputs[:n_exc])
     _close(ref.output[:n_exc + 1], fast.output[:n_exc + 1], 1e-12)
-    # the whole run: metrics within the spread of the reference path itself (a 1e-14
-    # relative perturbation of its noise moves them by ~1%; here no noise at all)
-    np.testing.assert_allclose(fast.metrics["rmse"], ref.metrics["rmse"], rtol=0.02)
+    # the whole run, unreachable targets included: with the 2-norm merit the inverse's
+    # closest point is well defined, and the two paths stay together (measured: 5e-10 on
+    # examples/heat_exchanger.toml over 3000 samples)
+    assert ref.flags["unreachable"].sum() > 20
+    for name in ("unreachable", "at_limit", "singular"):
+        assert np.array_equal(ref.flags[name], fast.flags[name]), name
+    np.testing.assert_allclose(fast.output, ref.output, rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose(fast.metrics["rmse"], ref.metrics["rmse"], rtol=1e-7)
     assert fast.diverged == ref.diverged
 
 
