@@ -112,6 +112,49 @@ def test_newton_matches_reference_solver(remedy):
     assert 20 < n_conv < 200   # both kinds of problem were met
 
 
+def _kernel_grid(model, lo, hi, c, A, target, u_away):
+    """The compiled grid search on the blocks ``newton_solve`` fills in."""
+    p, m, deg = model.p, model.m, model.degree
+    cfg = IMCConfig(degree=deg, a0=model.a0, estimator="nlms")
+    S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
+    q = max(p, m)
+    W = np.zeros(K.newton_work_size(p, m, deg))
+    oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+    W[oc:oc + p], W[oE:oE + p] = c, target
+    for j in range(deg):
+        W[oA + j * p * m:oA + (j + 1) * p * m] = A[j].ravel()
+    ocand = oA + deg * p * m
+    n = K._grid_search(S, I, W, q, ocand, np.asarray(u_away, float), 0, 3)
+    return [W[ocand + k * m:ocand + (k + 1) * m] for k in range(n)]
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 4])
+def test_grid_search_kernel_picks_the_reference_candidates(m):
+    """Same candidates, same order, on random problems with integer coefficients (ties),
+    a warm result on a limit, and a model that overflows to NaN on part of the grid."""
+    from umodel.inversion.newton import grid_search
+    rng = np.random.default_rng(m)
+    model = UModel(m, m, 3, A0Spec(kind="constant"))
+    lo, hi = -np.ones(m), 2.0 * np.ones(m)
+    cases = []
+    for _ in range(20):
+        A = rng.integers(-3, 4, size=(3, m, m)).astype(float)
+        cases.append((rng.integers(-3, 4, size=m).astype(float), A,
+                      rng.integers(-20, 20, size=m).astype(float),
+                      np.where(rng.random(m) < 0.5, lo, rng.uniform(lo, hi))))
+    A = np.zeros((3, m, m))
+    A[0] = 1e308 * np.eye(m)
+    A[1] = -1e308 * np.eye(m)
+    cases.append((np.zeros(m), A, np.ones(m), np.full(m, np.nan)))
+    for c, A, target, u_away in cases:
+        with np.errstate(over="ignore", invalid="ignore"):     # the overflowing model
+            ref = [u for u, _ in grid_search(c, A, target, lo, hi, u_away=u_away, count=3)]
+        fast = _kernel_grid(model, lo, hi, c, A, target, u_away)
+        assert len(ref) == len(fast)
+        for a, b in zip(ref, fast):
+            np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("remedy", ["regularize", "pinv", "previous"])
 def test_newton_vanishing_jacobian_is_singular(remedy):
     """F(u) = u - u^2 / 2 has F'(1) = 0 by cancellation of terms of size 1: from u0 near 1

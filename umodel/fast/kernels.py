@@ -18,7 +18,8 @@ A controller lives in two 1-D arrays made by :mod:`umodel.fast.layout`:
 ``S`` (float64)
     scalar settings (``F_*`` constants), then the blocks: ``Theta``, RLS ``P``, the
     regressors, histories, limits, pre-drawn excitation levels, the outputs of the last
-    step and a work area that the step carves into scratch vectors (no allocation).
+    step and a work area that the step carves into scratch vectors (no allocation, but
+    for two small index/row arrays of the inverse's grid search).
 
 A plant lives in ``PI`` / ``PS`` the same way (``Q_*`` indices).
 """
@@ -338,7 +339,7 @@ def _w_offsets(q):
     """Offsets in ``W`` of ``u, F, Fn, un, step, start, s, rhs`` (``q`` each), of
     ``J, JT, U, V, G`` (``q * q`` each), then of ``c``, ``E`` (``q`` each) and the
     ``A_j`` (``deg p m``, ``A_j[r, i]`` at ``(j p + r) m + i``): ``10 q + 5 q^2 + deg p m``
-    in all (:func:`newton_work_size`)."""
+    (then the grid search's blocks, :func:`newton_work_size`)."""
     return (0, q, 2 * q, 3 * q, 4 * q, 5 * q, 6 * q, 7 * q, 8 * q, 8 * q + q * q,
             8 * q + 2 * q * q, 8 * q + 3 * q * q, 8 * q + 4 * q * q, 8 * q + 5 * q * q,
             9 * q + 5 * q * q, 10 * q + 5 * q * q)
@@ -412,6 +413,7 @@ def _grid_mark(W, ores, G, m, g):
 
 @njit(cache=True)
 def _grid_search(S, I, W, q, ocand, UA, oua, count):
+    # count <= _GRID_CANDIDATES: newton_work_size reserves that many candidates
     """``umodel.inversion.newton.grid_search``: up to ``count`` grid points of least
     ``||F(u) - E||_2``, best first, each not within one grid index (on every input) of
     ``u = UA[oua:]`` or of a point picked before, into ``W[ocand + j m:]``; returns how
@@ -474,16 +476,21 @@ def _grid_search(S, I, W, q, ocand, UA, oua, count):
                 break
             idx[i] = 0
     K = G * n_outer
-    for i in range(m):                    # the grid index nearest to u_away
-        idx[i] = int(math.floor((UA[oua + i] - S[oumin + i]) / S[ospan + i] * (G - 1)
-                                + 0.5))
-    _grid_mark(W, ores, G, m, idx)
+    away = True                           # the grid index nearest to u_away, if finite
+    for i in range(m):
+        if not math.isfinite(UA[oua + i]):
+            away = False
+    if away:
+        for i in range(m):
+            idx[i] = int(math.floor((UA[oua + i] - S[oumin + i]) / S[ospan + i] * (G - 1)
+                                    + 0.5))
+        _grid_mark(W, ores, G, m, idx)
     found = 0
     for j in range(count):
         best_res = np.inf
         best_k = 0
         for k in range(K):
-            if W[ores + k] < best_res:    # the first of equal residuals
+            if W[ores + k] < best_res:    # the first of equal residuals; NaN never
                 best_res = W[ores + k]
                 best_k = k
         if best_res == np.inf:
@@ -761,8 +768,9 @@ def _newton(S, I, U0, ou0, W, q, scale):
 @njit(cache=True)
 def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
     """``NewtonSolver.solve``: warm start, then (not converged) a global search over a
-    grid of the limits and a restart from its best point; the best result is left in
-    ``u_out``.
+    grid of the limits and restarts from its ``_GRID_CANDIDATES`` best points in
+    different basins (more than four inputs: from the centre and the centre moved along
+    each axis); the best result is left in ``u_out``.
 
     Returns ``(residual, converged, singular)``. ``W`` is scratch of length
     :func:`newton_work_size` at least; ``c``, ``E`` and the ``A_j`` are copied into it

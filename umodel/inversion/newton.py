@@ -37,7 +37,8 @@ from ..errors import ConfigError
 from ..model.umodel import UModel
 
 __all__ = ["NewtonOptions", "NewtonResult", "NewtonSolver", "REMEDIES", "grid_size",
-           "grid_search", "GRID_MAX_INPUTS"]
+           "grid_search", "GRID_MAX_INPUTS", "GRID_CANDIDATES", "STALL", "BOOST_MIN",
+           "BOOST_FLOOR"]
 
 REMEDIES = ("pinv", "previous", "regularize")
 
@@ -63,7 +64,8 @@ _GRID_POINTS = (33, 17, 7, 5)
 
 def _norm(F) -> float:
     """``||F||_2``, the merit of the Newton iterations (squares summed in order, as the
-    compiled ``_eval_res``)."""
+    compiled ``_eval_res``; numpy sums 8 or more terms pairwise, so from 8 outputs on the
+    two can differ in the last bit)."""
     return math.sqrt(float(np.sum(F * F)))
 
 
@@ -100,7 +102,8 @@ def grid_search(c, A, target, u_min, u_max, u_away=None, count=1):
         F = F + P[:, i, gk[i]]
     D = F - np.asarray(target, float)[:, None]
     res = np.sum(D * D, axis=0)           # squared: compared, then one square root
-    if u_away is not None:
+    res[np.isnan(res)] = np.inf           # (an overflowing model) never picked
+    if u_away is not None and np.all(np.isfinite(u_away)):
         near = np.floor((np.asarray(u_away, float) - u_min) / span * (G - 1) + 0.5)
         res[np.all(np.abs(gk - near[:, None]) <= 1, axis=0)] = np.inf
     picks = []
@@ -135,8 +138,9 @@ class NewtonOptions:
     e.g. the wrong branch of a non-monotone polynomial), search globally: evaluate the
     residual on a grid over the limits (:func:`grid_size` points per input, limits
     included), restart from the best grid points away from the warm start's result
-    (:data:`GRID_CANDIDATES`, in different basins), and keep the best result. (More than four inputs: restarts from the centre and from the centre
-    moved a quarter range along each axis.)"""
+    (:data:`GRID_CANDIDATES`, in different basins), and keep the best result. (More
+    than four inputs: restarts from the centre and from the centre moved a quarter range
+    along each axis.)"""
     restart_cooldown: int = 0
     """After a restart search that found nothing better than the warm start (the target
     is simply out of reach, e.g. noise at the edge of the reachable set), skip the search
