@@ -103,9 +103,12 @@ def grid_search(c, A, target, u_min, u_max, u_away=None, count=1):
     D = F - np.asarray(target, float)[:, None]
     res = np.sum(D * D, axis=0)           # squared: compared, then one square root
     res[np.isnan(res)] = np.inf           # (an overflowing model) never picked
+
+    def exclude(g):                       # the points within one index of g (_grid_mark)
+        res[np.all(np.abs(gk - g[:, None]) <= 1, axis=0)] = np.inf
+
     if u_away is not None and np.all(np.isfinite(u_away)):
-        near = np.floor((np.asarray(u_away, float) - u_min) / span * (G - 1) + 0.5)
-        res[np.all(np.abs(gk - near[:, None]) <= 1, axis=0)] = np.inf
+        exclude(np.floor((np.asarray(u_away, float) - u_min) / span * (G - 1) + 0.5))
     picks = []
     for _ in range(count):
         best_k = int(np.argmin(res))      # the first of equal residuals
@@ -113,7 +116,7 @@ def grid_search(c, A, target, u_min, u_max, u_away=None, count=1):
             break
         g = gk[:, best_k]
         picks.append((x[np.arange(m), g], math.sqrt(float(res[best_k]))))
-        res[np.all(np.abs(gk - g[:, None]) <= 1, axis=0)] = np.inf
+        exclude(g)
     return picks
 
 
