@@ -1014,13 +1014,19 @@ def imc_step(S, I, y, r_next):
         est, lr = I[I_EST], S[F_LR]
         denom = 1.0
         if est == EST_RLS:
-            oP = I[O_P]
+            # P phi summed over k in order for every r, as columns of P: P is exactly
+            # symmetric (P0 = delta I, every update below is), so column k is row k,
+            # and the inner loop runs over contiguous memory (vectorised; same sums)
+            # (views, not offsets into S: LLVM vectorises loops over views)
+            Pm = S[I[O_P]:I[O_P] + n * n]
+            pp = S[opphi:opphi + n]
             for r in range(n):
-                acc = 0.0
-                base = oP + r * n
-                for k in range(n):
-                    acc += S[base + k] * S[ophi + k]
-                S[opphi + r] = acc
+                pp[r] = 0.0
+            for k in range(n):
+                base = k * n
+                fk = S[ophi + k]
+                for r in range(n):
+                    pp[r] += Pm[base + r] * fk
             denom = 0.0
             for k in range(n):
                 denom += S[ophi + k] * S[opphi + k]
@@ -1056,19 +1062,20 @@ def imc_step(S, I, y, r_next):
             if est == EST_RLS:
                 # P <- (P - k Pphi' + (P - k Pphi')') (0.5 / lam), trace capped
                 # (rls_update: the same operations, both halves of each pair at once)
+                # row by row over contiguous memory: P[k, i] is P[i, k] (P exactly
+                # symmetric), so each entry reads only itself and the result is the
+                # reference's bit for bit (and exactly symmetric again)
                 oP = I[O_P]
+                Pm = S[oP:oP + n * n]
+                pp = S[opphi:opphi + n]
+                gv = S[ogain:ogain + n]
                 h = 0.5 / lr
                 for i in range(n):
-                    gi, pi = S[ogain + i], S[opphi + i]
-                    ii = oP + i * (n + 1)
-                    a = S[ii] - gi * pi
-                    S[ii] = (a + a) * h
-                    for k in range(i + 1, n):
-                        ik = oP + i * n + k
-                        ki = oP + k * n + i
-                        v = ((S[ik] - gi * S[opphi + k]) + (S[ki] - S[ogain + k] * pi)) * h
-                        S[ik] = v
-                        S[ki] = v
+                    gi, pi = gv[i], pp[i]
+                    base = i * n
+                    for k in range(n):
+                        a = Pm[base + k]
+                        Pm[base + k] = ((a - gi * pp[k]) + (a - gv[k] * pi)) * h
                 for i in range(n):
                     S[ogain + i] = S[oP + i * (n + 1)]
                 tr = _pairwise_sum(S[ogain:ogain + n], n)
