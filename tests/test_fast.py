@@ -25,6 +25,7 @@ import pytest
 
 from umodel.config import build, parse_config, run
 from umodel.control.imc import IMCConfig
+from umodel.errors import DimensionError
 from umodel.fast import FastIMC, run_config_fast, run_configs_fast, simulate_fast
 from umodel.fast import kernels as K
 from umodel.fast.layout import pack_controller
@@ -250,6 +251,35 @@ def test_info_false_returns_none_and_same_input():
     assert ic is None and ia is not None
     assert np.array_equal(ua, uc)
     assert c.last.exciting
+
+
+@pytest.mark.parametrize("info", [True, False])
+def test_step_rejects_wrong_lengths_and_leaves_the_state(info):
+    """The compiled entry point reads p entries of y and r_next: a vector of another
+    length is a DimensionError naming both shapes, and the controller is untouched."""
+    b = build(_cfg(UMODEL_PLANT))
+    c = FastIMC.from_reference(b.controller, info=info)
+    y = b.plant.output(b.plant.initial_state())
+    c.step(y, b.reference[1])
+    S, I = c._S.copy(), c._I.copy()
+    for bad_y, bad_r in [(y[:1], b.reference[2]), (y, np.ones(3)), (np.ones((1, 2)), y)]:
+        with pytest.raises(DimensionError, match=r"2 outputs and 2 references"):
+            c.step(bad_y, bad_r)
+        assert np.array_equal(c._S, S, equal_nan=True) and np.array_equal(c._I, I)
+
+
+def test_step_takes_lists_ints_and_strided_views_as_float_vectors():
+    """Inputs are made C-contiguous float64 before the (type-blind) entry point: a list,
+    an int array and a strided view give the same step as the float vector."""
+    def first_step(y, r):
+        return FastIMC.from_reference(build(_cfg(UMODEL_PLANT)).controller).step(y, r)[0]
+
+    y, r = np.array([1.0, 2.0]), build(_cfg(UMODEL_PLANT)).reference[1]
+    want = first_step(y, r)
+    wide = np.zeros((2, 4))
+    wide[:, 1] = y
+    for yy, rr in [([1.0, 2.0], list(r)), (np.array([1, 2]), r), (wide[:, 1], r)]:
+        assert np.array_equal(first_step(yy, rr), want)
 
 
 # ------------------------------------------------------- whole closed loops

@@ -14,7 +14,7 @@ from hypothesis import assume, given, settings, strategies as st
 
 from umodel.errors import ConfigError
 from umodel.inversion import REMEDIES, NewtonOptions, NewtonSolver, roots_inverse
-from umodel.inversion.newton import grid_search, grid_size
+from umodel.inversion.newton import GRID_CANDIDATES, PROBE_ITER, grid_search, grid_size
 from umodel.model import UModel
 from umodel.plants.hammerstein import HEAT_EXCHANGER_POLY
 
@@ -224,6 +224,55 @@ def test_global_search_finds_the_far_branch_mimo(t1):
     r = np.roots([1.0, 0.0, -3.0, -t1])
     root = float(r[np.abs(r.imag) < 1e-9].real[0])
     assert res.u[0] == pytest.approx(root, abs=0.05)
+
+
+def _recorded_solve(target, u0=(-1.5, -1.5)):
+    """NewtonSolver.solve on the cubic above, recording every Newton run it makes."""
+    solver = NewtonSolver(_LO, _HI)
+    calls, run = [], solver._newton
+
+    def record(c, A, tg, start, max_iter=None):
+        res = run(c, A, tg, start, max_iter)
+        calls.append((max_iter, np.array(start, float), res))
+        return res
+
+    solver._newton = record
+    return solver.solve(np.zeros(2), _CUBIC, np.asarray(target, float), np.array(u0)), calls
+
+
+def test_restarts_probe_every_start_then_run_only_the_best_probe_on():
+    """After a warm start that does not converge, every grid candidate gets PROBE_ITER
+    iterations; the probe of least residual (here the third: the only one on the steep
+    branch of target (2.5, 1), see above) runs on from where it stopped, for the rest of
+    the iteration cap, and converges."""
+    res, calls = _recorded_solve((2.5, 1.0))
+    (cap0, _, warm), probes, (cap1, start1, last) = calls[0], calls[1:-1], calls[-1]
+    assert cap0 is None and not warm.converged
+    picks = grid_search(np.zeros(2), _CUBIC, np.array([2.5, 1.0]), _LO, _HI, u_away=warm.u,
+                        count=GRID_CANDIDATES)
+    assert len(probes) == len(picks) == GRID_CANDIDATES
+    for (cap, start, r), (g, _) in zip(probes, picks):
+        assert cap == PROBE_ITER and r.iterations == PROBE_ITER
+        np.testing.assert_array_equal(start, g)
+    lead = min(range(len(probes)), key=lambda k: probes[k][2].residual)
+    assert lead == 2
+    assert cap1 == NewtonOptions().max_iter - PROBE_ITER
+    np.testing.assert_array_equal(start1, probes[lead][2].u)
+    assert last.converged and res.converged
+    np.testing.assert_allclose(UModel.evaluate(np.zeros(2), _CUBIC, res.u), [2.5, 1.0],
+                               atol=1e-8)
+
+
+def test_no_probe_runs_on_when_none_beats_the_warm_start():
+    """Target (-9, 1) lies below the reachable set (min F_1 = -2 at u_1 = 1 or -2): the
+    warm start's closest point is as good as it gets, every probe ends above it, and none
+    is run on."""
+    res, calls = _recorded_solve((-9.0, 1.0))
+    warm = calls[0][2]
+    assert [cap for cap, _, _ in calls[1:]] == [PROBE_ITER] * GRID_CANDIDATES
+    assert all(r.residual > warm.residual for _, _, r in calls[1:])
+    np.testing.assert_array_equal(res.u, warm.u)
+    assert res.residual == warm.residual
 
 
 def test_newton_stays_inside_limits_from_outside_start():

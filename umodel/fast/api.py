@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from ..control.imc import StepInfo, UModelIMC
-from ..errors import ConfigError
+from ..errors import ConfigError, DimensionError
 from ..simulation.closed_loop import DIVERGENCE_FACTOR, SimulationResult
 from ..simulation.metrics import tracking_metrics
 from . import kernels as K
@@ -67,21 +67,31 @@ class FastIMC:
         self._bind()
 
     def _bind(self):
-        """Put a closure over the state arrays in front of :meth:`step` (the same
-        call without the attribute and global look-ups, about 0.1 us of a step)."""
-        kernel, S, I, out, asarray, f64 = (K.imc_step, self._S, self._I, self._u,
-                                           np.asarray, np.float64)
-        copy = out.copy
+        """Put a closure over the state arrays in front of :meth:`step`: the same call
+        without the attribute and global look-ups, straight into the compiled entry
+        point of :func:`~umodel.fast.kernels.imc_step` (:func:`_entry_point`), about
+        0.2 us of a step."""
+        kernel, S, I, out, asc, f64 = (_entry_point(), self._S, self._I, self._u,
+                                       np.ascontiguousarray, np.float64)
+        copy, shape_error = out.copy, self._shape_error
         if self._with_info:
             def step(y, r_next):
-                kernel(S, I, asarray(y, f64), asarray(r_next, f64))
+                if kernel(S, I, asc(y, f64), asc(r_next, f64)):
+                    raise shape_error(y, r_next)
                 return copy(), self.last
         else:
             def step(y, r_next):
-                kernel(S, I, asarray(y, f64), asarray(r_next, f64))
+                if kernel(S, I, asc(y, f64), asc(r_next, f64)):
+                    raise shape_error(y, r_next)
                 return copy(), None
         step.__doc__ = FastIMC.step.__doc__
         self.step = step
+
+    def _shape_error(self, y, r_next) -> DimensionError:
+        p = self.model.p
+        return DimensionError(f"step(y, r_next) takes {p} outputs and {p} references, got "
+                              f"y of shape {np.shape(y)} and r_next of shape "
+                              f"{np.shape(r_next)}")
 
     def __getstate__(self):
         state = self.__dict__.copy()
@@ -152,11 +162,32 @@ class FastIMC:
     def step(self, y, r_next):
         """Take ``y(t)`` and ``r(t+1)``; return ``U(t)`` and the step record (or None)."""
         # (instances call the closure of _bind, which does the same)
-        self._step(self._S, self._I, np.asarray(y, np.float64),
-                   np.asarray(r_next, np.float64))
+        if self._step(self._S, self._I, np.ascontiguousarray(y, np.float64),
+                      np.ascontiguousarray(r_next, np.float64)):
+            raise self._shape_error(y, r_next)
         if self._with_info:
             return self._u.copy(), self.last
         return self._u.copy(), None
+
+
+_ENTRY = []
+
+
+def _entry_point():
+    """:func:`~umodel.fast.kernels.imc_step` compiled for C-contiguous 1-D arrays (float64
+    ``S``, ``y``, ``r_next``; int64 ``I``): its native entry point, which skips the
+    dispatcher's matching of argument types (about 0.1 us). The entry point does not
+    check types, so every caller passes arrays made by ``np.ascontiguousarray(x,
+    np.float64)`` (1-D for a scalar or a vector; the kernel checks the length). Under
+    ``NUMBA_DISABLE_JIT=1`` it is the plain function."""
+    if not _ENTRY:
+        kernel = K.imc_step
+        if hasattr(kernel, "compile"):
+            from numba import types
+            f1 = types.Array(types.float64, 1, "C")
+            kernel = kernel.compile((f1, types.Array(types.int64, 1, "C"), f1, f1))
+        _ENTRY.append(kernel)
+    return _ENTRY[0]
 
 
 def supports(plant, controller_config) -> bool:

@@ -352,9 +352,10 @@ _BOOST_FLOOR = 1e-7
 #: umodel.inversion.newton.STALL
 _STALL = 1e-6
 
-#: umodel.inversion.newton.GRID_MAX_INPUTS, GRID_CANDIDATES and grid_size
+#: umodel.inversion.newton.GRID_MAX_INPUTS, GRID_CANDIDATES, PROBE_ITER and grid_size
 _GRID_MAX_INPUTS = 4
 _GRID_CANDIDATES = 3
+_PROBE_ITER = 2
 
 
 @njit(cache=True, inline="always")
@@ -370,11 +371,12 @@ def _grid_size(m):
     return 5
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def newton_work_size(p, m, deg):
     """Length of the work array of :func:`newton_solve`: the blocks of
     :func:`_w_offsets`, then the grid search's candidates (``m`` each), ``P``
-    (``p m G``), points (``m G``) and squared residuals (``G^m``).
+    (``p m G``), points (``m G``) and squared residuals (``G^m``), then the input of
+    the leading probe (``q``, the last block).
     """
     q = max(p, m)
     n = 10 * q + 5 * q * q + deg * p * m
@@ -384,7 +386,7 @@ def newton_work_size(p, m, deg):
         for _ in range(m):
             K *= G
         n += _GRID_CANDIDATES * m + p * m * G + m * G + K
-    return n
+    return n + q
 
 
 @njit(cache=True, inline="always")
@@ -689,9 +691,9 @@ def _newton_step(S, I, W, q, p, m, scale, boost):
 
 
 @njit(cache=True)
-def _newton(S, I, U0, ou0, W, q, scale):
-    """Damped, projected Newton-Raphson from ``u0 = U0[ou0:]`` (Eq. 8-12;
-    ``NewtonSolver._newton``).
+def _newton(S, I, U0, ou0, W, q, scale, maxit):
+    """Damped, projected Newton-Raphson from ``u0 = U0[ou0:]``, at most ``maxit``
+    iterations (Eq. 8-12; ``NewtonSolver._newton``).
 
     Leaves the result in ``u`` of ``W`` and returns ``(residual, iterations, converged,
     singular)``.
@@ -710,7 +712,6 @@ def _newton(S, I, U0, ou0, W, q, scale):
     res = _eval_res(W, q, deg, p, m, ou, oF)
     singular = False
     it = 0
-    maxit = I[I_MAXIT]
     boost = 0.0
     while it < maxit and res > tol * scale:
         it += 1
@@ -797,7 +798,8 @@ def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
     ou, ostart = 0, 5 * q
     ocand = 10 * q + 5 * q * q + deg * p * m          # after c, E, A_j: the candidates
     oumin, oumax, ospan = I[O_UMIN], I[O_UMAX], I[O_SPAN]
-    best_res, _, best_conv, best_sing = _newton(S, I, U0, ou0, W, q, scale)
+    maxit = I[I_MAXIT]
+    best_res, _, best_conv, best_sing = _newton(S, I, U0, ou0, W, q, scale, maxit)
     for i in range(m):
         UO[ouo + i] = W[ou + i]
     if best_conv or I[I_RESTARTS] == 0:
@@ -812,6 +814,12 @@ def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
         n_starts = _grid_search(S, I, W, q, ocand, UO, ouo, _GRID_CANDIDATES)
     else:
         n_starts = 1 + 2 * m
+    # probes of _PROBE_ITER iterations; the one of least residual (the first of equal
+    # ones, never a NaN) runs on to the cap (NewtonSolver.solve)
+    probe_iter = min(_PROBE_ITER, maxit)
+    olead = newton_work_size(p, m, deg) - q
+    lead_res = np.inf
+    lead_it = -1
     for k in range(n_starts):
         if m <= _GRID_MAX_INPUTS:
             for i in range(m):
@@ -826,13 +834,24 @@ def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
                     axis = (k - 1) // 2
                     sign = -1.0 if (k - 1) % 2 == 0 else 1.0
                     W[ostart + i] = mid + (sign if i == axis else 0.0) * quarter
-        res, _, conv, sing = _newton(S, I, W, ostart, W, q, scale)
+        res, it, conv, sing = _newton(S, I, W, ostart, W, q, scale, probe_iter)
         if res < best_res * (1 - 1e-12):
             for i in range(m):
                 UO[ouo + i] = W[ou + i]
             best_res, best_conv, best_sing = res, conv, best_sing or sing
         if best_conv:
             break
+        if res < lead_res:
+            lead_res, lead_it = res, it
+            for i in range(m):
+                W[olead + i] = W[ou + i]
+    if (not best_conv and lead_it == probe_iter and maxit > probe_iter
+            and lead_res <= best_res):
+        res, _, conv, sing = _newton(S, I, W, olead, W, q, scale, maxit - probe_iter)
+        if res < best_res * (1 - 1e-12):
+            for i in range(m):
+                UO[ouo + i] = W[ou + i]
+            best_res, best_conv, best_sing = res, conv, best_sing or sing
     useful = best_conv or best_res < 0.99 * warm_res
     I[I_COOLDOWN] = 0 if useful else I[I_RCOOL]
     return best_res, best_conv, best_sing
@@ -921,8 +940,12 @@ def imc_step(S, I, y, r_next):
 
     Takes ``y(t)`` and ``r(t+1)``; leaves ``U(t)`` and the step's record (``y_m``, ``e``,
     ``mu``, ``eta``, ``|y'|``, ``E(t+1)``, flags) in the output blocks of ``S`` / ``I``.
+    Returns 0, or 1 without touching the state when ``y`` or ``r_next`` does not have
+    ``p`` entries.
     """
     p, m, deg, n0, n = I[I_P], I[I_M], I[I_DEG], I[I_N0], I[I_N]
+    if y.shape[0] != p or r_next.shape[0] != p:
+        return 1
     oth, ophi, ophi0, oup = I[O_THETA], I[O_PHI], I[O_PHI0], I[O_UPREV]
     oumin, oumax = I[O_UMIN], I[O_UMAX]
     ou, oym, oe, omu = I[O_OUT_U], I[O_OUT_YM], I[O_OUT_E], I[O_OUT_MU]
@@ -960,7 +983,7 @@ def imc_step(S, I, y, r_next):
         I[I_T] += 1
         for i in range(m):
             S[ou + i] = S[oup + i]
-        return
+        return 0
 
     if exciting:
         oylo, oyhi = I[O_YLO], I[O_YHI]
@@ -1184,6 +1207,7 @@ def imc_step(S, I, y, r_next):
         S[ou + i] = S[ounew + i]
     I[I_HAS_PHI] = 1
     I[I_T] += 1
+    return 0
 
 
 # ================================================================== plants

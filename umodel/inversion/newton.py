@@ -8,7 +8,7 @@ made robust for a control loop:
 
 * warm start from the previous sample's input, and a global search over a grid of the
   limits when it does not converge (a limit, or the wrong branch of a non-monotone
-  polynomial);
+  polynomial): short probes from the best grid points, then the best probe runs on;
 * an iteration cap, a tolerance on ``||F(U) - E||`` and a stop at a stationary point
   (:data:`STALL`);
 * damped steps: each step is halved until the residual ``||F(U) - E||_2`` does not grow
@@ -37,8 +37,8 @@ from ..errors import ConfigError
 from ..model.umodel import UModel
 
 __all__ = ["NewtonOptions", "NewtonResult", "NewtonSolver", "REMEDIES", "grid_size",
-           "grid_search", "GRID_MAX_INPUTS", "GRID_CANDIDATES", "STALL", "BOOST_MIN",
-           "BOOST_FLOOR"]
+           "grid_search", "GRID_MAX_INPUTS", "GRID_CANDIDATES", "PROBE_ITER", "STALL",
+           "BOOST_MIN", "BOOST_FLOOR"]
 
 REMEDIES = ("pinv", "previous", "regularize")
 
@@ -56,6 +56,12 @@ BOOST_FLOOR = 1e-7
 #: Newton restarts from this many grid points of the global search (in different
 #: basins), and the best result is kept.
 GRID_CANDIDATES = 3
+
+#: Each restart first runs this many iterations (a probe); only the probe of least
+#: residual, if no worse than the best result so far, then runs on to the iteration cap
+#: (on the heat exchanger and random plants as good as running every restart to the
+#: cap, at half the iterations: 7.4 iterations a restart before).
+PROBE_ITER = 2
 
 #: The global search evaluates a grid for at most this many inputs.
 GRID_MAX_INPUTS = 4
@@ -141,9 +147,10 @@ class NewtonOptions:
     e.g. the wrong branch of a non-monotone polynomial), search globally: evaluate the
     residual on a grid over the limits (:func:`grid_size` points per input, limits
     included), restart from the best grid points away from the warm start's result
-    (:data:`GRID_CANDIDATES`, in different basins), and keep the best result. (More
-    than four inputs: restarts from the centre and from the centre moved a quarter range
-    along each axis.)"""
+    (:data:`GRID_CANDIDATES`, in different basins) for :data:`PROBE_ITER` iterations
+    each, run the best of them on, and keep the best result. (More than four inputs:
+    restarts from the centre and from the centre moved a quarter range along each
+    axis.)"""
     restart_cooldown: int = 0
     """After a restart search that found nothing better than the warm start (the target
     is simply out of reach, e.g. noise at the edge of the reachable set), skip the search
@@ -215,17 +222,34 @@ class NewtonSolver:
         if self._cooldown > 0:
             self._cooldown -= 1
             return best
+        # probes: PROBE_ITER iterations from every start; only the probe of least
+        # residual (the first of equal ones; never a NaN) then runs on to the cap
+        opt = self.options
+        probe_iter = min(PROBE_ITER, opt.max_iter)
+        lead, lead_res = None, math.inf
         for start in self._restart_points(c, A, target, warm):
-            res = self._newton(c, A, target, start)
-            if res.residual < best.residual * (1 - 1e-12):
-                best = NewtonResult(res.u, res.residual, best.iterations + res.iterations,
-                                    res.converged, best.singular or res.singular,
-                                    res.at_limit)
+            res = self._newton(c, A, target, start, probe_iter)
+            best = self._better(best, res)
             if best.converged:
                 break
+            if res.residual < lead_res:
+                lead, lead_res = res, res.residual
+        if (not best.converged and lead is not None and lead.iterations == probe_iter
+                and opt.max_iter > probe_iter and lead_res <= best.residual):
+            best = self._better(best, self._newton(c, A, target, lead.u,
+                                                   opt.max_iter - probe_iter))
         useful = best.converged or best.residual < 0.99 * warm.residual
         self._cooldown = 0 if useful else self.options.restart_cooldown
         return best
+
+    @staticmethod
+    def _better(best: NewtonResult, res: NewtonResult) -> NewtonResult:
+        """``res`` if it is clearly better than ``best`` (iterations summed)."""
+        if res.residual < best.residual * (1 - 1e-12):
+            return NewtonResult(res.u, res.residual, best.iterations + res.iterations,
+                                res.converged, best.singular or res.singular, res.at_limit)
+        return NewtonResult(best.u, best.residual, best.iterations + res.iterations,
+                            best.converged, best.singular, best.at_limit)
 
     def _restart_points(self, c, A, target, warm):
         """Where to restart Newton after a warm start that did not converge.
@@ -254,9 +278,11 @@ class NewtonSolver:
                 e[i] = s
                 yield mid + e * quarter
 
-    def _newton(self, c, A, target, u0) -> NewtonResult:
-        """Damped, projected Newton-Raphson from ``u0`` (Eq. 8-12)."""
+    def _newton(self, c, A, target, u0, max_iter=None) -> NewtonResult:
+        """Damped, projected Newton-Raphson from ``u0`` (Eq. 8-12), at most ``max_iter``
+        iterations (default: the option's cap)."""
         opt = self.options
+        max_iter = opt.max_iter if max_iter is None else max_iter
         u = np.clip(np.asarray(u0, float), self.u_min, self.u_max)
         F = UModel.evaluate(c, A, u) - target
         scale = 1.0 + float(np.max(np.abs(target)))
@@ -264,7 +290,7 @@ class NewtonSolver:
         singular = False
         it = 0
         boost = 0.0
-        while it < opt.max_iter and res > opt.tol * scale:
+        while it < max_iter and res > opt.tol * scale:
             it += 1
             J = UModel.jacobian(A, u)
             # size of the terms summed into J: J ~ 0 by cancellation is singular too
