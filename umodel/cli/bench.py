@@ -52,8 +52,10 @@ def add_parser(sub):
     p.add_argument("--steps", type=int, default=3000,
                    help="samples of the heat-exchanger run (default 3000)")
     p.add_argument("--batch", type=int, default=32, help="runs in the batch (default 32)")
-    p.add_argument("--compare-steps", type=int, default=400,
-                   help="samples of the slow reference / python-control loops (default 400)")
+    p.add_argument("--compare-steps", type=int, default=None,
+                   help="samples of the slow reference / python-control loops and of the "
+                        "compiled loop they are compared with (default: --steps, the "
+                        "whole run; about 3 s each for 3000)")
     p.add_argument("--no-compile", action="store_true",
                    help="skip the (slow) compile-cost measurement in a fresh process")
     return p
@@ -266,8 +268,14 @@ def _padasip_nlms(n_features, samples=20000):
             "outputs": 1}
 
 
-def run_bench(steps=3000, batch=32, compare_steps=400, compile_cost=True) -> dict:
-    """All figures as one dict (the object of ``umodel bench --json``)."""
+def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True) -> dict:
+    """All figures as one dict (the object of ``umodel bench --json``).
+
+    The reference and python-control loops run the first ``compare_steps`` samples
+    (default: all ``steps``) and are compared with the compiled loop on the same samples
+    (the first ones cost more: the adaptation's transient has most of the unreachable
+    targets)."""
+    compare_steps = steps if compare_steps is None else compare_steps
     from ..model import UModel
     out = {"machine": _machine(),
            "note": "the machine may be shared: compare ratios within one run"}
@@ -334,7 +342,7 @@ def _human(out) -> str:
         f"batch of {out['batch_size']:<4d}             {out['batch_steps_per_s']:.3g} steps/s"
         f" (kernel only {out['batch_kernel_steps_per_s']:.3g})",
         f"reference Python loop     {out['reference_steps_per_s']:.3g} steps/s -> fast is "
-        f"{out['speedup_vs_reference']:.0f}x (first {out['compare_steps']} samples)"]
+        f"{out['speedup_vs_reference']:.0f}x (on the first {out['compare_steps']} samples)"]
     pc = out["python_control"]
     lines.append("python-control loop       " + (
         "not installed (pip install 'umodel[bench]')" if pc is None else
@@ -357,7 +365,7 @@ def main(args) -> int:
     from ..cli.common import print_json
     from ..errors import ConfigError
     for name in ("steps", "batch", "compare_steps"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise ConfigError(f"--{name.replace('_', '-')}", "expected an integer >= 1")
     out = run_bench(args.steps, args.batch, args.compare_steps, not args.no_compile)
     if args.json:
