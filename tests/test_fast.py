@@ -262,7 +262,11 @@ def test_step_rejects_wrong_lengths_and_leaves_the_state(info):
     y = b.plant.output(b.plant.initial_state())
     c.step(y, b.reference[1])
     S, I = c._S.copy(), c._I.copy()
-    for bad_y, bad_r in [(y[:1], b.reference[2]), (y, np.ones(3)), (np.ones((1, 2)), y)]:
+    # (2-D and deeper arrays too: the entry point would unbox them as 1-D, past its
+    # own storage, and read the first p entries of the flattened array)
+    for bad_y, bad_r in [(y[:1], b.reference[2]), (y, np.ones(3)), (np.ones((1, 2)), y),
+                         (np.ones((2, 1)), y), (np.ones((2, 2)), y), (y, np.ones((2, 2))),
+                         (np.ones((2,) + (1,) * 7), y)]:
         with pytest.raises(DimensionError, match=r"2 outputs and 2 references"):
             c.step(bad_y, bad_r)
         assert np.array_equal(c._S, S, equal_nan=True) and np.array_equal(c._I, I)
@@ -280,6 +284,27 @@ def test_step_takes_lists_ints_and_strided_views_as_float_vectors():
     wide[:, 1] = y
     for yy, rr in [([1.0, 2.0], list(r)), (np.array([1, 2]), r), (wide[:, 1], r)]:
         assert np.array_equal(first_step(yy, rr), want)
+
+
+def test_pickled_controller_steps_on_its_own_state():
+    """A FastIMC through pickle carries on exactly where the original would, and its
+    views (theta, the returned U) are of its own state, not copies frozen at pickling."""
+    import pickle
+    b = build(_cfg(UMODEL_PLANT))
+    a = FastIMC.from_reference(b.controller)
+    plant, state = b.plant, b.plant.initial_state()
+    for t in range(60):
+        u, _ = a.step(plant.output(state), b.reference[t + 1])
+        state = plant.step(state, u)
+    c = pickle.loads(pickle.dumps(a))
+    assert np.shares_memory(c.theta, c._S) and not np.shares_memory(c.theta, a._S)
+    for t in range(60, 120):
+        y = plant.output(state)
+        ua, _ = a.step(y, b.reference[t + 1])
+        uc, _ = c.step(y, b.reference[t + 1])
+        assert np.array_equal(ua, uc), t
+        np.testing.assert_array_equal(c.theta, a.theta)
+        state = plant.step(state, ua)
 
 
 # ------------------------------------------------------- whole closed loops

@@ -303,7 +303,7 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True) -> di
     out["batch_steps_per_s"] = agg
     out["batch_kernel_steps_per_s"] = kern
     # the slow loops over the first compare_steps samples, and the fast one on the same
-    fast_same, _ = _closed_loop(compare_steps)
+    fast_same = rate if compare_steps == steps else _closed_loop(compare_steps)[0]
     out["compare_steps"] = compare_steps
     out["closed_loop_steps_per_s_compare_window"] = fast_same
     ref = _reference_loop(compare_steps)
@@ -342,7 +342,9 @@ def _human(out) -> str:
         f"batch of {out['batch_size']:<4d}             {out['batch_steps_per_s']:.3g} steps/s"
         f" (kernel only {out['batch_kernel_steps_per_s']:.3g})",
         f"reference Python loop     {out['reference_steps_per_s']:.3g} steps/s -> fast is "
-        f"{out['speedup_vs_reference']:.0f}x (on the first {out['compare_steps']} samples)"]
+        f"{out['speedup_vs_reference']:.0f}x (" + (
+            f"all {out['compare_steps']} samples" if out['compare_steps'] ==
+            out['closed_loop_steps'] else f"the first {out['compare_steps']} samples") + ")"]
     pc = out["python_control"]
     lines.append("python-control loop       " + (
         "not installed (pip install 'umodel[bench]')" if pc is None else

@@ -46,8 +46,18 @@ class FastIMC:
         self.u_max = np.asarray(u_max, float)
         self._S, self._I = pack_controller(model, config, u_min, u_max, rng, u_rest, theta0)
         self._with_info = bool(info)
+        self.n_excitation = int(self._I[K.I_NEXC])
+        self._step = K.imc_step
+        self._views()
+        self._bind()
+
+    _VIEWS = ("_theta", "_phi", "_u", "_uprev", "_ym", "_e", "_mu", "_yp", "_tg")
+
+    def _views(self):
+        """Named views of the blocks of ``S`` (a copied or unpickled controller gets
+        its own, of its own ``S``)."""
         S, I = self._S, self._I
-        p, m, n = model.p, model.m, model.n_features
+        p, m, n = self.model.p, self.model.m, self.model.n_features
 
         def view(o, size, shape=None):
             v = S[I[o]:I[o] + size]
@@ -62,9 +72,6 @@ class FastIMC:
         self._mu = view(K.O_OUT_MU, p)
         self._yp = view(K.O_OUT_YP, p)
         self._tg = view(K.O_OUT_TG, p)
-        self.n_excitation = int(I[K.I_NEXC])
-        self._step = K.imc_step
-        self._bind()
 
     def _bind(self):
         """Put a closure over the state arrays in front of :meth:`step`: the same call
@@ -74,14 +81,17 @@ class FastIMC:
         kernel, S, I, out, asc, f64 = (_entry_point(), self._S, self._I, self._u,
                                        np.ascontiguousarray, np.float64)
         copy, shape_error = out.copy, self._shape_error
+        # the entry point unboxes any array as 1-D: more dimensions would overrun it
         if self._with_info:
             def step(y, r_next):
-                if kernel(S, I, asc(y, f64), asc(r_next, f64)):
+                yv, rv = asc(y, f64), asc(r_next, f64)
+                if yv.ndim != 1 or rv.ndim != 1 or kernel(S, I, yv, rv):
                     raise shape_error(y, r_next)
                 return copy(), self.last
         else:
             def step(y, r_next):
-                if kernel(S, I, asc(y, f64), asc(r_next, f64)):
+                yv, rv = asc(y, f64), asc(r_next, f64)
+                if yv.ndim != 1 or rv.ndim != 1 or kernel(S, I, yv, rv):
                     raise shape_error(y, r_next)
                 return copy(), None
         step.__doc__ = FastIMC.step.__doc__
@@ -95,11 +105,14 @@ class FastIMC:
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        state.pop("step", None)        # the closure is rebuilt over the copied state
+        state.pop("step", None)        # the closure and the views are rebuilt over the
+        for name in self._VIEWS:       # copied state (pickle would copy the views apart
+            state.pop(name, None)      # from S)
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(state)
+        self._views()
         self._bind()
 
     @property
@@ -162,8 +175,9 @@ class FastIMC:
     def step(self, y, r_next):
         """Take ``y(t)`` and ``r(t+1)``; return ``U(t)`` and the step record (or None)."""
         # (instances call the closure of _bind, which does the same)
-        if self._step(self._S, self._I, np.ascontiguousarray(y, np.float64),
-                      np.ascontiguousarray(r_next, np.float64)):
+        yv = np.ascontiguousarray(y, np.float64)
+        rv = np.ascontiguousarray(r_next, np.float64)
+        if yv.ndim != 1 or rv.ndim != 1 or self._step(self._S, self._I, yv, rv):
             raise self._shape_error(y, r_next)
         if self._with_info:
             return self._u.copy(), self.last

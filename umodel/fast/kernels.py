@@ -355,7 +355,7 @@ _STALL = 1e-6
 #: umodel.inversion.newton.GRID_MAX_INPUTS, GRID_CANDIDATES, PROBE_ITER and grid_size
 _GRID_MAX_INPUTS = 4
 _GRID_CANDIDATES = 3
-_PROBE_ITER = 2
+_PROBE_ITER = 3
 
 
 @njit(cache=True, inline="always")

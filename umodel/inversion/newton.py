@@ -58,10 +58,11 @@ BOOST_FLOOR = 1e-7
 GRID_CANDIDATES = 3
 
 #: Each restart first runs this many iterations (a probe); only the probe of least
-#: residual, if no worse than the best result so far, then runs on to the iteration cap
-#: (on the heat exchanger and random plants as good as running every restart to the
-#: cap, at half the iterations: 7.4 iterations a restart before).
-PROBE_ITER = 2
+#: residual, if no worse than the best result so far, then runs on to the iteration cap.
+#: Over 16,307 searches of heat-exchanger and random-plant runs, running every restart
+#: to the cap (7.4 iterations each) found a result more than 1.5x better than the
+#: probes' choice in 163 searches with 2-iteration probes, 94 with 3, 55 with 4.
+PROBE_ITER = 3
 
 #: The global search evaluates a grid for at most this many inputs.
 GRID_MAX_INPUTS = 4
