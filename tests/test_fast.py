@@ -387,8 +387,10 @@ def test_heat_exchanger_excitation_bitwise_and_whole_run_close():
     assert np.array_equal(ref.inputs[:n_exc], fast.inputs[:n_exc])
     _close(ref.output[:n_exc + 1], fast.output[:n_exc + 1], 1e-12)
     # the whole run, unreachable targets included: with the 2-norm merit the inverse's
-    # closest point is well defined, and the two paths stay together (measured: 5e-10 on
-    # examples/heat_exchanger.toml over 3000 samples)
+    # closest point is well defined, and the two paths stay together (measured here:
+    # 2e-13; on the noisy 3000 samples of examples/heat_exchanger.toml 8e-7 in the
+    # outputs, 7e-5 in the inputs, flags identical, since the restart probes' run-on
+    # stops at a stationary point of a flat valley, which moves with the last bits)
     assert ref.flags["unreachable"].sum() > 20
     for name in ("unreachable", "at_limit", "singular"):
         assert np.array_equal(ref.flags[name], fast.flags[name]), name
