@@ -53,9 +53,16 @@ def siso(tmp_path):
     return str(p)
 
 
+def _default_sigint():
+    # a shell without job control starts background jobs with SIGINT ignored, and Python
+    # then installs no KeyboardInterrupt handler: the Ctrl-C tests need the default
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _umodel(*args, **kw):
     return subprocess.Popen([sys.executable, "-m", "umodel", *map(str, args)], env=ENV,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint, **kw)
 
 
 class Server:
