@@ -195,12 +195,14 @@ def _entry_point():
     np.float64)`` (1-D for a scalar or a vector; the kernel checks the length). Under
     ``NUMBA_DISABLE_JIT=1`` it is the plain function."""
     if not _ENTRY:
-        kernel = K.imc_step
+        kernel, keep = K.imc_step, None
         if hasattr(kernel, "compile"):
             from numba import types
             f1 = types.Array(types.float64, 1, "C")
-            kernel = kernel.compile((f1, types.Array(types.int64, 1, "C"), f1, f1))
-        _ENTRY.append(kernel)
+            sig = (f1, types.Array(types.int64, 1, "C"), f1, f1)
+            kernel = K.imc_step.compile(sig)
+            keep = K.imc_step.overloads[sig]   # the compiled library stays alive with it
+        _ENTRY.extend((kernel, keep))
     return _ENTRY[0]
 
 
