@@ -858,8 +858,9 @@ def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
 
 
 # ============================================================ the IMC step
-# The step indexes ``S`` at offsets throughout (no views, no reshapes), for the reason
-# given above the Newton kernels.
+# The step indexes ``S`` at offsets (no reshapes), for the reason given above the Newton
+# kernels, except in the RLS update, whose two n x n loops run over views of ``S``: LLVM
+# vectorises a loop over a view and not the same loop over offsets into ``S``.
 @njit(cache=True, inline="always")
 def _features0_s(I, S, oyh, ouh, oout):
     """``phi_0`` (Eq. 14; ``UModel.features0``): ``[1, y lags, powers of U lags, RBF]``
@@ -1084,10 +1085,10 @@ def imc_step(S, I, y, r_next):
             I[I_UPDATED] = 1
             if est == EST_RLS:
                 # P <- (P - k Pphi' + (P - k Pphi')') (0.5 / lam), trace capped
-                # (rls_update: the same operations, both halves of each pair at once)
-                # row by row over contiguous memory: P[k, i] is P[i, k] (P exactly
-                # symmetric), so each entry reads only itself and the result is the
-                # reference's bit for bit (and exactly symmetric again)
+                # (rls_update: the same operations), row by row over contiguous memory:
+                # P[k, i] is P[i, k] (P exactly symmetric), so each entry reads only
+                # itself and the result is the reference's bit for bit (and exactly
+                # symmetric again)
                 oP = I[O_P]
                 Pm = S[oP:oP + n * n]
                 pp = S[opphi:opphi + n]
