@@ -274,16 +274,22 @@ def test_step_rejects_wrong_lengths_and_leaves_the_state(info):
 
 def test_step_takes_lists_ints_and_strided_views_as_float_vectors():
     """Inputs are made C-contiguous float64 before the (type-blind) entry point: a list,
-    an int array and a strided view give the same step as the float vector."""
+    an int array and a strided view give the same step as the float vector (the whole
+    state compared: the first input is the excitation staircase, whatever y is, but the
+    output history and range record y)."""
     def first_step(y, r):
-        return FastIMC.from_reference(build(_cfg(UMODEL_PLANT)).controller).step(y, r)[0]
+        c = FastIMC.from_reference(build(_cfg(UMODEL_PLANT)).controller)
+        u, _ = c.step(y, r)
+        return u, c._S.copy()
 
     y, r = np.array([1.0, 2.0]), build(_cfg(UMODEL_PLANT)).reference[1]
-    want = first_step(y, r)
+    u0, S0 = first_step(y, r)
+    assert not np.array_equal(first_step(np.array([1.0, 2.5]), r)[1], S0, equal_nan=True)
     wide = np.zeros((2, 4))
     wide[:, 1] = y
     for yy, rr in [([1.0, 2.0], list(r)), (np.array([1, 2]), r), (wide[:, 1], r)]:
-        assert np.array_equal(first_step(yy, rr), want)
+        u, S = first_step(yy, rr)
+        assert np.array_equal(u, u0) and np.array_equal(S, S0, equal_nan=True)
 
 
 def test_pickled_controller_steps_on_its_own_state():
