@@ -405,6 +405,63 @@ def test_heat_exchanger_excitation_bitwise_and_whole_run_close():
     assert fast.diverged == ref.diverged
 
 
+def test_specialised_kernels_match_the_generic_ones_bit_for_bit():
+    """The kernels specialised on the heat exchanger's shape (sizes as constants) do the
+    same operations in the same order: the whole closed loop, parameters and flags
+    included, is the generic kernels' bit for bit, and so is a batch."""
+    from umodel.fast import simulate_batch
+    cfg = _cfg(HEAT_EXCHANGER)
+    runs = []
+    for specialise in (False, True):
+        b = build(cfg)
+        ctrl = FastIMC.from_reference(b.controller, specialise=specialise)
+        runs.append(simulate_fast(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup))
+        assert (ctrl._K is K) != specialise
+    gen, spec = runs
+    for name in ("output", "inputs", "model_output", "target", "parameters", "eta"):
+        assert np.array_equal(getattr(gen, name), getattr(spec, name), equal_nan=True), name
+    for k in gen.flags:
+        assert np.array_equal(gen.flags[k], spec.flags[k]), k
+    assert gen.flags["unreachable"].sum() > 20       # the search and its probes ran
+    builds = [build(cfg.with_overrides(seed=s)) for s in (1, 2)]
+    batch = simulate_batch([x.plant for x in builds],
+                           [FastIMC.from_reference(x.controller, specialise=True)
+                            for x in builds],
+                           [x.reference for x in builds], [x.noise for x in builds],
+                           cfg.steps, [x.warmup for x in builds])
+    assert np.array_equal(batch[0].inputs, gen.inputs)
+
+
+def test_specialised_source_reads_no_size_at_run_time():
+    from umodel.fast import specialise
+    src = specialise.specialised_source((2, 3, 4, 9, 21))
+    for key in specialise.SIZE_KEYS:
+        assert f"I[{key}]" not in src
+    assert "I[I_NA]" in src            # the other header entries stay run-time reads
+    compile(src, "specialised", "exec")
+
+
+def test_specialise_falls_back_to_the_generic_kernels_when_the_cache_is_unusable(
+        tmp_path, monkeypatch):
+    """A cache directory that cannot be created: a RuntimeWarning, and the generic
+    kernels run (nothing else breaks)."""
+    from umodel.fast import specialise
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    monkeypatch.setattr(specialise, "cache_dir", lambda: blocker / "kernels")
+    monkeypatch.setattr(specialise, "_LOADED", {})
+    with pytest.warns(RuntimeWarning, match="generic kernels"):
+        assert specialise.kernels_for(1, 1, 2, 3, 5) is K
+
+
+def test_pickled_specialised_controller_keeps_its_kernels():
+    import pickle
+    b = build(_cfg(HEAT_EXCHANGER))
+    c = FastIMC.from_reference(b.controller, specialise=True)
+    d = pickle.loads(pickle.dumps(c))
+    assert d.specialised and d._K is c._K and d._K is not K
+
+
 def test_simulate_fast_accepts_reference_controller():
     cfg = _cfg(HAMMERSTEIN)
     b = build(cfg)

@@ -12,6 +12,10 @@ What is timed (all on the paper's 2x2 heat exchanger under the default adaptive 
     aggregate of independent runs (different seeds) in one compiled parallel call;
 ``compile_s``, ``cached_startup_s``
     first use in a fresh process with an empty numba cache, then with the cache;
+``specialised`` (and ``controller_step_specialised_us_p50``, ``closed_loop_specialised_steps_per_s``)
+    the step, closed loop and batch with the kernels specialised on the heat exchanger's
+    shape (``FastIMC(..., specialise=True)``, :mod:`umodel.fast.specialise`: the same
+    numbers bit for bit, a compile per shape on first use);
 comparisons
     the reference Python path (:func:`umodel.simulation.simulate`), the same plant and
     controller driven by python-control's ``input_output_response`` (if ``control`` is
@@ -133,20 +137,20 @@ def _startup_costs() -> dict:
     return out
 
 
-def _controller_steps(steps):
+def _controller_steps(steps, specialise=False, infos=(False, True)):
     """Per-sample FastIMC.step times (us) in a Python loop, info off and on."""
     from ..config import build
     from ..fast import FastIMC
     cfg = _cfg(steps)
     res = {}
-    for info in (False, True):
+    for info in infos:
         b = build(cfg)
-        ctrl = FastIMC.from_reference(b.controller, info=info)
+        ctrl = FastIMC.from_reference(b.controller, info=info, specialise=specialise)
         plant, state = b.plant, b.plant.initial_state()
         ref, noise = b.reference, b.noise
         ctrl.step(plant.output(state) + noise[0], ref[1])   # warm (compiled, cached)
         b = build(cfg)
-        ctrl = FastIMC.from_reference(b.controller, info=info)
+        ctrl = FastIMC.from_reference(b.controller, info=info, specialise=specialise)
         ts = np.empty(steps)
         clock = time.perf_counter_ns
         for t in range(steps):
@@ -160,17 +164,50 @@ def _controller_steps(steps):
     return res
 
 
-def _closed_loop(steps, repeat=3):
+def _closed_loop(steps, repeat=3, specialise=False):
     from ..config import build
-    from ..fast import simulate_fast
+    from ..fast import FastIMC, simulate_fast
     cfg = _cfg(steps)
     best = np.inf
     for _ in range(repeat):
         b = build(cfg)
-        r = simulate_fast(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup,
+        ctrl = FastIMC.from_reference(b.controller, info=False, specialise=specialise)
+        r = simulate_fast(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup,
                           record_parameters=False)
         best = min(best, r.seconds)
     return steps / best, r
+
+
+def _specialised(steps, size):
+    """The same figures with the kernels specialised on the heat exchanger's shape
+    (:mod:`umodel.fast.specialise`), and their first use in this process (the compile,
+    or the load from the disk cache)."""
+    from ..config import build
+    from ..fast import FastIMC, simulate_batch, simulate_fast
+
+    def batch(n, k):
+        builds = [build(_cfg(n, seed)) for seed in range(k)]
+        ctrls = [FastIMC.from_reference(x.controller, info=False, specialise=True)
+                 for x in builds]
+        return simulate_batch([x.plant for x in builds], ctrls,
+                              [x.reference for x in builds], [x.noise for x in builds], n,
+                              [x.warmup for x in builds])
+
+    t0 = time.perf_counter()        # first use: the step, the closed loop, the batch
+    b = build(_cfg(20))
+    ctrl = FastIMC.from_reference(b.controller, specialise=True)
+    simulate_fast(b.plant, ctrl, b.reference, b.noise, 20, b.warmup)
+    batch(20, 2)
+    first = time.perf_counter() - t0
+    kernels = ctrl._K
+    ts, _ = _controller_steps(steps, specialise=True, infos=(False,))[False]
+    rate, _ = _closed_loop(steps, specialise=True)
+    res = batch(steps, size)
+    return {"first_use_s": first, "step_us_p50": float(np.median(ts)),
+            "step_us_p99": float(np.percentile(ts, 99)), "step_us_mean": float(np.mean(ts)),
+            "closed_loop_steps_per_s": rate,
+            "batch_kernel_steps_per_s": size * steps / res[0].seconds,
+            "kernels": kernels.__name__}
 
 
 def _batch(steps, size):
@@ -317,11 +354,20 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True) -> di
     out["python_control_compiled_controller"] = pcc
     out["speedup_vs_python_control_compiled_controller"] = (
         None if pcc is None else rate / pcc["steps_per_s"])
+    sp = _specialised(steps, batch)
+    out["specialised"] = sp
+    out["controller_step_specialised_us_p50"] = sp["step_us_p50"]
+    out["closed_loop_specialised_steps_per_s"] = sp["closed_loop_steps_per_s"]
+    out["speedup_specialised_vs_python_control"] = (
+        None if pc is None else sp["closed_loop_steps_per_s"] / pc["steps_per_s"]
+        if compare_steps == steps else None)
     model = UModel(2, 2, 3)
     pa = _padasip_nlms(model.n_features)
     out["padasip_nlms"] = pa
     out["controller_step_over_padasip_nlms_update"] = (
         None if pa is None else out["controller_step_us_p50"] / pa["update_us_p50"])
+    out["controller_step_specialised_over_padasip_nlms_update"] = (
+        None if pa is None else sp["step_us_p50"] / pa["update_us_p50"])
     return out
 
 
@@ -354,6 +400,15 @@ def _human(out) -> str:
         lines.append(f"  same, compiled controller {pcc['steps_per_s']:.3g} steps/s -> fast is "
                      f"{out['speedup_vs_python_control_compiled_controller']:.0f}x "
                      f"(python-control's own cost; all {out['closed_loop_steps']} samples)")
+    sp = out.get("specialised")
+    if sp is not None:
+        ratio = out.get("speedup_specialised_vs_python_control")
+        lines.append(
+            f"specialised kernels       step p50 {sp['step_us_p50']:.2f} us, closed loop "
+            f"{sp['closed_loop_steps_per_s']:.3g} steps/s"
+            + ("" if ratio is None else f" ({ratio:.0f}x python-control)")
+            + f", batch kernel {sp['batch_kernel_steps_per_s']:.3g} steps/s "
+            f"(first use {sp['first_use_s']:.1f} s)")
     pa = out["padasip_nlms"]
     lines.append("padasip NLMS update       " + (
         "not installed" if pa is None else

@@ -36,20 +36,37 @@ class FastIMC:
         ``True``: ``step`` returns a :class:`~umodel.control.imc.StepInfo` (about 2 us);
         ``False``: it returns ``None`` (for fixed-rate loops; the same values stay
         readable in :attr:`last`).
+    specialise : bool
+        Run the kernels specialised on this model's shape (:mod:`umodel.fast.specialise`:
+        the sizes as compile-time constants, a third faster, the same numbers bit for
+        bit; a compile of about 20 s on the first use of a shape, cached on disk).
     """
 
     def __init__(self, model, config, u_min, u_max, rng, u_rest=None, theta0=None,
-                 info: bool = True):
+                 info: bool = True, specialise: bool = False):
         self.model = model
         self.config = config
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
         self._S, self._I = pack_controller(model, config, u_min, u_max, rng, u_rest, theta0)
         self._with_info = bool(info)
+        self.specialised = bool(specialise)
         self.n_excitation = int(self._I[K.I_NEXC])
-        self._step = K.imc_step
+        self._kernels()
         self._views()
         self._bind()
+
+    def _kernels(self):
+        """The kernel module this controller runs: the generic one, or the one
+        specialised on its shape."""
+        if self.specialised:
+            from .specialise import kernels_for
+            I = self._I
+            self._K = kernels_for(*(int(I[getattr(K, k)]) for k in
+                                    ("I_P", "I_M", "I_DEG", "I_N0", "I_N")))
+        else:
+            self._K = K
+        self._step = self._K.imc_step
 
     _VIEWS = ("_theta", "_phi", "_u", "_uprev", "_ym", "_e", "_mu", "_yp", "_tg")
 
@@ -78,7 +95,7 @@ class FastIMC:
         without the attribute and global look-ups, straight into the compiled entry
         point of :func:`~umodel.fast.kernels.imc_step` (:func:`_entry_point`), about
         0.2 us of a step."""
-        kernel, S, I, out, asc, f64 = (_entry_point(), self._S, self._I, self._u,
+        kernel, S, I, out, asc, f64 = (_entry_point(self._K), self._S, self._I, self._u,
                                        np.ascontiguousarray, np.float64)
         copy, shape_error = out.copy, self._shape_error
         # the entry point unboxes any array as 1-D: more dimensions would overrun it
@@ -105,13 +122,17 @@ class FastIMC:
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        state.pop("step", None)        # the closure and the views are rebuilt over the
-        for name in self._VIEWS:       # copied state (pickle would copy the views apart
-            state.pop(name, None)      # from S)
+        # the closure, the kernels and the views are rebuilt over the copied state (pickle
+        # would copy the views apart from S; a specialised module is not importable by
+        # name in another process)
+        for name in ("step", "_K", "_step") + self._VIEWS:
+            state.pop(name, None)
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(state)
+        self.__dict__.setdefault("specialised", False)
+        self._kernels()
         self._views()
         self._bind()
 
@@ -127,12 +148,13 @@ class FastIMC:
             self._bind()
 
     @classmethod
-    def from_reference(cls, ctrl: UModelIMC, info: bool = True) -> "FastIMC":
+    def from_reference(cls, ctrl: UModelIMC, info: bool = True,
+                       specialise: bool = False) -> "FastIMC":
         """The compiled twin of a fresh :class:`UModelIMC` (same model, settings, rng)."""
         if ctrl.t != 0:
             raise ConfigError("controller", "only a fresh controller (t = 0) can be copied")
         return cls(ctrl.model, ctrl.config, ctrl.u_min, ctrl.u_max, ctrl.rng,
-                   u_rest=ctrl.u_prev, theta0=ctrl.theta, info=info)
+                   u_rest=ctrl.u_prev, theta0=ctrl.theta, info=info, specialise=specialise)
 
     # ------------------------------------------------------------------ state
     @property
@@ -184,26 +206,29 @@ class FastIMC:
         return self._u.copy(), None
 
 
-_ENTRY = []
+_ENTRY: dict = {}
 
 
-def _entry_point():
-    """:func:`~umodel.fast.kernels.imc_step` compiled for C-contiguous 1-D arrays (float64
-    ``S``, ``y``, ``r_next``; int64 ``I``): its native entry point, which skips the
-    dispatcher's matching of argument types (about 0.1 us). The entry point does not
-    check types, so every caller passes arrays made by ``np.ascontiguousarray(x,
-    np.float64)`` (1-D for a scalar or a vector; the kernel checks the length). Under
-    ``NUMBA_DISABLE_JIT=1`` it is the plain function."""
-    if not _ENTRY:
-        kernel, keep = K.imc_step, None
-        if hasattr(kernel, "compile"):
+def _entry_point(module=K):
+    """``module.imc_step`` (:func:`~umodel.fast.kernels.imc_step` or a specialised copy)
+    compiled for C-contiguous 1-D arrays (float64 ``S``, ``y``, ``r_next``; int64
+    ``I``): its native entry point, which skips the dispatcher's matching of argument
+    types (about 0.1 us). The entry point does not check types, so every caller passes
+    arrays made by ``np.ascontiguousarray(x, np.float64)`` (1-D for a scalar or a vector;
+    the kernel checks the length). Under ``NUMBA_DISABLE_JIT=1`` it is the plain
+    function."""
+    name = module.__name__
+    if name not in _ENTRY:
+        dispatcher = module.imc_step
+        kernel, keep = dispatcher, None
+        if hasattr(dispatcher, "compile"):
             from numba import types
             f1 = types.Array(types.float64, 1, "C")
             sig = (f1, types.Array(types.int64, 1, "C"), f1, f1)
-            kernel = K.imc_step.compile(sig)
-            keep = K.imc_step.overloads[sig]   # the compiled library stays alive with it
-        _ENTRY.extend((kernel, keep))
-    return _ENTRY[0]
+            kernel = dispatcher.compile(sig)
+            keep = dispatcher.overloads[sig]   # the compiled library stays alive with it
+        _ENTRY[name] = (kernel, keep)
+    return _ENTRY[name][0]
 
 
 def supports(plant, controller_config) -> bool:
@@ -280,8 +305,9 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
         TH, PHI = np.empty((1, 1, 1)), np.empty((1, 1))
     bound = DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(reference))))
     t0 = time.perf_counter()
-    n_done, diverged_at = K.closed_loop(controller._S, controller._I, PS, PI, reference, v,
-                                        steps, bound, record_parameters, *rec, TH, PHI)
+    n_done, diverged_at = controller._K.closed_loop(controller._S, controller._I, PS, PI,
+                                                    reference, v, steps, bound,
+                                                    record_parameters, *rec, TH, PHI)
     seconds = time.perf_counter() - t0
     if record_parameters and not np.any(rec[-1][:int(n_done), 4] == 0):
         PHI = None  # phi never built (every sample rejected), as the reference
@@ -333,7 +359,8 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
     n_done = np.zeros(R, np.int64)
     div = np.zeros(R, np.int64)
     t0 = time.perf_counter()
-    K.closed_loop_batch(S, I, PS, PI, ref, v, steps, bound, *rec, n_done, div)
+    kernels = ctrls[0]._K if all(c._K is ctrls[0]._K for c in ctrls) else K
+    kernels.closed_loop_batch(S, I, PS, PI, ref, v, steps, bound, *rec, n_done, div)
     seconds = time.perf_counter() - t0
     for c, k in zip(ctrls, range(R)):  # hand the final states back
         c._S[:] = S[k]

@@ -880,7 +880,9 @@ def _features0_s(I, S, oyh, ouh, oout):
                 fj = float(j)
                 for i in range(m):
                     x = S[ouh + lag * m + i]
-                    S[k] = x if j == 1 else x ** fj    # pow(x, 1) is x exactly
+                    # pow(x, 1) is x; x * x is numpy's x ** 2 exactly (libm's pow(x, 2)
+                    # is not, and a compiler may turn a constant pow(x, 2) into x * x)
+                    S[k] = x if j == 1 else x * x if j == 2 else x ** fj
                     k += 1
     if I[I_HAS_RBF]:
         w = S[F_RBFW]
@@ -906,7 +908,7 @@ def _regressor_s(S, ophi0, n0, deg, m, ou, ophi):
         fj = float(j)
         for i in range(m):
             x = S[ou + i]
-            S[k] = x if j == 1 else x ** fj            # pow(x, 1) is x exactly
+            S[k] = x if j == 1 else x * x if j == 2 else x ** fj   # as _features0_s
             k += 1
 
 
