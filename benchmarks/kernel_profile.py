@@ -2,6 +2,7 @@
 
     python benchmarks/kernel_profile.py [--config examples/heat_exchanger.toml] [--steps 3000]
         [--controller '{"estimator": "nlms", "learning_rate": 0.5}'] [--repeat 3]
+        [--specialise]
 
 The closed loop of ``umodel.fast.kernels.closed_loop`` with a clock read around each
 ``imc_step`` (``clock_gettime(CLOCK_MONOTONIC)`` through ctypes, about 20 ns a read), so
@@ -9,7 +10,8 @@ that the figures are the kernel's own: excitation samples, samples whose target 
 reached, and samples whose target was out of reach (warm start, grid search, probes).
 ``umodel bench`` times the same step called from Python, which adds the call (about
 0.4 us) and a colder cache. Linux only (the clock comes from libc). Prints the best of
-``--repeat`` runs of each figure, since the machine may be shared.
+``--repeat`` runs of each figure, since the machine may be shared. ``--specialise``: the
+kernels specialised on the model's shape (:mod:`umodel.fast.specialise`).
 """
 
 from __future__ import annotations
@@ -43,8 +45,8 @@ def _now(buf):
     return buf[0] * 1_000_000_000 + buf[1]
 
 
-@njit
-def _loop(S, I, PS, PI, ref, noise, steps, ts, unreachable):
+_LOOP_SRC = """
+def loop(S, I, PS, PI, ref, noise, steps, ts, unreachable):
     p, m = I[K.I_P], I[K.I_M]
     y, y0 = np.empty(p), np.empty(p)
     buf = np.zeros(2, np.int64)
@@ -53,16 +55,27 @@ def _loop(S, I, PS, PI, ref, noise, steps, ts, unreachable):
         K.plant_output(PS, PI, y0)
         for r in range(p):
             y[r] = y0[r] + noise[t, r]
-        t0 = _now(buf)
+        t0 = now(buf)
         K.imc_step(S, I, y, ref[t + 1])
-        ts[t] = _now(buf) - t0
+        ts[t] = now(buf) - t0
         unreachable[t] = I[K.I_UNREACHABLE]
         K.plant_step(PS, PI, out_u)
+"""
+_LOOPS = {}
 
 
-def profile(cfg):
+def _loop_for(kernels):
+    """The timed closed loop compiled against ``kernels`` (generic or specialised)."""
+    if kernels.__name__ not in _LOOPS:
+        scope = {"np": np, "K": kernels, "now": _now}
+        exec(_LOOP_SRC, scope)
+        _LOOPS[kernels.__name__] = njit(scope["loop"])
+    return _LOOPS[kernels.__name__]
+
+
+def profile(cfg, specialise=False):
     b = build(cfg)
-    ctrl = FastIMC.from_reference(b.controller, info=False)
+    ctrl = FastIMC.from_reference(b.controller, info=False, specialise=specialise)
     PS, PI = pack_plant(b.plant)
     steps = cfg.steps
     ts = np.zeros(steps, np.int64)
@@ -70,7 +83,7 @@ def profile(cfg):
     ref = np.ascontiguousarray(b.reference, float)
     noise = (np.zeros((steps, b.plant.p)) if b.noise is None
              else np.ascontiguousarray(b.noise[:steps], float))
-    _loop(ctrl._S, ctrl._I, PS, PI, ref, noise, steps, ts, unr)
+    _loop_for(ctrl._K)(ctrl._S, ctrl._I, PS, PI, ref, noise, steps, ts, unr)
     us = ts / 1e3
     ne = min(ctrl.n_excitation, steps)
     closed, u = us[ne:], unr[ne:].astype(bool)
@@ -90,6 +103,8 @@ def main(argv=None):
     ap.add_argument("--controller", default="",
                     help="keys merged into the [controller] table, as JSON")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--specialise", action="store_true",
+                    help="the kernels specialised on the model's shape")
     a = ap.parse_args(argv)
     if not sys.platform.startswith("linux"):
         sys.exit("kernel_profile.py reads the clock through Linux's libc")
@@ -102,8 +117,8 @@ def main(argv=None):
         cfg = parse_config(data)
     except (UModelError, json.JSONDecodeError) as exc:
         sys.exit(f"kernel_profile.py: {exc}")
-    profile(cfg.with_overrides(steps=min(cfg.steps, 50)))       # compile / load the cache
-    runs = [profile(cfg) for _ in range(a.repeat)]
+    profile(cfg.with_overrides(steps=min(cfg.steps, 50)), a.specialise)   # compile / load
+    runs = [profile(cfg, a.specialise) for _ in range(a.repeat)]
     best = {k: (min(r[k] for r in runs) if k.endswith("_us") and runs[0][k] is not None
                 else runs[0][k]) for k in runs[0]}
     print(json.dumps(best, indent=2))

@@ -231,3 +231,21 @@ def test_hammerstein_imc_survives_lost_and_nonfinite_readings():
     assert res.packets_lost > 0 and res.rejected_readings > 0
     assert all(np.all(np.isfinite(t)) for t in spy.thetas)
     assert np.isfinite(res.rmse[0])
+
+
+def test_realtime_engines_pick_the_compiled_step_and_its_specialised_form():
+    """--engine fast-specialised gives the compiled twin on the kernels specialised on the
+    model's shape (a fresh controller: state and rng untouched by the warm-up step)."""
+    from umodel.cli.realtime import _controller_for
+    from umodel.fast import FastIMC
+    from umodel.fast import kernels as K
+    cfg = load_config(str(HX))
+    fast = _controller_for(build(cfg), "fast")
+    spec = _controller_for(build(cfg), "fast-specialised")
+    assert isinstance(fast, FastIMC) and isinstance(spec, FastIMC)
+    assert fast._K is K and spec.specialised and spec._K is not K
+    assert fast.t == spec.t == 0
+    b = build(cfg)
+    y = b.plant.output(b.plant.initial_state())
+    assert np.array_equal(fast.step(y, b.reference[1])[0], spec.step(y, b.reference[1])[0])
+    assert _controller_for(build(cfg), "python") is not None

@@ -56,9 +56,13 @@ def add_parser(sub):
                         "missed (default 0.9; 1 never refuses)")
     p.add_argument("--spin-us", type=float, default=200.0, metavar="US",
                    help="spin (busy-wait) this long before each deadline instead of sleeping")
-    p.add_argument("--engine", choices=("auto", "fast", "python"), default="auto",
+    p.add_argument("--engine", choices=("auto", "fast", "fast-specialised", "python"),
+                   default="auto",
                    help="controller step compiled (fast) or the readable reference (python); "
-                        "auto: compiled where it covers the configuration")
+                        "auto: compiled where it covers the configuration; "
+                        "fast-specialised: compiled for this model's shape (a third faster, "
+                        "the same numbers; about 20 s to compile on a shape's first use, "
+                        "before the loop starts)")
     p.add_argument("--live", action="store_true",
                    help="live statistics on stderr every second (default: if stderr is a "
                         "terminal)")
@@ -177,28 +181,31 @@ def _controller_for(built, engine: str):
     """The built controller, or its compiled twin (same algorithm, same state and rng)."""
     from ..control.imc import UModelIMC
     ctrl = built.controller
+    required = engine in ("fast", "fast-specialised")
     if engine == "python" or not isinstance(ctrl, UModelIMC):
-        if engine == "fast" and not isinstance(ctrl, UModelIMC):
+        if required and not isinstance(ctrl, UModelIMC):
             raise ConfigError("--engine", "the compiled engine is for the U-model IMC only")
         return ctrl
     try:
         from ..fast import FastIMC
         from ..fast.layout import supports_controller
     except ImportError as exc:  # numba missing
-        if engine == "fast":
+        if required:
             raise ConfigError("--engine", f"the compiled engine is unavailable: {exc}")
         return ctrl
     if not supports_controller(ctrl.config):
-        if engine == "fast":
+        if required:
             raise ConfigError("--engine", "the compiled engine does not cover this "
                                           "controller configuration")
         return ctrl
-    fast = FastIMC.from_reference(ctrl, info=True)
+    specialise = engine == "fast-specialised"
+    fast = FastIMC.from_reference(ctrl, info=True, specialise=specialise)
     # load (or compile) the kernels before the first deadline: one step of a throwaway
     # twin with its own generator, so the real controller's state and rng are untouched
     import numpy as np
     spare = FastIMC(ctrl.model, ctrl.config, ctrl.u_min, ctrl.u_max,
-                    np.random.default_rng(0), u_rest=ctrl.u_prev, info=True)
+                    np.random.default_rng(0), u_rest=ctrl.u_prev, info=True,
+                    specialise=specialise)
     spare.step(np.zeros(ctrl.model.p), np.zeros(ctrl.model.p))
     return fast
 
