@@ -113,6 +113,17 @@ def test_newton_matches_reference_solver(remedy):
     assert 20 < n_conv < 200   # both kinds of problem were met
 
 
+def test_kernel_copies_of_the_inverse_constants_equal_the_reference():
+    """kernels.py copies newton.py's constants (an import would go stale in numba's disk
+    cache, which is keyed on kernels.py alone): the copies must stay equal."""
+    from umodel.inversion import newton as N
+    assert (K._BOOST_MIN, K._BOOST_FLOOR, K._STALL) == (N.BOOST_MIN, N.BOOST_FLOOR, N.STALL)
+    assert (K._GRID_MAX_INPUTS, K._GRID_CANDIDATES, K._PROBE_ITER) == (
+        N.GRID_MAX_INPUTS, N.GRID_CANDIDATES, N.PROBE_ITER)
+    for m in range(1, N.GRID_MAX_INPUTS + 1):
+        assert K._grid_size(m) == N.grid_size(m)
+
+
 def _kernel_grid(model, lo, hi, c, A, target, u_away):
     """The compiled grid search on the blocks ``newton_solve`` fills in."""
     p, m, deg = model.p, model.m, model.degree

@@ -60,10 +60,8 @@ class FastIMC:
         """The kernel module this controller runs: the generic one, or the one
         specialised on its shape."""
         if self.specialised:
-            from .specialise import kernels_for
-            I = self._I
-            self._K = kernels_for(*(int(I[getattr(K, k)]) for k in
-                                    ("I_P", "I_M", "I_DEG", "I_N0", "I_N")))
+            from .specialise import SIZE_KEYS, kernels_for
+            self._K = kernels_for(*(int(self._I[getattr(K, k)]) for k in SIZE_KEYS))
         else:
             self._K = K
         self._step = self._K.imc_step

@@ -345,6 +345,11 @@ def _w_offsets(q):
             9 * q + 5 * q * q, 10 * q + 5 * q * q)
 
 
+# The inverse's constants are copies of umodel.inversion.newton's, not imports: numba
+# freezes a global into the compiled code, and its disk cache is keyed on this file alone,
+# so an imported value changed in newton.py would keep being served stale from the cache.
+# tests/test_fast.py checks that the copies equal the originals.
+
 #: umodel.inversion.newton.BOOST_MIN, BOOST_FLOOR
 _BOOST_MIN = 1e-3
 _BOOST_FLOOR = 1e-7
