@@ -19,7 +19,7 @@ A controller lives in two 1-D arrays made by :mod:`umodel.fast.layout`:
     scalar settings (``F_*`` constants), then the blocks: ``Theta``, RLS ``P``, the
     regressors, histories, limits, pre-drawn excitation levels, the outputs of the last
     step and a work area that the step carves into scratch vectors (no allocation, but
-    for two small index/row arrays of the inverse's grid search).
+    for a small index array of the inverse's grid search).
 
 A plant lives in ``PI`` / ``PS`` the same way (``Q_*`` indices).
 """
@@ -380,8 +380,9 @@ def _grid_size(m):
 def newton_work_size(p, m, deg):
     """Length of the work array of :func:`newton_solve`: the blocks of
     :func:`_w_offsets`, then the grid search's candidates (``m`` each), ``P``
-    (``p m G``), points (``m G``) and squared residuals (``G^m``), then the input of
-    the leading probe (``q``, the last block).
+    (``p m G``), points (``m G``), squared residuals (``G^m``), row minima
+    (``G^(m-1)``) and powers of the points (``m G``), then the input of the leading
+    probe (``q``, the last block).
     """
     q = max(p, m)
     n = 10 * q + 5 * q * q + deg * p * m
@@ -390,32 +391,42 @@ def newton_work_size(p, m, deg):
         K = 1
         for _ in range(m):
             K *= G
-        n += _GRID_CANDIDATES * m + p * m * G + m * G + K
+        n += _GRID_CANDIDATES * m + p * m * G + m * G + K + K // G + m * G
     return n + q
 
 
 @njit(cache=True, inline="always")
-def _grid_mark(W, ores, G, m, g):
-    """Set the squared residuals of the grid points within one index of ``g`` (every
-    input) to ``inf``: ``res[all(|gk - g| <= 1)] = inf`` of the reference, by visiting
-    the ``3^m`` neighbours."""
+def _grid_mark(R, RM, G, m, g):
+    """Set the squared residuals ``R`` of the grid points within one index of ``g``
+    (every input) to ``inf`` (``res[all(|gk - g| <= 1)] = inf`` of the reference), and
+    recompute the minima ``RM`` of the grid rows (first input varying) that changed:
+    the ``3^(m-1)`` neighbouring rows, three points each."""
     n = 1
-    for _ in range(m):
+    for _ in range(m - 1):
         n *= 3
+    lo = g[0] - 1 if g[0] > 0 else 0
+    hi = g[0] + 2 if g[0] + 2 < G else G
     for d in range(n):
-        k = 0
+        row = 0
         stride = 1
         dd = d
         inside = True
-        for i in range(m):
+        for i in range(1, m):
             gi = g[i] + dd % 3 - 1
             dd //= 3
             if gi < 0 or gi >= G:
                 inside = False
-            k += gi * stride
+            row += gi * stride
             stride *= G
         if inside:
-            W[ores + k] = np.inf
+            R_row = R[row * G:(row + 1) * G]
+            for g0 in range(lo, hi):
+                R_row[g0] = np.inf
+            best = np.inf
+            for g0 in range(G):
+                if R_row[g0] < best:          # NaN never
+                    best = R_row[g0]
+            RM[row] = best
 
 
 @njit(cache=True)
@@ -428,61 +439,88 @@ def _grid_search(S, I, W, q, ocand, UA, oua, count):
 
     ``F_r(u) = c_r + sum_i P_ri(u_i)`` is separable (Eq. 5): ``P`` is tabulated once per
     input and grid point, then the squared residuals of all points are computed row by
-    row (the first input fastest; the same operations in the same order as the
-    reference) and kept, and the picks scan them.
+    row (a row: the first input varies; the same operations in the same order as the
+    reference) with each row's minimum, and a pick scans the row minima and then one
+    row, instead of all ``G^m`` points. The loops run over views of ``W`` (LLVM
+    vectorises those; the same loops over offsets into ``W`` it does not).
     """
     p, m, deg = I[I_P], I[I_M], I[I_DEG]
     oumin, ospan = I[O_UMIN], I[O_SPAN]
     G = _grid_size(m)
     oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+    n_rows = 1                            # G^(m-1) rows of G points
+    for i in range(1, m):
+        n_rows *= G
+    K = G * n_rows
     oP = ocand + count * m                # P[r, i, g] at (r m + i) G + g
     ox = oP + p * m * G                   # x[i, g] at i G + g
     ores = ox + m * G                     # squared residual of point k = sum g_i G^i
+    ormin = ores + K                      # minimum of row k // G
+    oxj = ormin + n_rows                  # x[i, g]^j
+    P = W[oP:oP + p * m * G]
+    X = W[ox:ox + m * G]
+    R = W[ores:ores + K]
+    RM = W[ormin:ormin + n_rows]
+    XJ = W[oxj:oxj + m * G]
     for i in range(m):
+        lo, span = S[oumin + i], S[ospan + i]
         for g in range(G):
-            W[ox + i * G + g] = S[oumin + i] + S[ospan + i] * (g / (G - 1))
-    for r in range(p):
-        for i in range(m):
-            for g in range(G):
-                x = W[ox + i * G + g]
-                xj = 1.0
-                acc = 0.0
-                for j in range(deg):
-                    xj = xj * x
-                    acc = acc + W[oA + (j * p + r) * m + i] * xj
-                W[oP + (r * m + i) * G + g] = acc
+            X[i * G + g] = lo + span * (g / (G - 1))
+            XJ[i * G + g] = 1.0
+    # P = sum_j A_j x^j, the powers by repeated products (the reference's order)
+    for k in range(p * m * G):
+        P[k] = 0.0
+    for j in range(deg):
+        for k in range(m * G):
+            XJ[k] = XJ[k] * X[k]
+        for r in range(p):
+            for i in range(m):
+                a = W[oA + (j * p + r) * m + i]
+                P_ri = P[(r * m + i) * G:(r * m + i + 1) * G]
+                XJ_i = XJ[i * G:(i + 1) * G]
+                for g in range(G):
+                    P_ri[g] = P_ri[g] + a * XJ_i[g]
     # Q[r, g] = c_r + P[r, 0, g] (the reference's first addition), over P[r, 0, :]
     for r in range(p):
-        base = oP + r * m * G
+        c = W[oc + r]
+        Q = P[r * m * G:r * m * G + G]
         for g in range(G):
-            W[base + g] = W[oc + r] + W[base + g]
+            Q[g] = c + Q[g]
     idx = np.zeros(m, np.int64)           # odometer over inputs 1 .. m-1, then a pick
-    n_outer = 1
-    for i in range(1, m):
-        n_outer *= G
-    row = np.empty(G)                     # F_r over one row (contiguous: vectorised)
-    for outer in range(n_outer):
-        orow = ores + G * outer
+    for row in range(n_rows):
+        R_row = R[row * G:(row + 1) * G]
         for g0 in range(G):
-            W[orow + g0] = 0.0
+            R_row[g0] = 0.0
         for r in range(p):
-            base = oP + r * m * G
-            for g0 in range(G):
-                row[g0] = W[base + g0]
-            for i in range(1, m):
-                v = W[base + i * G + idx[i]]
-                for g0 in range(G):
-                    row[g0] = row[g0] + v
+            base = r * m * G
+            Q = P[base:base + G]
             e = W[oE + r]
-            for g0 in range(G):
-                a = row[g0] - e
-                W[orow + g0] += a * a
+            if m == 1:
+                for g0 in range(G):
+                    a = Q[g0] - e
+                    R_row[g0] += a * a
+            elif m == 2:                  # two inputs, the common case: one term
+                v = P[base + G + idx[1]]
+                for g0 in range(G):
+                    a = (Q[g0] + v) - e
+                    R_row[g0] += a * a
+            else:
+                for g0 in range(G):
+                    t = Q[g0]
+                    for i in range(1, m):
+                        t = t + P[base + i * G + idx[i]]
+                    a = t - e
+                    R_row[g0] += a * a
+        best = np.inf
+        for g0 in range(G):
+            if R_row[g0] < best:          # NaN never
+                best = R_row[g0]
+        RM[row] = best
         for i in range(1, m):
             idx[i] += 1
             if idx[i] < G:
                 break
             idx[i] = 0
-    K = G * n_outer
     away = True                           # the grid index nearest to u_away, if finite
     for i in range(m):
         if not math.isfinite(UA[oua + i]):
@@ -491,22 +529,25 @@ def _grid_search(S, I, W, q, ocand, UA, oua, count):
         for i in range(m):
             idx[i] = int(math.floor((UA[oua + i] - S[oumin + i]) / S[ospan + i] * (G - 1)
                                     + 0.5))
-        _grid_mark(W, ores, G, m, idx)
+        _grid_mark(R, RM, G, m, idx)
     found = 0
     for j in range(count):
-        best_res = np.inf
-        best_k = 0
-        for k in range(K):
-            if W[ores + k] < best_res:    # the first of equal residuals; NaN never
-                best_res = W[ores + k]
-                best_k = k
+        best_res = np.inf                 # the first row of least minimum, then its first
+        best_row = 0                      # point of that residual: the first of equal
+        for k in range(n_rows):           # residuals in the order of k, as np.argmin
+            if RM[k] < best_res:
+                best_res = RM[k]
+                best_row = k
         if best_res == np.inf:
             break
+        best_k = best_row * G
+        while R[best_k] != best_res:
+            best_k += 1
         for i in range(m):
             idx[i] = best_k % G
             best_k //= G
-            W[ocand + j * m + i] = W[ox + i * G + idx[i]]
-        _grid_mark(W, ores, G, m, idx)
+            W[ocand + j * m + i] = X[i * G + idx[i]]
+        _grid_mark(R, RM, G, m, idx)
         found += 1
     return found
 
