@@ -590,15 +590,14 @@ def _jac_w(W, q, deg, p, m, ou, oJ):
             acc_abs = 0.0
             ui = W[ou + i]
             au = abs(ui)
+            uj = 1.0                      # U^j by repeated products, as the reference
+            vj = 1.0
             for j in range(deg):
-                uj = 1.0
-                vj = 1.0
-                for _ in range(j):
-                    uj = uj * ui
-                    vj = vj * au
                 t = W[oA + (j * p + r) * m + i]
                 acc += ((j + 1) * t) * uj
                 acc_abs += ((j + 1) * abs(t)) * vj
+                uj = uj * ui
+                vj = vj * au
             W[oJ + r * m + i] = acc
             sq += acc_abs * acc_abs
     return math.sqrt(sq)
