@@ -593,11 +593,12 @@ def _jac_w(W, q, deg, p, m, ou, oJ):
             uj = 1.0                      # U^j by repeated products, as the reference
             vj = 1.0
             for j in range(deg):
+                if j > 0:                 # (no power past the last: no spurious overflow)
+                    uj = uj * ui
+                    vj = vj * au
                 t = W[oA + (j * p + r) * m + i]
                 acc += ((j + 1) * t) * uj
                 acc_abs += ((j + 1) * abs(t)) * vj
-                uj = uj * ui
-                vj = vj * au
             W[oJ + r * m + i] = acc
             sq += acc_abs * acc_abs
     return math.sqrt(sq)
