@@ -13,7 +13,7 @@ KEYS = ("controller_step_us_p50", "controller_step_us_p99", "closed_loop_steps_p
 
 def test_bench_json_has_the_figures(capsys):
     code = main(["bench", "--json", "--no-compile", "--steps", "150", "--batch", "2",
-                 "--compare-steps", "10"])
+                 "--compare-steps", "10", "--rounds", "2"])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
     for k in KEYS:
@@ -23,8 +23,15 @@ def test_bench_json_has_the_figures(capsys):
         assert out[k] > 0
     assert out["controller_step_us_p99"] >= out["controller_step_us_p50"]
     assert out["machine"]["numba"] and out["machine"]["cores"] >= 1
+    # the reported step is the best of the interleaved rounds
+    assert len(out["controller_step_us_p50_rounds"]) == 2
+    assert out["controller_step_us_p50"] == min(out["controller_step_us_p50_rounds"])
+    assert out["controller_step_specialised_us_p50"] == min(
+        out["specialised"]["step_us_p50_rounds"])
 
 
 def test_bench_bad_argument_is_a_config_error(capsys):
     assert main(["bench", "--steps", "0"]) == 2
     assert "--steps" in capsys.readouterr().err
+    assert main(["bench", "--rounds", "0"]) == 2
+    assert "--rounds" in capsys.readouterr().err

@@ -5,7 +5,11 @@ What is timed (all on the paper's 2x2 heat exchanger under the default adaptive 
 
 ``controller_step_us_p50`` / ``_p99``
     one :class:`~umodel.fast.FastIMC` step called from Python once per sample, as a
-    real-time loop calls it (the plant is stepped outside the timed region);
+    real-time loop calls it (the plant is stepped outside the timed region); the
+    best of ``--rounds`` runs of the whole heat-exchanger run (the round of least
+    median; all medians in ``controller_step_us_p50_rounds``), each round interleaved
+    with the specialised kernels' run and padasip's, which are reported the same way:
+    a shared machine changes speed over tens of seconds;
 ``closed_loop_steps_per_s``
     one whole compiled simulation (:func:`~umodel.fast.simulate_fast`);
 ``batch_steps_per_s``, ``batch_size``
@@ -22,7 +26,8 @@ comparisons
     installed; ``speedup_vs_python_control``), python-control driving the compiled
     controller (``speedup_vs_python_control_compiled_controller``: the cost of the
     simulator loop alone), and padasip's per-sample NLMS update (if ``padasip`` is
-    installed).
+    installed). The reference and python-control loops run twice, interleaved, and the
+    faster run of each counts; the compiled closed loops are the best of three.
 
 The machine may be shared: compare the ratios measured in one run, not absolute figures
 across runs.
@@ -60,6 +65,10 @@ def add_parser(sub):
                    help="samples of the slow reference / python-control loops and of the "
                         "compiled loop they are compared with (default: --steps, the "
                         "whole run; about 3 s each for 3000)")
+    p.add_argument("--rounds", type=int, default=3,
+                   help="interleaved rounds of the per-sample step timings (generic, "
+                        "specialised, padasip); the best round's figures are reported "
+                        "(default 3)")
     p.add_argument("--no-compile", action="store_true",
                    help="skip the (slow) compile-cost measurement in a fresh process")
     return p
@@ -178,36 +187,44 @@ def _closed_loop(steps, repeat=3, specialise=False):
     return steps / best, r
 
 
-def _specialised(steps, size):
-    """The same figures with the kernels specialised on the heat exchanger's shape
-    (:mod:`umodel.fast.specialise`), and their first use in this process (the compile,
-    or the load from the disk cache)."""
+def _specialised_first_use():
+    """First use, in this process, of the kernels specialised on the heat exchanger's
+    shape (:mod:`umodel.fast.specialise`): the compile, or the load from the disk cache,
+    of the step, the closed loop and the batch. Returns (seconds, module name)."""
     from ..config import build
-    from ..fast import FastIMC, simulate_batch, simulate_fast
-
-    def batch(n, k):
-        builds = [build(_cfg(n, seed)) for seed in range(k)]
-        ctrls = [FastIMC.from_reference(x.controller, info=False, specialise=True)
-                 for x in builds]
-        return simulate_batch([x.plant for x in builds], ctrls,
-                              [x.reference for x in builds], [x.noise for x in builds], n,
-                              [x.warmup for x in builds])
-
-    t0 = time.perf_counter()        # first use: the step, the closed loop, the batch
+    from ..fast import FastIMC, simulate_fast
+    t0 = time.perf_counter()
     b = build(_cfg(20))
     ctrl = FastIMC.from_reference(b.controller, specialise=True)
     simulate_fast(b.plant, ctrl, b.reference, b.noise, 20, b.warmup)
-    batch(20, 2)
-    first = time.perf_counter() - t0
-    kernels = ctrl._K
-    ts, _ = _controller_steps(steps, specialise=True, infos=(False,))[False]
-    rate, _ = _closed_loop(steps, specialise=True)
-    res = batch(steps, size)
-    return {"first_use_s": first, "step_us_p50": float(np.median(ts)),
-            "step_us_p99": float(np.percentile(ts, 99)), "step_us_mean": float(np.mean(ts)),
-            "closed_loop_steps_per_s": rate,
-            "batch_kernel_steps_per_s": size * steps / res[0].seconds,
-            "kernels": kernels.__name__}
+    _specialised_batch(20, 2)
+    return time.perf_counter() - t0, ctrl._K.__name__
+
+
+def _specialised_batch(n, k):
+    from ..config import build
+    from ..fast import FastIMC, simulate_batch
+    builds = [build(_cfg(n, seed)) for seed in range(k)]
+    ctrls = [FastIMC.from_reference(x.controller, info=False, specialise=True)
+             for x in builds]
+    res = simulate_batch([x.plant for x in builds], ctrls, [x.reference for x in builds],
+                         [x.noise for x in builds], n, [x.warmup for x in builds])
+    return k * n / res[0].seconds
+
+
+def _step_rounds(steps, n_features, rounds):
+    """The per-sample step times, generic and specialised kernels, and padasip's NLMS
+    update, in ``rounds`` interleaved rounds: on a shared machine the speed changes
+    over tens of seconds (by up to 1.6x), and interleaving puts the three figures of a
+    round in the same conditions. Returns a list of rounds, each a dict of arrays (us)."""
+    out = []
+    for _ in range(rounds):
+        rd = {}
+        rd["generic"], rd["n_excitation"] = _controller_steps(steps, infos=(False,))[False]
+        rd["specialised"], _ = _controller_steps(steps, specialise=True, infos=(False,))[False]
+        rd["padasip"] = _padasip_nlms(n_features)
+        out.append(rd)
+    return out
 
 
 def _batch(steps, size):
@@ -285,7 +302,8 @@ def _python_control_loop(steps, compiled=False):
 
 
 def _padasip_nlms(n_features, samples=20000):
-    """padasip's FilterNLMS.adapt per sample (us), regressor length of the controller."""
+    """padasip's FilterNLMS.adapt per sample (us), regressor length of the controller;
+    None without padasip."""
     try:
         import padasip as pa
     except ImportError:
@@ -300,12 +318,11 @@ def _padasip_nlms(n_features, samples=20000):
         t0 = clock()
         f.adapt(d[k], X[k])
         ts[k] = clock() - t0
-    ts /= 1e3
-    return {"update_us_p50": float(np.median(ts)), "update_us_p99": float(np.percentile(ts, 99)),
-            "outputs": 1}
+    return ts / 1e3
 
 
-def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True) -> dict:
+def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True,
+              step_rounds=3) -> dict:
     """All figures as one dict (the object of ``umodel bench --json``).
 
     The reference and python-control loops run the first ``compare_steps`` samples
@@ -321,14 +338,23 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True) -> di
         out["startup"] = sc
         out["compile_s"] = sc.get("compile", {}).get("total_s")
         out["cached_startup_s"] = sc.get("cached", {}).get("total_s")
-    cs = _controller_steps(steps)
-    ts, n_exc = cs[False]
+    model = UModel(2, 2, 3)
+    first_s, kernels_name = _specialised_first_use()
+    rounds = _step_rounds(steps, model.n_features, step_rounds)
+    # the round of the least generic median gives the generic figures; likewise for the
+    # specialised kernels and padasip (the best of the rounds, as timeit's minimum)
+    best = {k: min(range(len(rounds)), key=lambda i: float(np.median(rounds[i][k])))
+            for k in ("generic", "specialised")}
+    ts = rounds[best["generic"]]["generic"]
+    n_exc = rounds[0]["n_excitation"]
+    out["step_rounds"] = step_rounds
     out["controller_step_us_p50"] = float(np.median(ts))
     out["controller_step_us_p99"] = float(np.percentile(ts, 99))
     out["controller_step_us_p50_excitation"] = float(np.median(ts[:n_exc]))
     out["controller_step_us_p50_closed"] = float(np.median(ts[n_exc:]))
     out["controller_step_us_mean"] = float(np.mean(ts))
-    ti, _ = cs[True]
+    out["controller_step_us_p50_rounds"] = [float(np.median(r["generic"])) for r in rounds]
+    ti, _ = _controller_steps(steps, infos=(True,))[True]
     out["controller_step_with_info_us_p50"] = float(np.median(ti))
     out["controller_step_with_info_us_p99"] = float(np.percentile(ti, 99))
     rate, res = _closed_loop(steps)
@@ -343,10 +369,15 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True) -> di
     fast_same = rate if compare_steps == steps else _closed_loop(compare_steps)[0]
     out["compare_steps"] = compare_steps
     out["closed_loop_steps_per_s_compare_window"] = fast_same
-    ref = _reference_loop(compare_steps)
+    # the slow loops twice, interleaved, and the faster of each (as the compiled ones)
+    refs, pcs = [], []
+    for _ in range(2):
+        refs.append(_reference_loop(compare_steps))
+        pcs.append(_python_control_loop(compare_steps))
+    ref = max(refs)
     out["reference_steps_per_s"] = ref
     out["speedup_vs_reference"] = fast_same / ref
-    pc = _python_control_loop(compare_steps)
+    pc = None if pcs[0] is None else max(pcs, key=lambda d: d["steps_per_s"])
     out["python_control"] = pc
     out["speedup_vs_python_control"] = None if pc is None else fast_same / pc["steps_per_s"]
     # python-control driving the compiled controller: the simulators alone compared
@@ -354,20 +385,40 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True) -> di
     out["python_control_compiled_controller"] = pcc
     out["speedup_vs_python_control_compiled_controller"] = (
         None if pcc is None else rate / pcc["steps_per_s"])
-    sp = _specialised(steps, batch)
+    tsp = rounds[best["specialised"]]["specialised"]
+    sp_rate, _ = _closed_loop(steps, specialise=True)
+    sp = {"first_use_s": first_s, "step_us_p50": float(np.median(tsp)),
+          "step_us_p99": float(np.percentile(tsp, 99)), "step_us_mean": float(np.mean(tsp)),
+          "step_us_p50_rounds": [float(np.median(r["specialised"])) for r in rounds],
+          "closed_loop_steps_per_s": sp_rate,
+          "batch_kernel_steps_per_s": _specialised_batch(steps, batch),
+          "kernels": kernels_name}
     out["specialised"] = sp
     out["controller_step_specialised_us_p50"] = sp["step_us_p50"]
-    out["closed_loop_specialised_steps_per_s"] = sp["closed_loop_steps_per_s"]
+    out["closed_loop_specialised_steps_per_s"] = sp_rate
     out["speedup_specialised_vs_python_control"] = (
-        None if pc is None else sp["closed_loop_steps_per_s"] / pc["steps_per_s"]
+        None if pc is None else sp_rate / pc["steps_per_s"]
         if compare_steps == steps else None)
-    model = UModel(2, 2, 3)
-    pa = _padasip_nlms(model.n_features)
+    pa_rounds = [r["padasip"] for r in rounds]
+    if pa_rounds[0] is None:
+        pa = None
+    else:
+        pts = min(pa_rounds, key=lambda t: float(np.median(t)))
+        pa = {"update_us_p50": float(np.median(pts)),
+              "update_us_p99": float(np.percentile(pts, 99)),
+              "update_us_p50_rounds": [float(np.median(t)) for t in pa_rounds],
+              "outputs": 1}
     out["padasip_nlms"] = pa
     out["controller_step_over_padasip_nlms_update"] = (
         None if pa is None else out["controller_step_us_p50"] / pa["update_us_p50"])
     out["controller_step_specialised_over_padasip_nlms_update"] = (
         None if pa is None else sp["step_us_p50"] / pa["update_us_p50"])
+    # the same ratios round by round (each round's three figures side by side)
+    if pa is not None:
+        out["controller_step_over_padasip_nlms_update_rounds"] = [
+            float(np.median(r["generic"]) / np.median(r["padasip"])) for r in rounds]
+        out["controller_step_specialised_over_padasip_nlms_update_rounds"] = [
+            float(np.median(r["specialised"]) / np.median(r["padasip"])) for r in rounds]
     return out
 
 
@@ -381,7 +432,9 @@ def _human(out) -> str:
     lines += [
         f"controller step (Python)  p50 {out['controller_step_us_p50']:.2f} us  "
         f"p99 {out['controller_step_us_p99']:.1f} us  "
-        f"(with StepInfo p50 {out['controller_step_with_info_us_p50']:.2f} us)",
+        f"(with StepInfo p50 {out['controller_step_with_info_us_p50']:.2f} us; best of "
+        f"{out['step_rounds']} rounds: " + ", ".join(
+            f"{v:.2f}" for v in out["controller_step_us_p50_rounds"]) + ")",
         f"closed loop               {out['closed_loop_steps_per_s']:.3g} steps/s "
         f"({out['closed_loop_steps']} samples, {out['closed_loop_unreachable_steps']} "
         f"unreachable)",
@@ -421,10 +474,11 @@ def _human(out) -> str:
 def main(args) -> int:
     from ..cli.common import print_json
     from ..errors import ConfigError
-    for name in ("steps", "batch", "compare_steps"):
+    for name in ("steps", "batch", "compare_steps", "rounds"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise ConfigError(f"--{name.replace('_', '-')}", "expected an integer >= 1")
-    out = run_bench(args.steps, args.batch, args.compare_steps, not args.no_compile)
+    out = run_bench(args.steps, args.batch, args.compare_steps, not args.no_compile,
+                    args.rounds)
     if args.json:
         print_json(out)
     else:
