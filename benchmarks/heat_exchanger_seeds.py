@@ -36,6 +36,7 @@ VARIANTS = {
     "arx-rls-filter": {**PAPER, "a0": "arx", "estimator": "rls", "learning_rate": 0.999,
                        "feedback_filter": 0.1},
     "default": None,
+    "probe": {"probe_after": 50},     # the default with input probing (README)
 }
 
 

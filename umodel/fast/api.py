@@ -93,8 +93,9 @@ class FastIMC:
         without the attribute and global look-ups, straight into the compiled entry
         point of :func:`~umodel.fast.kernels.imc_step` (:func:`_entry_point`), about
         0.2 us of a step."""
+        # (a dtype instance: numpy converts np.float64, a type, on every call)
         kernel, S, I, out, asc, f64 = (_entry_point(self._K), self._S, self._I, self._u,
-                                       np.ascontiguousarray, np.float64)
+                                       np.ascontiguousarray, np.dtype(np.float64))
         copy, shape_error = out.copy, self._shape_error
         # the entry point unboxes any array as 1-D: more dimensions would overrun it
         if self._with_info:

@@ -923,12 +923,10 @@ def _features0_s(I, S, oyh, ouh, oout):
                 k += 1
         for lag in range(I[I_NB]):
             for j in range(1, deg + 1):
-                fj = float(j)
                 for i in range(m):
                     x = S[ouh + lag * m + i]
-                    # pow(x, 1) is x; x * x is numpy's x ** 2 exactly (libm's pow(x, 2)
-                    # is not, and a compiler may turn a constant pow(x, 2) into x * x)
-                    S[k] = x if j == 1 else x * x if j == 2 else x ** fj
+                    # U^j = U^(j-1) * U, the power m entries back (UModel._powers)
+                    S[k] = x if j == 1 else S[k - m] * x
                     k += 1
     if I[I_HAS_RBF]:
         w = S[F_RBFW]
@@ -951,10 +949,9 @@ def _regressor_s(S, ophi0, n0, deg, m, ou, ophi):
         S[ophi + k] = S[ophi0 + k]
     k = ophi + n0
     for j in range(1, deg + 1):
-        fj = float(j)
         for i in range(m):
             x = S[ou + i]
-            S[k] = x if j == 1 else x * x if j == 2 else x ** fj   # as _features0_s
+            S[k] = x if j == 1 else S[k - m] * x                 # as _features0_s
             k += 1
 
 

@@ -42,6 +42,20 @@ __all__ = ["A0Spec", "Normalisation", "UModel"]
 _KINDS = ("constant", "arx", "rbf", "arx+rbf")
 
 
+def _powers(u: np.ndarray, degree: int) -> np.ndarray:
+    """``[u, u^2, ..., u^M]`` stacked on a new first axis, by repeated products
+    (``u^j = u^(j-1) * u``): the powers of :meth:`UModel.evaluate` and
+    :meth:`UModel.jacobian`, so that the regressor's ``Theta phi`` and the inverse's
+    ``F(U)`` use the same numbers (``u ** j`` calls ``pow``, which differs in the last
+    bit from the products for some ``u``, and costs more)."""
+    out = np.empty((degree,) + u.shape)
+    if degree:
+        out[0] = u
+    for j in range(1, degree):
+        out[j] = out[j - 1] * u
+    return out
+
+
 @dataclass(frozen=True)
 class A0Spec:
     """How the ``A_0`` term of the U-model is built from past data (Eq. 14)."""
@@ -174,8 +188,7 @@ class UModel:
                 parts.append(np.asarray(y_hist[:na], float).reshape(-1))
             if nb:
                 u = np.asarray(u_hist[:nb], float)
-                powers = u[:, None, :] ** np.arange(1, self.degree + 1)[None, :, None]
-                parts.append(powers.reshape(-1))
+                parts.append(_powers(u, self.degree).transpose(1, 0, 2).reshape(-1))
         if self.a0.has_rbf:
             parts.append(self.rbf_features(np.asarray(y_hist[0], float), norm))
         return np.concatenate(parts) if parts else np.zeros(0)
@@ -188,8 +201,7 @@ class UModel:
 
     def input_powers(self, u: np.ndarray) -> np.ndarray:
         """``[U; U^2; ...; U^M]`` stacked (Eq. 6)."""
-        u = np.asarray(u, float)
-        return (u[None, :] ** np.arange(1, self.degree + 1)[:, None]).reshape(-1)
+        return _powers(np.asarray(u, float), self.degree).reshape(-1)
 
     def regressor(self, phi0: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The stacked regressor ``phi = [phi_0; U; ...; U^M]`` (Eq. 15, ERRATA item 4)."""
