@@ -33,6 +33,26 @@ def test_input_powers_layout_eq6():
     np.testing.assert_array_equal(model.input_powers(u), expected)
 
 
+def test_regressor_powers_are_the_inverse_s_powers():
+    """The regressor's ``U^j`` (Eq. 6, 15) and the polynomial form's (Eq. 5, the inverse's
+    ``F(U)``) are the same numbers: repeated products ``U^(j-1) * U``, not ``pow``, which
+    differs from the products in the last bit for some ``u`` (picked here so that it does:
+    the test would not tell the two apart otherwise)."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-3, 3, 20000)
+    odd = x[(x ** 3.0) != (x * x) * x][:3]         # ** with a float exponent: libm pow
+    assert odd.size == 3
+    model = UModel(1, 3, degree=4, a0=A0Spec(kind="arx", output_lags=1, input_lags=1))
+    cubes = (odd * odd) * odd
+    np.testing.assert_array_equal(model.input_powers(odd)[6:9], cubes)
+    phi0 = model.features0(np.zeros((1, 1)), odd[None, :])
+    np.testing.assert_array_equal(phi0[1 + 1 + 6:1 + 1 + 9], cubes)   # [1, y, U, U^2, U^3, ..]
+    for k in range(3):                              # F(U) with A_3 = e_k: the cube alone
+        A = np.zeros((4, 1, 3))
+        A[2, 0, k] = 1.0
+        assert UModel.evaluate(np.zeros(1), A, odd)[0] == cubes[k]
+
+
 def test_evaluate_matches_hand_formula_eq5():
     rng = np.random.default_rng(0)
     for p, m, M in [(1, 1, 3), (2, 2, 3), (3, 2, 4), (2, 3, 1)]:
