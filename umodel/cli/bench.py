@@ -9,7 +9,7 @@ What is timed (all on the paper's 2x2 heat exchanger under the default adaptive 
     best of ``--rounds`` runs of the whole heat-exchanger run (the round of least
     median; all medians in ``controller_step_us_p50_rounds``), each round interleaved
     with the specialised kernels' run and padasip's, which are reported the same way:
-    a shared machine changes speed over tens of seconds;
+    a shared machine's speed changes between processes and over time (up to 1.6x);
 ``closed_loop_steps_per_s``
     one whole compiled simulation (:func:`~umodel.fast.simulate_fast`);
 ``batch_steps_per_s``, ``batch_size``
@@ -214,8 +214,8 @@ def _specialised_batch(n, k):
 
 def _step_rounds(steps, n_features, rounds):
     """The per-sample step times, generic and specialised kernels, and padasip's NLMS
-    update, in ``rounds`` interleaved rounds: on a shared machine the speed changes
-    over tens of seconds (by up to 1.6x), and interleaving puts the three figures of a
+    update, in ``rounds`` interleaved rounds: a shared machine's speed changes between
+    processes and over time (up to 1.6x), and interleaving puts the three figures of a
     round in the same conditions. Returns a list of rounds, each a dict of arrays (us)."""
     out = []
     for _ in range(rounds):
