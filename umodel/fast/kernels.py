@@ -1072,9 +1072,9 @@ def imc_step(S, I, y, r_next):
             acc = 0.0
             for i in range(m):
                 jv = 0.0
+                uj = 1.0                         # U^j by repeated products (_jac_w)
                 for j in range(deg):
-                    uj = 1.0
-                    for _ in range(j):
+                    if j > 0:
                         uj = uj * S[oup + i]
                     jv += ((j + 1) * S[oth + r * n + n0 + j * m + i]) * uj
                 S[ojy + r * m + i] = jv
