@@ -531,3 +531,35 @@ def test_kernels_run_as_plain_python():
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["jit"] is False
     assert got["dy"] < 1e-9 and got["du"] < 1e-9
+
+
+def test_compiled_code_is_cached_in_the_user_cache_not_beside_the_sources(tmp_path):
+    """numba's default cache is a __pycache__ folder beside the sources: inside
+    site-packages for an installed umodel, where pip uninstall leaves it behind as an
+    empty namespace package that hides the next install. umodel's kernels (the fast path
+    and the robot arm's) cache under $UMODEL_CACHE_DIR/numba instead, $NUMBA_CACHE_DIR
+    wins, and numba's setting is restored for other code (a fresh process for each)."""
+    code = ("import json\n"
+            "from umodel.fast import kernels as K\n"
+            "from umodel.plants import robot_arm as R\n"
+            "from numba.core import config\n"
+            "arm = [f for f in vars(R).values() if hasattr(f, '_cache')]\n"
+            "print(json.dumps({'fast': K.imc_step._cache._cache_path,\n"
+            "                  'batch': K.closed_loop_batch._cache._cache_path,\n"
+            "                  'arm': sorted(f._cache._cache_path for f in arm),\n"
+            "                  'config': config.CACHE_DIR}))\n")
+    base = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR",
+                                                              "NUMBA_DISABLE_JIT")}
+    for numba_dir in (None, tmp_path / "mine"):
+        env = dict(base, UMODEL_CACHE_DIR=str(tmp_path / "u"))
+        if numba_dir is not None:
+            env["NUMBA_CACHE_DIR"] = str(numba_dir)
+        r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                           text=True, timeout=120, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        out = json.loads(r.stdout)
+        root = str(numba_dir if numba_dir is not None else tmp_path / "u" / "numba")
+        assert out["arm"], "no cached robot-arm kernels found"
+        for path in [out["fast"], out["batch"], *out["arm"]]:
+            assert path.startswith(root + os.sep), path
+        assert out["config"] == ("" if numba_dir is None else str(numba_dir))

@@ -30,11 +30,14 @@ the other way, so agreement is a tolerance, not an identity.
 
 The kernels (:mod:`umodel.fast.kernels`) are written once and also run as plain Python
 with ``NUMBA_DISABLE_JIT=1``; they are compiled on first use and cached on disk
-(``cache=True``).
+(``cache=True``), in ``~/.cache/umodel/numba`` (:mod:`umodel._jitcache`).
 """
 
-from .api import (FLAG_NAMES, FastIMC, run_config_fast, run_configs_fast, simulate_batch,
-                  simulate_fast, supports)
+from .._jitcache import numba_cache
+
+with numba_cache():     # the compiled code goes to the user cache, not beside the sources
+    from .api import (FLAG_NAMES, FastIMC, run_config_fast, run_configs_fast, simulate_batch,
+                      simulate_fast, supports)
 
 __all__ = ["FastIMC", "simulate_fast", "simulate_batch", "run_config_fast",
            "run_configs_fast", "supports", "FLAG_NAMES"]

@@ -27,6 +27,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
+from .._jitcache import user_cache_root
 from . import kernels as K
 
 __all__ = ["kernels_for", "cache_dir", "SIZE_KEYS"]
@@ -39,11 +40,7 @@ _LOADED: dict = {}
 
 def cache_dir() -> Path:
     """Where the generated modules (and numba's cache of them) are written."""
-    env = os.environ.get("UMODEL_CACHE_DIR")
-    if env:
-        return Path(env) / "kernels"
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "umodel" / "kernels"
+    return user_cache_root() / "kernels"
 
 
 def _jit_disabled() -> bool:

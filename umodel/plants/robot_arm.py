@@ -51,6 +51,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .._jitcache import numba_cache
 from ..errors import ConfigError, UnreachableError
 from .base import Plant
 from .kinematics import ArmGeometry
@@ -195,7 +196,8 @@ try:  # the kernels below are plain Python; numba compiles them when it is insta
     from numba import njit as _numba_njit
 
     def _njit(fn):
-        return _numba_njit(cache=True, fastmath=False)(fn)
+        with numba_cache():          # cached in the user cache (umodel._jitcache)
+            return _numba_njit(cache=True, fastmath=False)(fn)
 except ImportError:  # pragma: no cover
     def _njit(fn):
         return fn
