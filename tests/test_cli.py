@@ -326,3 +326,21 @@ def test_no_command_and_version(run_cli):
     assert status == 2 and "simulate" in out
     status, out, _ = run_cli("--version")
     assert status == 0 and out.startswith("umodel ")
+
+
+def test_a_missing_optional_dependency_names_the_extra(tmp_path, monkeypatch, capsys):
+    """Without the sweep extra, plot-sweep says which package is missing and how to
+    install it (exit 1: a failure while running, CONTRACT.md section 3), instead of
+    calling the table unreadable; the same for any command via umodel.cli.main."""
+    import sys
+    from umodel.cli.main import _missing_extra, main
+    table = tmp_path / "results.parquet"
+    table.write_bytes(b"PAR1")
+    monkeypatch.setitem(sys.modules, "pyarrow", None)      # import pyarrow fails
+    assert main(["plot-sweep", str(table)]) == 1
+    err = capsys.readouterr().err
+    assert "'pyarrow'" in err and "pip install 'umodel[sweep]'" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert _missing_extra(ModuleNotFoundError("x", name="serial.tools")) == ("serial",
+                                                                            "realtime")
+    assert _missing_extra(ModuleNotFoundError("x", name="numpy")) is None

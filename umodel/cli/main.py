@@ -73,9 +73,29 @@ def main(argv=None) -> int:
     except Exception as exc:  # noqa: BLE001 - the one place a traceback is turned off
         if debug:
             raise
+        extra = _missing_extra(exc)
+        if extra is not None:
+            print(f"umodel {args.command}: failed: this needs the Python package "
+                  f"'{extra[0]}': pip install 'umodel[{extra[1]}]' (in a clone of the "
+                  f"repository: pip install '.[{extra[1]}]')", file=sys.stderr)
+            return 1
         print(f"umodel {args.command}: failed: {type(exc).__name__}: {exc} "
               f"(run with --debug for the traceback)", file=sys.stderr)
         return 1
+
+
+#: optional dependencies (import name) and the extra of pyproject.toml that installs each
+_EXTRAS = {"pyarrow": "sweep", "pandas": "sweep", "dask": "sweep", "distributed": "sweep",
+           "serial": "realtime", "control": "bench", "padasip": "bench"}
+
+
+def _missing_extra(exc: BaseException):
+    """``(package, extra)`` when ``exc`` is a missing optional dependency, else None."""
+    if isinstance(exc, ModuleNotFoundError) and exc.name:
+        top = exc.name.split(".")[0]
+        if top in _EXTRAS:
+            return top, _EXTRAS[top]
+    return None
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -32,12 +32,11 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(str(src), "cannot read file: no such file")
     out = Path(args.out) if args.out else src.with_suffix(".png")
     check_output_path(str(out), "--out", (".png", ".pdf", ".svg"))
+    import pandas as pd                 # the sweep extra (a missing one: umodel.cli.main)
     try:
-        import pandas as pd
-    except ImportError as exc:  # pragma: no cover - the sweep extra
-        from ..errors import UModelError
-        raise UModelError(f"plot-sweep needs pandas and pyarrow ({exc}); install the "
-                          f"'sweep' extra") from None
+        import pyarrow  # noqa: F401 - pandas' parquet reader, else its ImportError below
+    except ModuleNotFoundError as exc:  # would read as "not a readable parquet table"
+        raise ModuleNotFoundError(str(exc), name="pyarrow") from None
     try:
         df = pd.read_parquet(src)
     except Exception as exc:  # noqa: BLE001 - any reader failure is a bad input file

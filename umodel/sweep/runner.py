@@ -169,7 +169,8 @@ def _import_dask():
         import distributed
     except ImportError as exc:
         raise UModelError(f"running a sweep needs dask.distributed ({exc}); install the "
-                          f"'sweep' extra: pip install 'umodel[sweep]'") from None
+                          f"'sweep' extra: pip install 'umodel[sweep]' (in a clone of the "
+                          f"repository: pip install '.[sweep]')") from None
     return distributed
 
 
