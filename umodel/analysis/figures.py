@@ -11,7 +11,7 @@ __all__ = ["tracking_figure"]
 
 
 def tracking_figure(result, path: str | Path | None = None, title: str | None = None,
-                    units: str = ""):
+                    units: str = "", warmup: int = 0):
     """Plot reference and noise-free output per output channel, and the inputs.
 
     Parameters
@@ -21,6 +21,10 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
         Where to save (format from the extension); the figure is returned either way.
     title : str, optional
         Figure title (plant, controller, load...).
+    units : str
+        Appended to the output axes' labels.
+    warmup : int
+        First sample of the metrics, marked on every axis (0: no mark).
     """
     import matplotlib
     matplotlib.use("Agg")
@@ -34,8 +38,9 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
     for i in range(p):
         ax = axes[i]
         name = result.output_names[i] if result.output_names else f"y{i + 1}"
-        ax.plot(t, result.reference[:, i], "k--", lw=1.0, label="reference")
-        ax.plot(t, result.output[:, i], color="C0", lw=1.1, label="output")
+        # the reference drawn over the output, so that it shows where tracking is good
+        ax.plot(t, result.reference[:, i], "k--", lw=1.0, label="reference", zorder=3)
+        ax.plot(t, result.output[:, i], color="C0", lw=1.1, label="output (noise-free)")
         ax.set_ylabel(f"{name}{units}")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8, ncol=2)
@@ -50,6 +55,12 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
             a.axvspan(t[0], end, color="0.85", lw=0, zorder=0)
         axes[0].text(t[0], axes[0].get_ylim()[1], " start-up excitation", va="top",
                      fontsize=7, color="0.4")
+    if 0 < warmup < len(t):
+        for a in axes:
+            a.axvline(t[warmup], color="0.5", lw=0.8, ls=":")
+        axes[0].annotate(" metrics from here", (t[warmup], 0),
+                         xycoords=("data", "axes fraction"), fontsize=7, color="0.4",
+                         va="bottom")
     ax.set_ylabel("input")
     ax.set_xlabel(xlabel)
     ax.grid(alpha=0.3)

@@ -32,7 +32,8 @@ def main(args: argparse.Namespace) -> int:
     if not out.parent.exists():
         raise ConfigError("--out", f"folder {str(out.parent)!r} does not exist")
     summary = reproduce(out, quick=args.quick, progress=not args.no_progress)
-    print(f"wrote {out}/fig5.png ... fig10.png, workspace.png, metrics.csv, metrics.md, "
-          f"summary.json ({summary['meta']['seconds']:.1f} s)")
+    print(f"wrote {out}/fig5.png ... fig10.png, default_*.png, pid_retuned_strings.png, "
+          f"workspace.png, metrics.csv, metrics.md, summary.json "
+          f"({summary['meta']['seconds']:.1f} s)")
     print((out / "metrics.md").read_text())
     return 0

@@ -59,8 +59,10 @@ def main(args: argparse.Namespace) -> int:
         write_log(result, args.log)
     if args.plot:
         from ..analysis.figures import tracking_figure
+        from ..config.run import metrics_warmup
         tracking_figure(result, args.plot,
-                        title=f"{cfg.plant.kind}: {describe_controller(cfg)}, seed {cfg.seed}")
+                        title=f"{cfg.plant.kind}: {describe_controller(cfg)}, seed {cfg.seed}",
+                        warmup=metrics_warmup(cfg))
     summary = result.summary()
     if args.json:
         print_json(summary)

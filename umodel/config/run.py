@@ -373,6 +373,14 @@ class Built:
     true_theta: np.ndarray | None
 
 
+def metrics_warmup(cfg: RunConfig) -> int:
+    """The first sample of the metrics: ``[metrics] warmup``, by default one hold of the
+    reference, but never the whole run (half of it at most)."""
+    if cfg.warmup is not None:
+        return cfg.warmup
+    return min(reference_hold(cfg.reference, cfg.plant), cfg.steps // 2)
+
+
 def build(cfg: RunConfig, controller_override: dict | None = None) -> Built:
     """Make plant, reference, noise and controller of a checked configuration."""
     seq = np.random.SeedSequence(cfg.seed)
@@ -381,8 +389,7 @@ def build(cfg: RunConfig, controller_override: dict | None = None) -> Built:
     reference = make_reference(cfg.reference, plant, cfg.steps + 1, r_rng)
     noise = white_noise(reference[:cfg.steps], cfg.noise_snr_db, v_rng)
     hold = reference_hold(cfg.reference, plant)
-    # default: one hold, but never the whole run (half of it at most)
-    warmup = cfg.warmup if cfg.warmup is not None else min(hold, cfg.steps // 2)
+    warmup = metrics_warmup(cfg)
     spec = controller_override or cfg.controller or {"type": "umodel-imc",
                                                      "imc": default_imc(plant)}
     model = true_theta = None

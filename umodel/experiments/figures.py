@@ -18,15 +18,7 @@ def tracking_plot(result, title: str, path: str | Path, warmup: int = 0):
 
     from ..analysis.figures import tracking_figure
     units = " (rad)" if "theta1" in (result.output_names or ()) else ""
-    fig = tracking_figure(result, None, title=title, units=units)
-    for ax in fig.axes[:result.output.shape[1]]:
-        if ax.lines:                      # the reference on top, visible over the output
-            ax.lines[0].set_zorder(3)
-    if warmup and warmup < len(result.time):
-        for ax in fig.axes:
-            ax.axvline(result.time[warmup], color="0.5", lw=0.8, ls=":")
-        fig.axes[0].annotate(" metrics from here", (result.time[warmup], 0), xycoords=(
-            "data", "axes fraction"), fontsize=7, color="0.4", va="bottom")
+    fig = tracking_figure(result, None, title=title, units=units, warmup=warmup)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

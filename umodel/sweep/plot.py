@@ -173,19 +173,28 @@ def stability_map(df, path: str | Path | None = None, title: str | None = None,
         ax.set_title(_NAMES.get(e, e), fontsize=10)
         ax.set_xlabel("learning rate mu / eta" + (" (median over the run)"
                                                   if e != "nlms" else ""))
-    ticks = [t for t in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100)
-             if min(x_min, 0.9) <= t <= max(x_max, 2.2)]
+    # ticks on the grid's rates when there are few (a rate grid, e.g. NLMS), else decades
+    grid_x = sorted({float(f"{c['x']:.6g}") for c in cells})
+    on_grid = len(grid_x) <= 10
+    ticks = grid_x if on_grid else [
+        t for t in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100)
+        if min(x_min, 0.9) <= t <= max(x_max, 2.2)]
     for ax in axes:
         ax.set_xlim(min(x_min, 0.9), max(x_max, 2.2))
         ax.set_xticks(ticks)
         ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
         ax.xaxis.set_minor_formatter(NullFormatter())
+        if on_grid:                       # close rates on a log axis: slanted labels
+            ax.tick_params(axis="x", labelrotation=45, labelsize=8)
         ax.set_ylim(y_edges[0], y_edges[-1])
     axes[0].set_ylabel("output SNR (dB)")
     axes[0].set_yticks(sorted(ypos.values()))
     axes[0].set_yticklabels(["no noise" if not np.isfinite(s) else f"{s:g}" for s in
                              sorted(ypos, key=lambda s: ypos[s])])
-    axes[-1].legend(loc="upper left", fontsize=7, framealpha=0.85)
+    # the bounds' legend under the map, where it covers no cell
+    handles, labels = axes[-1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=2, fontsize=8,
+               frameon=False)
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     cb = fig.colorbar(sm, ax=list(axes), shrink=0.95)
     if hi / lo < 30:  # less than about a decade and a half: label the minor ticks too
