@@ -37,6 +37,27 @@ def main(args) -> int:
     if args.json:
         print_json(out)
     else:
-        for k, v in out.items():
-            print(f"{k:>34}: {v}")
+        for k, v in _flat(out):
+            print(f"{k:>44}: {_human(v)}")
     return 0
+
+
+def _flat(d: dict, prefix: str = ""):
+    """``(dotted key, value)`` pairs, nested tables flattened (the human summary)."""
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _flat(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def _human(v) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        short = f"{v:.4g}"
+        # a ratio just below 1 (the energy ratios) must not print as 1
+        return f"{v:.12g}" if float(short) == 1.0 and v != 1.0 else short
+    if isinstance(v, (list, tuple)):
+        return ", ".join(_human(x) for x in v)
+    return "n/a" if v is None else str(v)
