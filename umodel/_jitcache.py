@@ -50,8 +50,9 @@ def numba_cache():
     if config.CACHE_DIR:                    # the user's (or an outer block's) choice
         yield
         return
+    old = config.CACHE_DIR
     config.CACHE_DIR = str(numba_cache_dir())
     try:
         yield
     finally:
-        config.CACHE_DIR = ""
+        config.CACHE_DIR = old

@@ -174,7 +174,7 @@ def stability_map(df, path: str | Path | None = None, title: str | None = None,
         ax.set_xlabel("learning rate mu / eta" + (" (median over the run)"
                                                   if e != "nlms" else ""))
     # ticks on the grid's rates when there are few (a rate grid, e.g. NLMS), else decades
-    grid_x = sorted({float(f"{c['x']:.6g}") for c in cells})
+    grid_x = sorted({float(f"{c['x']:.6g}") for c in cells if np.isfinite(c["x"])})
     on_grid = len(grid_x) <= 10
     ticks = grid_x if on_grid else [
         t for t in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100)
