@@ -32,11 +32,10 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(str(src), "cannot read file: no such file")
     out = Path(args.out) if args.out else src.with_suffix(".png")
     check_output_path(str(out), "--out", (".png", ".pdf", ".svg"))
-    import pandas as pd                 # the sweep extra (a missing one: umodel.cli.main)
-    try:
-        import pyarrow  # noqa: F401 - pandas' parquet reader, else its ImportError below
-    except ModuleNotFoundError as exc:  # would read as "not a readable parquet table"
-        raise ModuleNotFoundError(str(exc), name="pyarrow") from None
+    # the sweep extra; a missing one is reported by umodel.cli.main (pyarrow checked here:
+    # pandas' reader would raise inside the try below, read as an unreadable table)
+    import pandas as pd
+    import pyarrow  # noqa: F401
     try:
         df = pd.read_parquet(src)
     except Exception as exc:  # noqa: BLE001 - any reader failure is a bad input file

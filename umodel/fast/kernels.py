@@ -396,6 +396,16 @@ def newton_work_size(p, m, deg):
 
 
 @njit(cache=True, inline="always")
+def _row_min(R_row, G):
+    """The least of ``R_row[:G]`` (``inf`` if none; a NaN is never the least)."""
+    best = np.inf
+    for g0 in range(G):
+        if R_row[g0] < best:
+            best = R_row[g0]
+    return best
+
+
+@njit(cache=True, inline="always")
 def _grid_mark(R, RM, G, m, g):
     """Set the squared residuals ``R`` of the grid points within one index of ``g``
     (every input) to ``inf`` (``res[all(|gk - g| <= 1)] = inf`` of the reference), and
@@ -422,11 +432,7 @@ def _grid_mark(R, RM, G, m, g):
             R_row = R[row * G:(row + 1) * G]
             for g0 in range(lo, hi):
                 R_row[g0] = np.inf
-            best = np.inf
-            for g0 in range(G):
-                if R_row[g0] < best:          # NaN never
-                    best = R_row[g0]
-            RM[row] = best
+            RM[row] = _row_min(R_row, G)
 
 
 @njit(cache=True)
@@ -511,11 +517,7 @@ def _grid_search(S, I, W, q, ocand, UA, oua, count):
                         t = t + P[base + i * G + idx[i]]
                     a = t - e
                     R_row[g0] += a * a
-        best = np.inf
-        for g0 in range(G):
-            if R_row[g0] < best:          # NaN never
-                best = R_row[g0]
-        RM[row] = best
+        RM[row] = _row_min(R_row, G)
         for i in range(1, m):
             idx[i] += 1
             if idx[i] < G:
@@ -812,6 +814,18 @@ def _newton(S, I, U0, ou0, W, q, scale, maxit):
     return res, it, res <= tol * scale, singular
 
 
+@njit(cache=True, inline="always")
+def _keep_better(W, ou, UO, ouo, m, res, conv, sing, best_res, best_conv, best_sing):
+    """``NewtonSolver._better``: the result at ``u = W[ou:]`` replaces the best one (into
+    ``UO[ouo:]``) if its residual is clearly lower; returns the best ``(residual,
+    converged, singular)``."""
+    if res < best_res * (1 - 1e-12):
+        for i in range(m):
+            UO[ouo + i] = W[ou + i]
+        return res, conv, best_sing or sing
+    return best_res, best_conv, best_sing
+
+
 @njit(cache=True)
 def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
     """``NewtonSolver.solve``: warm start, then (not converged) a global search over a
@@ -881,10 +895,8 @@ def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
                     sign = -1.0 if (k - 1) % 2 == 0 else 1.0
                     W[ostart + i] = mid + (sign if i == axis else 0.0) * quarter
         res, it, conv, sing = _newton(S, I, W, ostart, W, q, scale, probe_iter)
-        if res < best_res * (1 - 1e-12):
-            for i in range(m):
-                UO[ouo + i] = W[ou + i]
-            best_res, best_conv, best_sing = res, conv, best_sing or sing
+        best_res, best_conv, best_sing = _keep_better(W, ou, UO, ouo, m, res, conv, sing,
+                                                      best_res, best_conv, best_sing)
         if best_conv:
             break
         if res < lead_res:
@@ -894,10 +906,8 @@ def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
     if (not best_conv and lead_it == probe_iter and maxit > probe_iter
             and lead_res <= best_res):
         res, _, conv, sing = _newton(S, I, W, olead, W, q, scale, maxit - probe_iter)
-        if res < best_res * (1 - 1e-12):
-            for i in range(m):
-                UO[ouo + i] = W[ou + i]
-            best_res, best_conv, best_sing = res, conv, best_sing or sing
+        best_res, best_conv, best_sing = _keep_better(W, ou, UO, ouo, m, res, conv, sing,
+                                                      best_res, best_conv, best_sing)
     useful = best_conv or best_res < 0.99 * warm_res
     I[I_COOLDOWN] = 0 if useful else I[I_RCOOL]
     return best_res, best_conv, best_sing
