@@ -1324,9 +1324,17 @@ def plant_output(PS, PI, y):
 @njit(cache=True)
 def plant_step(PS, PI, u):
     """``plant.step(state, u)`` in place: apply ``u(t)`` (clipped) for one sample."""
-    p, m, na = PI[Q_P], PI[Q_M], PI[Q_NA]
     ow = PI[Q_O_WORK]
     _plant_output_w(PS, PI, PS, ow)                    # y(t) into the work area
+    _plant_advance(PS, PI, u, PS, ow)
+
+
+@njit(cache=True, inline="always")
+def _plant_advance(PS, PI, u, Y, oy):
+    """:func:`plant_step` given this sample's noise-free output ``y(t) = Y[oy:oy + p]``
+    (the closed loop has it already: the plant's state has not moved since)."""
+    p, m, na = PI[Q_P], PI[Q_M], PI[Q_NA]
+    ow = PI[Q_O_WORK]
     oumin, oumax, oyp = PI[Q_O_UMIN], PI[Q_O_UMAX], PI[Q_O_YPAST]
     nah = max(na, 1)
     if PI[Q_KIND] == PLANT_HAMMERSTEIN:
@@ -1336,7 +1344,7 @@ def plant_step(PS, PI, u):
                 for r in range(p):
                     PS[oyp + k * p + r] = PS[oyp + (k - 1) * p + r]
             for r in range(p):
-                PS[oyp + r] = PS[ow + r]
+                PS[oyp + r] = Y[oy + r]
         for k in range(nb - 1, 0, -1):
             for i in range(m):
                 PS[oxh + k * m + i] = PS[oxh + (k - 1) * m + i]
@@ -1354,7 +1362,7 @@ def plant_step(PS, PI, u):
             for r in range(p):
                 PS[oyp + k * p + r] = PS[oyp + (k - 1) * p + r]
         for r in range(p):
-            PS[oyp + r] = PS[ow + r]
+            PS[oyp + r] = Y[oy + r]
         oup = PI[Q_O_XH]
         for i in range(m):
             PS[oup + i] = _clip1(u[i], PS[oumin + i], PS[oumax + i])
@@ -1406,7 +1414,7 @@ def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E,
                 PHI[t] = phi
         if I[I_DIVERGED]:
             return t + 1, t
-        plant_step(PS, PI, out_u)
+        _plant_advance(PS, PI, out_u, y0, 0)
     return steps, -1
 
 
