@@ -53,12 +53,13 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
         end = t[np.flatnonzero(exc)[-1]]
         for a in axes:
             a.axvspan(t[0], end, color="0.85", lw=0, zorder=0)
-        axes[0].text(t[0], axes[0].get_ylim()[1], " start-up excitation", va="top",
-                     fontsize=7, color="0.4")
+        axes[0].annotate(" start-up excitation", (t[0], 0.96),
+                         xycoords=("data", "axes fraction"), fontsize=7, color="0.4",
+                         va="top")
     if 0 < warmup < len(t):
         for a in axes:
             a.axvline(t[warmup], color="0.5", lw=0.8, ls=":")
-        axes[0].annotate(" metrics from here", (t[warmup], 0),
+        axes[0].annotate(" metrics from here", (t[warmup], 0.04),
                          xycoords=("data", "axes fraction"), fontsize=7, color="0.4",
                          va="bottom")
     ax.set_ylabel("input")
