@@ -228,7 +228,11 @@ def test_newton_3x3_matches_reference_solver(remedy):
 @pytest.mark.parametrize("a0", ["arx", "arx+rbf"])
 def test_controller_step_matches_reference(estimator, a0):
     """FastIMC.step and UModelIMC.step on the same measurements, sample by sample."""
-    cfg = _cfg(UMODEL_PLANT, estimator=estimator, a0=a0, regressor_outputs="filtered")
+    # eq38 at its default 0.95 x 2 eta |y'| diverges on this plant (|y'| > 1: above the
+    # NLMS bound), and a diverging run amplifies last-bit differences past RTOL; 0.3 stays
+    # bounded and still runs the y' = 1 rule of the excitation and the model's y' after it
+    rate = {"learning_rate": 0.3} if estimator == "eq38" else {}
+    cfg = _cfg(UMODEL_PLANT, estimator=estimator, a0=a0, regressor_outputs="filtered", **rate)
     b = build(cfg)
     ref = b.controller
     fast = FastIMC.from_reference(build(cfg).controller)
@@ -331,6 +335,9 @@ def test_pickled_controller_steps_on_its_own_state():
     (HAMMERSTEIN, {"estimator": "rls"}),
     (HAMMERSTEIN, {"estimator": "lms", "singular_remedy": "previous"}),
     (HAMMERSTEIN, {"estimator": "eq36"}),
+    # LMS at mu = 3 diverges within the excitation: both take the controller out of the
+    # loop at the same sample and hold its input to the end
+    (UMODEL_PLANT, {"estimator": "lms", "learning_rate": 3.0}),
 ])
 def test_closed_loop_matches_reference(base, controller):
     cfg = _cfg(base, **controller)
@@ -339,6 +346,8 @@ def test_closed_loop_matches_reference(base, controller):
     _compare_results(ref, fast)
     _close(ref.parameters, fast.parameters)
     _close(ref.regressors, fast.regressors)
+    if controller.get("learning_rate") == 3.0:      # the case must diverge to test that
+        assert ref.diverged and ref.steps == cfg.steps
 
 
 UNREACHABLE = copy.deepcopy(HAMMERSTEIN)

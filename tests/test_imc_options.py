@@ -4,10 +4,12 @@ the start-up length, probing a stuck input, and the Newton restart cooldown."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from conftest import umodel_2x2_plant
 from umodel.config.run import start_up_length
 from umodel.control import IMCConfig, UModelIMC
+from umodel.errors import ConfigError
 from umodel.inversion import NewtonOptions, NewtonSolver
 from umodel.model import A0Spec, UModel
 from umodel.plants import UModelPlant
@@ -57,7 +59,33 @@ def test_divergence_declared_before_overflow():
     r = reachable_steps(plant, 40, 401, np.random.default_rng(1))
     res = simulate(plant, ctl, r, None, 400, 0)
     assert res.diverged and res.diverged_at < 100
-    assert np.all(np.isfinite(res.parameters)) and np.all(np.isfinite(res.output))
+    k = res.diverged_at
+    assert np.all(np.isfinite(res.parameters[:k + 1])) and np.all(np.isfinite(res.output))
+
+
+def test_diverged_controller_leaves_the_loop_and_the_input_is_held():
+    """After the controller declares divergence the run goes on to its end with the input
+    of that sample held (a supervisor's trip), so the metrics are numbers over the whole
+    window: the plant's tracking with the controller out of the loop."""
+    plant = umodel_2x2_plant()
+    model = plant.structure()
+    imc = IMCConfig(degree=model.degree, a0=model.a0, estimator="lms", learning_rate=3.0,
+                    excitation_steps=20)
+    ctl = UModelIMC(model, imc, plant.u_min, plant.u_max, np.random.default_rng(0),
+                    u_rest=plant.rest_input())
+    r = reachable_steps(plant, 40, 401, np.random.default_rng(1))
+    res = simulate(plant, ctl, r, None, 400, 100)
+    k = res.diverged_at
+    assert res.diverged and k < 100 and res.steps == 400
+    assert np.all(res.inputs[k:] == res.inputs[k])                  # held
+    assert np.all(np.isnan(res.model_output[k + 1:]))              # controller out
+    assert not any(f[k + 1:].any() for f in res.flags.values())
+    assert np.all(np.isnan(res.parameters[k + 1:]))
+    # the metrics are those of the held input: the same numbers as computed by hand
+    err = r[100:400] - res.output[100:]
+    np.testing.assert_allclose(res.metrics["rmse"], np.sqrt(np.mean(err ** 2, axis=0)))
+    assert all(v is not None for v in res.metrics["rmse"] + res.metrics["iae"])
+    assert res.metrics["u_saturated_fraction"] is not None
 
 
 def test_start_up_length_fits_in_the_first_hold():
@@ -124,3 +152,39 @@ def test_restart_cooldown_skips_the_search_after_a_fruitless_one():
         searches[cooldown] = [k > 0 for k in per_call]
     assert searches[0] == [True] * 8
     assert searches[3] == [True, False, False, False, True, False, False, False]
+
+
+def test_yprime_rules_take_one_while_exciting():
+    """eq38 (mu = lr 2 eta |y'|) and eq36 (mu = lr 2 eta / |y'|) need the model's
+    derivative y' (Eq. 37), which is 0 at Theta(0) = 0: eq38 would never update, eq36
+    would take mu = 2e6 eta. During the start-up excitation both take y' = 1 (ERRATA 8's
+    exact mean-value factor), and the model's y' from the first closed-loop sample on."""
+    plant = umodel_2x2_plant()
+    model = plant.structure()
+    for est in ("eq38", "eq36"):
+        imc = IMCConfig(degree=model.degree, a0=model.a0, estimator=est, learning_rate=0.3,
+                        excitation_steps=30)
+        ctl = UModelIMC(model, imc, plant.u_min, plant.u_max, np.random.default_rng(0),
+                        u_rest=plant.rest_input())
+        r = reachable_steps(plant, 60, 301, np.random.default_rng(1))
+        res = simulate(plant, ctl, r, None, 300, 0)
+        assert not res.diverged, est
+        exc = res.flags["exciting"] & res.flags["updated"]
+        closed = ~res.flags["exciting"] & res.flags["updated"]
+        assert exc.sum() >= 25 and closed.sum() > 200
+        eta, yp = res.eta[:, None], res.yprime
+        np.testing.assert_array_equal(res.mu[exc], (0.3 * 2.0 * eta)[exc].repeat(2, 1))
+        expect = (0.3 * 2.0 * eta * yp if est == "eq38"
+                  else 0.3 * 2.0 * eta / np.maximum(yp, 1e-6))
+        np.testing.assert_allclose(res.mu[closed], expect[closed], rtol=1e-15)
+        assert np.all(res.mu[closed] > 0)                 # eq38 does learn
+        np.testing.assert_array_equal(res.yprime[1], 0.0)  # the model's y' at Theta(0)
+
+
+def test_yprime_rules_need_an_excitation():
+    plant = umodel_2x2_plant()
+    model = plant.structure()
+    imc = IMCConfig(degree=model.degree, a0=model.a0, estimator="eq38", excitation_steps=0)
+    with pytest.raises(ConfigError, match="y'") as exc:
+        UModelIMC(model, imc, plant.u_min, plant.u_max, np.random.default_rng(0))
+    assert exc.value.path == "controller.excitation_steps"

@@ -101,6 +101,10 @@ def energy_analysis(result, true_theta: np.ndarray | None = None) -> dict:
     out["energy_ratio_max_mu_below_eta"] = (float(np.nanmax(r28[below]))
                                             if np.any(below) else None)
     out["parameter_error_initial"] = float(np.linalg.norm(T - th[0]))
-    out["parameter_error_final"] = float(np.linalg.norm(T - th[-1]))
+    # the last recorded parameters (a controller that declared divergence left the loop,
+    # and the rows after that are NaN)
+    rows = np.flatnonzero(np.all(np.isfinite(th.reshape(len(th), -1)), axis=1))
+    out["parameter_error_final"] = (float(np.linalg.norm(T - th[rows[-1]])) if rows.size
+                                    else None)
     out["per_step"] = {"t": t_idx, "eq28": r28, "eq32": r32, "gain": gain_exact}
     return out

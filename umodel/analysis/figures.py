@@ -62,6 +62,15 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
         axes[0].annotate(" metrics from here", (t[warmup], 0.04),
                          xycoords=("data", "axes fraction"), fontsize=7, color="0.4",
                          va="bottom")
+    da = result.diverged_at
+    if result.diverged and da is not None and da < len(t):
+        # the controller declared divergence here and left the loop (the input held)
+        for a in axes:
+            a.axvline(t[da], color="C3", lw=1.0)
+        axes[0].annotate(" controller diverged: input held" if da + 1 < len(t)
+                         else " diverged", (t[da], 0.86),
+                         xycoords=("data", "axes fraction"), fontsize=7, color="C3",
+                         va="top")
     ax.set_ylabel("input")
     ax.set_xlabel(xlabel)
     ax.grid(alpha=0.3)

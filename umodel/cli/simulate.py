@@ -72,7 +72,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _fmt(v):
-    return "   n/a" if v is None else f"{v:10.4g}"
+    return f"{'n/a':>10}" if v is None else f"{v:10.4g}"
 
 
 def print_summary(s: dict, cfg):
@@ -84,9 +84,15 @@ def print_summary(s: dict, cfg):
         print(f"{n:>10} {_fmt(s['rmse'][i])} {_fmt(s['relative_rmse'][i])} "
               f"{_fmt(s['iae'][i])} {_fmt(s['max_abs_error'][i])}")
     sat = s["u_saturated_fraction"]
-    print(f"inputs on a limit: {0 if sat is None else 100 * sat:.1f}% of samples; "
+    sat = "n/a" if sat is None else f"{100 * sat:.1f}%"
+    print(f"inputs on a limit: {sat} of samples; "
           f"singular Jacobians: {s['singular_jacobian_steps']}; "
           f"unreachable targets: {s['unreachable_steps']}")
     if s["diverged"]:
-        print(f"DIVERGED at step {s['diverged_at']}")
+        if s["steps_run"] < s["steps"]:
+            print(f"DIVERGED at step {s['diverged_at']}: the plant's output left every "
+                  f"bound, the run stopped after {s['steps_run']} steps")
+        else:
+            print(f"DIVERGED at step {s['diverged_at']}: the controller left the loop "
+                  f"there and the input was held to the end (the metrics include that)")
     print(f"{s['seconds']:.2f} s")

@@ -18,7 +18,9 @@ and Newton cannot move. For the first ``excitation_steps`` samples the loop is t
 open: the input is a random staircase, levels uniform in the central ``excitation_band``
 of the limits, each held ``excitation_hold`` samples, which excites every power of ``u``
 and every lag while the estimator learns. Then the IMC loop closes, warm started from
-the last excitation input.
+the last excitation input. The rules whose rate needs the model's derivative ``y'``
+(``eq38``, ``eq36``) take ``y' = 1`` while the loop is open (ERRATA 8) and the model's
+own ``y'`` (Eq. 37) from the first closed-loop sample on.
 
 **Which outputs build ``A_0``.** With ``regressor_outputs = "filtered"`` (default) the
 past outputs in ``A_0`` are ``y^(t) = y_m(t) + d_f(t)``: the model's output corrected by
@@ -187,6 +189,12 @@ class UModelIMC:
         n = model.n_features
         self.n_excitation = (config.excitation_steps if config.excitation_steps is not None
                              else default_excitation_steps(n))
+        if (theta0 is None and self.n_excitation == 0
+                and config.estimator in ("eq38", "eq36")):
+            raise ConfigError("controller.excitation_steps",
+                              f"expected an int >= 1 with estimator {config.estimator!r}: its "
+                              f"rate needs the model's derivative y', which is 0 at the "
+                              f"initial parameters Theta(0) = 0")
         theta = model.zeros() if theta0 is None else np.array(theta0, float)
         if config.estimator == "rls":
             self._est = RLSState.initial(theta, config.rls_p0)
@@ -255,7 +263,11 @@ class UModelIMC:
             if cfg.estimator == "rls":
                 new = rls_update(self._est, phi, e, cfg.learning_rate)
             else:
-                mu = self._rate(eta, yprime)
+                # the y' rules (eq38, eq36) take y' = 1 during the start-up excitation
+                # (ERRATA 8's exact mean-value factor): the model's own derivative is
+                # that of a model not yet identified, zero at Theta(0) = 0, where eq38
+                # would never update (mu = 0) and eq36 would take mu = 2e6 eta
+                mu = self._rate(eta, np.ones_like(yprime) if exciting else yprime)
                 new = lms_update(self._est, phi, e, mu)
             if np.all(np.isfinite(new.theta)):
                 self._est, updated = new, True

@@ -18,7 +18,9 @@ The paper's Eq. 38 writes ``mu < 2 eta y'`` while its own Eq. 36 gives
 bound is the NLMS one, ``mu < 2 eta``. All three are offered, each under its own name, so
 that a run shows how each behaves. ``|y'|`` is used so that the rules stay positive
 (a negative ``mu`` would turn LMS into gradient ascent); ``eq36`` floors ``|y'|`` at
-``1e-6``.
+``1e-6``. :class:`~umodel.control.imc.UModelIMC` passes ``y' = 1`` during its start-up
+excitation: at ``Theta(0) = 0`` the model's derivative is 0, where ``eq38`` would never
+update and ``eq36`` would take ``mu = 2e6 eta``.
 """
 
 from __future__ import annotations

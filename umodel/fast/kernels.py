@@ -1122,10 +1122,11 @@ def imc_step(S, I, y, r_next):
                     mu = lr
                 elif est == EST_NLMS:
                     mu = lr * eta
-                elif est == EST_EQ38:
-                    mu = lr * 2.0 * eta * abs(S[oyp + r])
+                elif est == EST_EQ38:                  # y' = 1 while exciting (UModelIMC)
+                    mu = lr * 2.0 * eta * (1.0 if exciting else abs(S[oyp + r]))
                 else:
-                    mu = lr * 2.0 * eta / max(abs(S[oyp + r]), _YPRIME_FLOOR)
+                    mu = lr * 2.0 * eta / (1.0 if exciting else
+                                           max(abs(S[oyp + r]), _YPRIME_FLOOR))
                 S[omu + r] = mu
                 g = mu * S[oe + r]
                 for k in range(n):
@@ -1375,7 +1376,9 @@ def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E,
     """``umodel.simulation.simulate`` for a compiled plant and the compiled IMC.
 
     Fills the record arrays (one row per sample) and returns ``(n_done, diverged_at)``,
-    ``diverged_at = -1`` when the run did not diverge. ``record``: also ``Theta`` and
+    ``diverged_at = -1`` when the run did not diverge. After the controller declares
+    divergence it is out of the loop and the input is held to the end of the run; only
+    a diverged plant output ends the run early. ``record``: also ``Theta`` and
     ``phi`` per sample (``TH``, ``PHI``).
     """
     p, m, n = I[I_P], I[I_M], I[I_N]
@@ -1385,12 +1388,23 @@ def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E,
     oym, omu, oyp, otg = I[O_OUT_YM], I[O_OUT_MU], I[O_OUT_YP], I[O_OUT_TG]
     theta = S[I[O_THETA]:I[O_THETA] + p * n].reshape((p, n))
     phi = S[I[O_PHI]:I[O_PHI] + n]
+    diverged_at = -1
     for t in range(steps):
         plant_output(PS, PI, y0)
         if (not _all_finite(y0, p)) or _maxabs(y0, p) > bound:
-            return t, t
+            return t, (t if diverged_at < 0 else diverged_at)
         for r in range(p):
             y[r] = y0[r] + noise[t, r]
+        if diverged_at >= 0:
+            # the controller declared divergence: out of the loop, the input held
+            # (umodel.simulation.simulate); its record stays NaN, its flags 0
+            for r in range(p):
+                Y0[t, r] = y0[r]
+                Y[t, r] = y[r]
+            for i in range(m):
+                U[t, i] = out_u[i]
+            _plant_advance(PS, PI, out_u, y0, 0)
+            continue
         imc_step(S, I, y, ref[t + 1])
         for r in range(p):
             Y0[t, r] = y0[r]
@@ -1413,9 +1427,9 @@ def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E,
             if I[I_HAS_PHI]:
                 PHI[t] = phi
         if I[I_DIVERGED]:
-            return t + 1, t
+            diverged_at = t
         _plant_advance(PS, PI, out_u, y0, 0)
-    return steps, -1
+    return steps, diverged_at
 
 
 @njit(cache=True, parallel=True)

@@ -62,7 +62,9 @@ class SimulationResult:
     input_names: tuple = ()
     info: dict = field(default_factory=dict)
     steps_requested: int | None = None
-    """Samples the run was asked for (more than :attr:`steps` if it diverged)."""
+    """Samples the run was asked for (more than :attr:`steps` if the plant's output
+    diverged; a controller that declares divergence is taken out of the loop and the
+    input held, so its run goes on to the end)."""
 
     @property
     def steps(self) -> int:
@@ -142,13 +144,23 @@ def simulate(plant, controller, reference: np.ndarray, noise: np.ndarray | None 
     t0 = time.perf_counter()
     state = plant.initial_state()
     diverged_at = None
+    tripped = False
     n_done = steps
     for t in range(steps):
         y0 = plant.output(state)
         if not np.all(np.isfinite(y0)) or np.max(np.abs(y0)) > bound:
-            diverged_at, n_done = t, t
+            # the plant's output itself diverged: nothing left to run
+            diverged_at = t if diverged_at is None else diverged_at
+            n_done = t
             break
         y = y0 + v[t]
+        if tripped:
+            # after the controller declared divergence it is out of the loop, and the
+            # actuator holds the last input it gave: the rest of the run, and its
+            # metrics, are what the plant does then
+            Y0[t], Y[t], U[t] = y0, y, u
+            state = plant.step(state, u)
+            continue
         u, info = controller.step(y, reference[t + 1])
         Y0[t], Y[t], U[t] = y0, y, u
         if info is not None:
@@ -164,8 +176,7 @@ def simulate(plant, controller, reference: np.ndarray, noise: np.ndarray | None 
                     PHI = np.full((steps, phi.size), np.nan)
                 PHI[t] = phi
         if getattr(controller, "diverged", False):
-            diverged_at, n_done = t, t + 1
-            break
+            diverged_at, tripped = t, True
         state = plant.step(state, u)
     seconds = time.perf_counter() - t0
 
