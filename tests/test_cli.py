@@ -146,11 +146,13 @@ def test_diverging_run_reports_diverged_without_nan(tmp_path, run_cli, via):
     assert "NaN" not in out and "Infinity" not in out
     s = _strict_json(out)
     assert s["diverged"] is True
-    # the configured length, and how far the run got before it was declared diverged
-    assert s["steps"] == 60 and 0 <= s["steps_run"] <= 60
-    # metrics over the samples before divergence: finite or null (an empty window)
+    # the controller left the loop when it declared divergence and the input was held
+    # (the plant, stable and driven inside its limits, stays finite): the whole run is
+    # there, and every metric is a finite number (CONTRACT section 2: lists of numbers)
+    assert s["steps"] == 60 and s["steps_run"] == 60 and s["diverged_at"] < 60
     for key in ("rmse", "relative_rmse", "iae", "ise", "max_abs_error"):
-        assert all(v is None or (isinstance(v, float) and math.isfinite(v)) for v in s[key])
+        assert all(isinstance(v, float) and math.isfinite(v) for v in s[key]), key
+    assert isinstance(s["u_saturated_fraction"], float)
 
 
 # ------------------------------------------------------------ section 3
@@ -319,6 +321,19 @@ def test_analyze_mistakes_exit_2(tmp_path, run_cli):
                'type = "pid"')
     status, out, err = run_cli("analyze", write_toml(tmp_path, pid, "pid.toml"), "--json")
     _assert_config_error(status, out, err, "controller.type")
+
+
+@pytest.mark.parametrize("args,named", [(["--steps", "abc"], "'abc'"),
+                                        (["--no-such-option"], "--no-such-option"),
+                                        ([], "config")])
+def test_usage_mistakes_are_one_line(args, named, tmp_path):
+    """argparse's usage errors too: exit 2, one line on stderr naming the mistake."""
+    cfg = [] if args == [] else [str(write_toml(tmp_path, BASE))]
+    status, out, err = run_cli_subprocess("simulate", *cfg, *args)
+    assert status == 2 and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "error:" in lines[0] and "--help" in lines[0], err
+    assert named in lines[0]
 
 
 def test_no_command_and_version(run_cli):

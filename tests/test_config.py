@@ -69,6 +69,22 @@ def test_hammerstein_plant_from_table():
     assert build(cfg).true_theta is None              # not a U-model plant
 
 
+def test_hammerstein_polynomials_of_their_own_degrees():
+    """``poly``: one list per input (CONTRACT section 1), each of its own length; the
+    shorter ones are zero-padded, so the plant is the same as with the zeros written."""
+    ragged = dict(HAMMERSTEIN, poly=[[0.0, 1.0, 0.2], [0.1, 0.5, -0.1, 0.0, 0.05]])
+    padded = dict(HAMMERSTEIN, poly=[[0.0, 1.0, 0.2, 0.0, 0.0], [0.1, 0.5, -0.1, 0.0, 0.05]])
+    a, b = parse_config(_cfg(ragged)).plant, parse_config(_cfg(padded)).plant
+    np.testing.assert_array_equal(a.poly, padded["poly"])
+    u = np.array([0.7, 1.3])
+    np.testing.assert_array_equal(a.nonlinearity(u), b.nonlinearity(u))
+    for poly, path in (([[0.0, 1.0], [0.5]], "plant.poly[1]"),
+                       ([[0.0, 1.0]], "plant.poly")):
+        with pytest.raises(ConfigError) as exc:
+            parse_config(_cfg(dict(HAMMERSTEIN, poly=poly)))
+        assert exc.value.path == path
+
+
 def test_reference_tables():
     cfg = parse_config(_cfg(reference={"type": "steps", "levels": [[1.0, 0.5], [0.2, 0.1]],
                                        "hold": 7}, seed=2))
@@ -127,6 +143,12 @@ def test_metrics_warmup():
     (lambda d: d["plant"].update(c0=[0.1, float("nan")]), "plant.c0[1]"),
     (lambda d: d["plant"].update(a=[[[1.0, 0.0], [0.0, 0.5]]]), "plant.a"),
     (lambda d: d["reference"].update(hold=0), "reference.hold"),
+    # TOML tells 500 from 500.0: the contract's ints take no float, integral or not
+    (lambda d: d.update(steps=500.0), "steps"),
+    (lambda d: d.update(seed=1.0), "seed"),
+    (lambda d: d["reference"].update(hold=100.0), "reference.hold"),
+    (lambda d: d.update(controller={"degree": 3.0}), "controller.degree"),
+    (lambda d: d.update(metrics={"warmup": 10.0}), "metrics.warmup"),
 ])
 def test_parse_config_errors_name_the_key(data, path):
     d = _cfg()

@@ -24,14 +24,22 @@ COMMANDS = ("simulate", "analyze", "reproduce", "realtime", "plant_server", "ben
             "sweep", "plot_sweep")
 
 
+class _Parser(argparse.ArgumentParser):
+    """A usage error is one line, as every other error (docs/contract.md section 3):
+    what is wrong and where the help is, exit status 2; ``--help`` prints the usage."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def _parser():
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="umodel",
         description="Adaptive U-model based internal model control of nonlinear MIMO plants.")
     parser.add_argument("--version", action="version", version=f"umodel {__version__}")
     parser.add_argument("--debug", action="store_true",
                         help="show tracebacks of unexpected failures")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     handlers = {}
     for name in COMMANDS:
         try:

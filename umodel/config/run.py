@@ -24,7 +24,7 @@ from ..model import A0Spec, UModel
 from ..plants import HammersteinPlant, UModelPlant, heat_exchanger
 from ..signals import random_steps, reachable_steps, steps as steps_reference, white_noise
 from .schema import (Table, get_bool, get_float, get_int, get_matrix, get_matrix_list,
-                     get_str, get_table, get_vector)
+                     get_padded_rows, get_str, get_table, get_vector)
 
 __all__ = ["RunConfig", "load_config", "read_toml", "parse_config", "build", "run", "Built",
            "PLANTS", "REFERENCES", "register_plant", "register_reference"]
@@ -160,9 +160,8 @@ def _hammerstein(t: Table):
     b = get_matrix_list(t, "b", shape=(_rows_hint(d.get("a")), m_hint))
     p, m = b[0].shape
     a = get_matrix_list(t, "a", shape=(p, p), default=[], allow_empty=True)
-    poly = get_matrix(t, "poly", shape=(m, None))
-    if poly.shape[1] < 2:
-        raise ConfigError(t.key("poly"), "each polynomial needs at least [c0, c1]")
+    # one polynomial per input, each of its own degree (zero-padded to the longest)
+    poly = get_padded_rows(t, "poly", rows=m, min_length=2)
     u_min, u_max = _limits(t, m)
     plant = HammersteinPlant.from_arrays(poly, a, b, u_min, u_max)
     if not plant.is_stable():

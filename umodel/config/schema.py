@@ -79,9 +79,10 @@ def _number(value, path, integer=False):
         raise ConfigError(path, f"expected {'an integer' if integer else 'a number'}, "
                                 f"got {describe(value)}")
     if integer and not isinstance(value, int):
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        raise ConfigError(path, f"expected an integer, got {describe(value)}")
+        # TOML tells 3000 from 3000.0: a float where the contract says int is a wrong type
+        hint = (f" (write {int(value)}, without the decimal point)"
+                if isinstance(value, float) and value.is_integer() else "")
+        raise ConfigError(path, f"expected an integer, got {describe(value)}{hint}")
     if not math.isfinite(value):
         raise ConfigError(path, f"expected a finite number, got {value!r}")
     return value
@@ -172,6 +173,27 @@ def _matrix(v, path, shape=None):
             raise ConfigError(path, f"expected a {want[0]}x{want[1]} matrix, got "
                                     f"{M.shape[0]}x{M.shape[1]}")
     return M
+
+
+def get_padded_rows(t: Table, key, rows: int, min_length: int = 1):
+    """``rows`` lists of numbers, each of its own length (at least ``min_length``), as a
+    matrix padded on the right with zeros (one polynomial's coefficients per row)."""
+    v = t.raw(key)
+    path = t.key(key)
+    if not isinstance(v, list) or not all(isinstance(r, list) for r in v):
+        raise ConfigError(path, f"expected a list of {rows} lists of numbers, got "
+                                f"{describe(v)}")
+    if len(v) != rows:
+        raise ConfigError(path, f"expected {rows} lists (one per input), got {len(v)}")
+    vecs = [_vector(r, join(path, i)) for i, r in enumerate(v)]
+    for i, r in enumerate(vecs):
+        if r.size < min_length:
+            raise ConfigError(join(path, i), f"expected at least {min_length} numbers, got "
+                                             f"{r.size}")
+    out = np.zeros((rows, max(r.size for r in vecs)))
+    for i, r in enumerate(vecs):
+        out[i, :r.size] = r
+    return out
 
 
 def get_matrix(t: Table, key, shape=None, default=_MISSING):
