@@ -203,7 +203,8 @@ def _summary(exp: Experiment, res, b) -> dict:
            "rmse": m["rmse"], "relative_rmse": m["relative_rmse"],
            "max_abs_error": m["max_abs_error"], "iae": m["iae"],
            "u_saturated_fraction": m["u_saturated_fraction"],
-           "diverged": bool(res.diverged), "seconds": float(res.seconds)}
+           "diverged": bool(res.diverged), "diverged_at": res.diverged_at,
+           "seconds": float(res.seconds)}
     out.update(step_metrics(res.reference, res.output, res.dt, b.warmup))
     if exp.plant == "robot-arm":
         from ..plants.kinematics import forward
@@ -252,21 +253,22 @@ def _write_tables(out: Path, summary: dict, order: list[str]):
                          "settling_time_s": s["settling_time_s"][i],
                          "steady_state_error": s["steady_state_error"][i],
                          "tip_rmse_mm": s.get("tip_rmse_mm"),
-                         "diverged": s["diverged"]})
+                         "diverged": s["diverged"], "diverged_at": s.get("diverged_at")})
     with open(out / "metrics.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         for r in rows:
             w.writerow({k: ("" if v is None else v) for k, v in r.items()})
     lines = ["| experiment | plant | load | controller | output | RMSE | rel. RMSE | IAE | "
-             "overshoot % | settling s | steady err. | tip RMSE mm |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "overshoot % | settling s | steady err. | tip RMSE mm | diverged |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['experiment']} | {r['plant']} | {r['load']} | {r['controller']} | "
                      f"{r['output']} | {_fmt(r['rmse'])} | {_fmt(r['relative_rmse'], 3)} | "
                      f"{_fmt(r['iae'])} | {_fmt(r['overshoot_pct'], 3)} | "
                      f"{_fmt(r['settling_time_s'], 3)} | {_fmt(r['steady_state_error'], 3)} | "
-                     f"{_fmt(r['tip_rmse_mm'], 3)} |")
+                     f"{_fmt(r['tip_rmse_mm'], 3)} | "
+                     f"{'at step ' + str(r['diverged_at']) if r['diverged'] else 'no'} |")
     comp = summary.get("comparison", {})
     if comp:
         lines += ["", "Arm, RMSE (rad) and IAE (rad s) per joint: the paper's claim put to "
