@@ -173,3 +173,20 @@ def test_example_configuration_loads():
     from conftest import REPO
     cfg = load_config(REPO / "examples" / "heat_exchanger.toml")
     assert cfg.plant.kind == "heat-exchanger" and cfg.noise_snr_db == 20
+
+
+@pytest.mark.parametrize("reference,path", [
+    ({"type": "steps", "levels": [[0.5, 0.5], [-0.4, 4.0]], "hold": 50},
+     "reference.levels[1][1]"),
+    ({"type": "random-steps", "low": [-1.2, -1.0], "high": [0.5, 1.0], "hold": 50},
+     "reference.low[0]"),
+])
+def test_arm_set_points_past_the_hard_stops_are_rejected(reference, path):
+    """The joints end at +/-60 and +/-180 degrees (ERRATA 9): a set point past them
+    cannot be reached, so it is a configuration error, not a silently saturated run."""
+    with pytest.raises(ConfigError) as exc:
+        parse_config({"steps": 100, "plant": {"type": "robot-arm"}, "reference": reference})
+    assert exc.value.path == path and "hard stops" in str(exc.value)
+    ok = dict(reference, levels=[[0.5, 0.5], [-0.4, 3.0]]) if "levels" in reference \
+        else dict(reference, low=[-1.0, -1.0])
+    parse_config({"steps": 100, "plant": {"type": "robot-arm"}, "reference": ok})

@@ -203,9 +203,25 @@ def _umodel(t: Table):
 @register_reference("steps")
 def _steps(t: Table, plant):
     levels = get_matrix(t, "levels", shape=(None, plant.p))
+    _within_output_range(t, "levels", levels, plant)
     hold = get_int(t, "hold", min_value=1)
     t.finish({"type", "levels", "hold"})
     return {"levels": levels, "hold": hold}
+
+
+def _within_output_range(t: Table, key, values, plant):
+    """Set points the plant cannot physically reach are a configuration error: the robot
+    arm's joints end at hard stops (ERRATA 9: reject unreachable targets clearly)."""
+    geometry = getattr(getattr(plant, "params", None), "geometry", None)
+    if geometry is None:
+        return
+    lim = geometry.limits
+    for index in np.ndindex(np.shape(values)):
+        v, j = values[index], index[-1]
+        if abs(v) > lim[j]:
+            where = t.key(key) + "".join(f"[{k}]" for k in index)
+            raise ConfigError(where, f"expected a joint angle within +/-{lim[j]:.4g} rad "
+                                     f"(joint {j + 1}'s hard stops), got {v:g}")
 
 
 @register_reference("random-steps")
@@ -214,6 +230,8 @@ def _random_steps(t: Table, plant):
     high = get_vector(t, "high", length=plant.p)
     if np.any(low > high):
         raise ConfigError(t.key("low"), "low must be <= high")
+    _within_output_range(t, "low", low, plant)
+    _within_output_range(t, "high", high, plant)
     hold = get_int(t, "hold", min_value=1)
     t.finish({"type", "low", "high", "hold"})
     return {"low": low, "high": high, "hold": hold}
