@@ -37,8 +37,8 @@ def _server(config, rate, duration, *extra):
                              "--address", "udp://127.0.0.1:0", "--rate", str(rate),
                              "--duration", str(duration), "--json", *map(str, extra + PRIO)],
                             env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    ready, _, _ = select.select([proc.stdout], [], [], 60)
-    line = proc.stdout.readline() if ready else ""
+    ready, _, _ = select.select([proc.stderr], [], [], 60)   # --json: the line is on stderr
+    line = proc.stderr.readline() if ready else ""
     if not line.startswith("listening on "):
         proc.kill()
         raise RuntimeError(f"plant server did not start: {line!r}")

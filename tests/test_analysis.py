@@ -219,6 +219,17 @@ def test_energy_analysis_without_true_parameters(data_dir):
     assert out["updates"] == 599
 
 
+def test_energy_analysis_of_rls_checks_nothing(data_dir):
+    """RLS has no learning rate mu: Eq. 28-38 check nothing, so every such figure is
+    null (not a count of 0 violations) and the note says why."""
+    b, res = _run(data_dir, "umodel_2x2.toml", estimator="rls", learning_rate=0.999)
+    out = energy_analysis(res, b.true_theta)
+    assert out["updates"] == 0 and "note" in out
+    for key in ("contraction_violations", "lossless_max_abs_deviation", "energy_ratio_max",
+                "small_gain_delta"):
+        assert out[key] is None, key
+
+
 # ------------------------------------------------------------- metrics
 def test_tracking_metrics_hand_example():
     """CONTRACT.md section 2, over ``t >= warmup`` of ``r - y°``, by hand."""

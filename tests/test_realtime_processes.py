@@ -71,8 +71,9 @@ class Server:
     def __init__(self, config, rate, duration, *extra):
         self.proc = _umodel("plant-server", config, "--address", "udp://127.0.0.1:0",
                             "--rate", rate, "--duration", duration, "--json", *extra)
-        ready, _, _ = select.select([self.proc.stdout], [], [], 30)
-        line = self.proc.stdout.readline() if ready else ""
+        # with --json the "listening" line is on stderr (stdout: one JSON object)
+        ready, _, _ = select.select([self.proc.stderr], [], [], 30)
+        line = self.proc.stderr.readline() if ready else ""
         if not line.startswith("listening on "):
             self.stop()
             raise RuntimeError(f"server did not start: {line!r} {self.proc.stderr.read()}")
@@ -81,7 +82,7 @@ class Server:
 
     def stats(self, timeout=30):
         out, _ = self.proc.communicate(timeout=timeout)
-        return json.loads(out.strip().splitlines()[-1])
+        return json.loads(out)               # --json: stdout is exactly one object
 
     def stop(self):
         if self.proc.poll() is None:

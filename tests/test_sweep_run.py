@@ -303,3 +303,45 @@ def test_map_cells_aggregate_by_rate_and_snr():
     assert (cells[(0.5, 20.0)]["diverged"], cells[(0.5, 20.0)]["runs"]) == (1, 3)
     assert math.isnan(cells[(3.0, 20.0)]["rel_rmse"])
     assert cells[(3.0, math.inf)]["rel_rmse"] == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_on_a_local_cluster_is_one_line(signame, tmp_path):
+    """Ctrl-C in a terminal signals the whole process group, the local cluster's worker
+    processes included; ``kill PID`` sends SIGTERM to the command alone. Either ends the
+    sweep with exit 130 and the one line of the error policy, no worker's traceback, and
+    keeps the parts written for a restart."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    grid = SWEEP.replace('seed = [0, 1]', 'seed = [0, 1, 2, 3, 4, 5, 6, 7]').replace(
+        "steps = 150", "steps = 1500")
+    f = tmp_path / "sweep.toml"
+    f.write_text(grid)
+    out = tmp_path / "r.parquet"
+    p = subprocess.Popen([sys.executable, "-m", "umodel", "sweep", str(f), "--out", str(out),
+                          "--workers", "2", "--engine", "python", "--batch-size", "1",
+                          "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and p.poll() is None:
+            if parts_dir(out).exists() and any(parts_dir(out).iterdir()):
+                break                                  # the workers are running runs
+            time.sleep(0.2)
+        assert p.poll() is None, p.communicate()[1]
+        if signame == "SIGINT":
+            os.killpg(p.pid, signal.SIGINT)
+        else:
+            os.kill(p.pid, signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(timeout=10)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines() == ["umodel sweep: interrupted"], err
+    assert not out.exists() and any(parts_dir(out).iterdir()), err

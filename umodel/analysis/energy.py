@@ -96,7 +96,8 @@ def energy_analysis(result, true_theta: np.ndarray | None = None) -> dict:
     below = mu_u < eta[:, None]
     viol = below & np.isfinite(r28) & (r28 > 1.0 + CONTRACTION_TOL)
     out["lossless_max_abs_deviation"] = float(np.max(dev)) if dev.size else None
-    out["contraction_violations"] = int(np.sum(np.any(viol, axis=1)))
+    # no LMS-family update (rls): nothing was checked, which is not "no violation"
+    out["contraction_violations"] = int(np.sum(np.any(viol, axis=1))) if t_idx.size else None
     out["energy_ratio_max"] = float(np.nanmax(r28)) if r28.size else None
     out["energy_ratio_max_mu_below_eta"] = (float(np.nanmax(r28[below]))
                                             if np.any(below) else None)

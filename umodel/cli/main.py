@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 import numpy as np
 
@@ -62,6 +64,22 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     debug = getattr(args, "debug", False)
+    # SIGTERM (kill, a batch system's stop) ends a command as Ctrl-C does: finished work
+    # is kept (a sweep's parts, a log's whole rows), one line, exit 130; the real-time
+    # commands install their own handler, which also applies the safe state
+    old_term = None
+    if (threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL):
+        old_term = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _dispatch(handlers, args, debug)
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def _dispatch(handlers, args, debug) -> int:
+    """Run the command under the error policy of the module docstring."""
     try:
         # a diverging run overflows on purpose until it is declared diverged; that is
         # reported in the results, not as numpy warnings
@@ -90,6 +108,10 @@ def main(argv=None) -> int:
         print(f"umodel {args.command}: failed: {type(exc).__name__}: {exc} "
               f"(run with --debug for the traceback)", file=sys.stderr)
         return 1
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt
 
 
 #: optional dependencies (import name) and the extra of pyproject.toml that installs each

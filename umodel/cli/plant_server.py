@@ -3,8 +3,9 @@
 [--seed N] [--watchdog-s S] [--json]``: a configured plant in real time over UDP.
 
 The plant advances one sample every ``1/rate`` seconds on the server's own clock (see
-:mod:`umodel.realtime.server`). It prints ``listening on udp://HOST:PORT`` on stdout when
-ready (port 0 picks a free port) and, at the end, its counters.
+:mod:`umodel.realtime.server`). It prints ``listening on udp://HOST:PORT`` when ready (port 0
+picks a free port) and, at the end, its counters. With ``--json`` stdout carries only the
+counters' JSON object and the ``listening`` line goes to stderr.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import math
 import signal
+import sys
 
 import numpy as np
 
@@ -92,7 +94,8 @@ def main(args: argparse.Namespace) -> int:
     old = enter_realtime("plant-server", args.rt_priority)
     try:
         print(f"listening on {server.address} (plant {plant.kind}, {plant.p} outputs, "
-              f"{plant.m} inputs, {rate:g} samples/s)", flush=True)
+              f"{plant.m} inputs, {rate:g} samples/s)", flush=True,
+              file=sys.stderr if args.json else sys.stdout)
         stats = server.serve(duration)
     finally:
         signal.signal(signal.SIGTERM, old)
@@ -100,7 +103,8 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print_json(stats)
     else:
-        print("served " + ", ".join(f"{k} {v}" for k, v in stats.items() if v), flush=True)
+        served = ", ".join(f"{k} {v}" for k, v in stats.items() if v)
+        print("served " + (served or "nothing (no sample ticked)"), flush=True)
     return 0
 
 

@@ -16,11 +16,14 @@ in one call. Rows say which engine made them (``engine``: ``fast`` means through
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import shutil
+import signal
 import sys
+import threading
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -250,6 +253,20 @@ def run_sweep(runs, out: str | Path, *, workers: int | None = None,
                        diverged=diverged, batches=n_batches, seconds=seconds)
 
 
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored in this process for the block (in the main thread only: elsewhere
+    signal handlers cannot be set, and nothing is changed)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine) -> int:
     distributed = _import_dask()
     cluster = client = None
@@ -267,9 +284,18 @@ def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine) -> 
                                   f"{WORKER_WAIT_S:g} s") from None
         else:
             n = workers or default_workers()
-            cluster = distributed.LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                silence_logs=logging.ERROR, env=dict(_ONE_THREAD))
+            # Ctrl-C in a terminal signals the whole process group: worker processes
+            # started while SIGINT is ignored keep ignoring it (Python installs its
+            # KeyboardInterrupt handler only over the default disposition), so only this
+            # process sees it and closes the cluster, without a traceback from each worker.
+            # Logs below CRITICAL stay quiet too: a worker that outlives the scheduler by a
+            # heartbeat while the cluster closes logs an ERROR; a task's own failure reaches
+            # this process through its future and is reported below
+            with _sigint_ignored():
+                cluster = distributed.LocalCluster(
+                    n_workers=n, threads_per_worker=1, processes=True,
+                    dashboard_address=":0", silence_logs=logging.CRITICAL,
+                    env=dict(_ONE_THREAD))
             client = distributed.Client(cluster)
         threads = max(1, sum(client.nthreads().values()))
         size = batch_size or max(1, min(MAX_BATCH, math.ceil(len(items) / (4 * threads))))
