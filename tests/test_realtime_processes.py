@@ -22,6 +22,7 @@ from umodel.realtime import packet as pk
 
 ROOT = Path(__file__).resolve().parents[1]
 HX = str(ROOT / "examples" / "heat_exchanger.toml")
+ARM = str(ROOT / "examples" / "robot_arm.toml")
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
 SISO_TOML = """
@@ -283,6 +284,9 @@ def test_an_address_that_cannot_be_bound_is_refused_cleanly(siso):
       "udp://nowhere"], "--plant-address"),
     (["realtime", "{cfg}", "--rate", "100", "--duration", "1", "--log", "/no/such/x.csv"],
      "--log"),
+    # examples/robot_arm.toml has metrics.warmup = 80: 8 s at 10 Hz is 80 samples, and the
+    # option that set the length is named, not the file's steps
+    (["realtime", ARM, "--rate", "10", "--duration", "8", "--virtual-time"], "--duration"),
 ])
 def test_bad_options_exit_2_without_traceback(siso, args, word):
     p = _run(*[a.format(cfg=siso) for a in args], timeout=30)

@@ -177,6 +177,19 @@ def test_unreachable_scheduler_exits_1(sweep_file, tmp_path, capsys, monkeypatch
     assert not out.exists()
 
 
+@pytest.mark.parametrize("address", ["notanaddress", "tcp://127.0.0.1", "udp://127.0.0.1:8786",
+                                     "tcp://127.0.0.1:70000"])
+def test_malformed_scheduler_address_exits_2(address, sweep_file, tmp_path, capsys):
+    """Not an address at all is an option error, before anything connects or runs."""
+    out = tmp_path / "r.parquet"
+    rc = cli(["sweep", str(sweep_file), "--out", str(out), "--scheduler", address,
+              "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("umodel sweep: error: --scheduler: ") and \
+        len(err.strip().splitlines()) == 1, err
+    assert not out.exists() and not parts_dir(out).exists()
+
+
 def test_interrupted_sweep_resumes_without_rerunning(sweep_file, tmp_path, monkeypatch):
     runs = expand(load_sweep(sweep_file))
     out = tmp_path / "r.parquet"

@@ -5,7 +5,7 @@ Without ``--plant-address`` or ``--serial`` the configured plant runs in this pr
 (on the real clock, or with ``--virtual-time`` on a virtual clock: deterministic, as fast
 as the machine goes). Exit status: 0 at the end of the run, 1 if the plant stopped
 answering, the loop stalled, diverged or could not hold the rate (one-line reason on
-stderr, summary still printed), 130 after Ctrl-C or SIGTERM (safe state, log closed,
+stderr; the summary still printed if the loop ran, not when it could not start), 130 after Ctrl-C or SIGTERM (safe state, log closed,
 summary printed), 2 for a bad configuration or option.
 """
 
@@ -113,7 +113,17 @@ def main(args: argparse.Namespace) -> int:
         parse_udp_address(args.plant_address)
     if args.log:
         check_output_path(args.log, "--log", (".csv",))
-    cfg = load_config(args.config).with_overrides(seed=args.seed, steps=samples)
+    cfg = load_config(args.config)
+    try:
+        cfg = cfg.with_overrides(seed=args.seed, steps=samples)
+    except ConfigError as exc:
+        if exc.path != "metrics.warmup":
+            raise
+        # the run's length comes from --rate x --duration here, not from the file's steps
+        raise ConfigError("--duration", f"{duration:g} s at {rate:g} Hz is {samples} "
+                                        f"samples, not more than the file's metrics.warmup "
+                                        f"of {cfg.warmup}: run longer or lower the warmup") \
+            from None
     built = build(cfg)
     plant = built.plant
     controller = _controller_for(built, args.engine)

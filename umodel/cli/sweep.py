@@ -11,6 +11,7 @@ part files of an interrupted attempt, or in an existing RESULTS.parquet, are ski
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 
 from ..errors import ConfigError
@@ -48,6 +49,20 @@ def add_parser(sub):
     return p
 
 
+#: a scheduler's address as dask.distributed takes it: ``[tcp://|tls://|ucx://]HOST:PORT``
+_ADDRESS = re.compile(r"^(?:(tcp|tls|ucx)://)?(\[[0-9a-fA-F:.]+\]|[^:/\s\[\]]+):(\d{1,5})$")
+
+
+def _check_scheduler_address(address: str):
+    """A scheduler address that cannot be one is an option error (exit 2), not a failure
+    to connect: ``tcp://HOST:PORT`` (or ``tls://``, or ``HOST:PORT``)."""
+    m = _ADDRESS.match(address)
+    if m is None or not 0 < int(m.group(3)) < 65536:
+        raise ConfigError("--scheduler", f"expected an address like tcp://127.0.0.1:8786 "
+                                         f"(tcp://, tls:// or ucx://, a host and a port "
+                                         f"1-65535), got {address!r}")
+
+
 def main(args: argparse.Namespace) -> int:
     from ..sweep import expand, load_sweep
     spec = load_sweep(args.sweep)
@@ -57,6 +72,8 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError("--workers", f"expected an integer >= 0, got {args.workers}")
     if args.batch_size is not None and args.batch_size < 1:
         raise ConfigError("--batch-size", f"expected an integer >= 1, got {args.batch_size}")
+    if args.scheduler is not None:
+        _check_scheduler_address(args.scheduler)
     from ..sweep.runner import run_sweep
     report = run_sweep(runs, out, workers=args.workers, scheduler=args.scheduler,
                        batch_size=args.batch_size, engine=args.engine,
