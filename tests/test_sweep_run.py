@@ -358,3 +358,18 @@ def test_ctrl_c_on_a_local_cluster_is_one_line(signame, tmp_path):
     assert p.returncode == 130, err
     assert err.strip().splitlines() == ["umodel sweep: interrupted"], err
     assert not out.exists() and any(parts_dir(out).iterdir()), err
+
+
+def test_map_title_says_what_the_map_leaves_out():
+    """RLS rows (no mu) and rows that raised are not on the map, and grid axes other than
+    the rate and the SNR are pooled into the cells: the title says both."""
+    from umodel.sweep.plot import _left_out_note
+    df = pd.DataFrame({
+        "estimator": ["nlms", "nlms", "rls", "nlms"], "learning_rate": [0.5, 0.5, 0.9, 1.0],
+        "noise_snr_db": [20.0] * 4, "mu_over_eta": [0.5, 0.5, np.nan, np.nan],
+        "diverged": [False] * 4, "seed": [0, 1, 0, 0], "controller.degree": [3, 3, 3, 3],
+        "error": [None, None, None, "ValueError: boom"]})
+    note = _left_out_note(df, plotted=2)
+    assert "2 left out (1 rls, 1 that raised)" in note
+    assert "pooled in each cell: seed (2 values)" in note and "degree" not in note
+    assert _left_out_note(df.iloc[:1], plotted=1) == ""

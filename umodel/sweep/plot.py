@@ -73,6 +73,41 @@ def map_cells(df, source: str = "table") -> list[dict]:
     return cells
 
 
+#: the table's columns that are the map's own axes and panels
+_MAPPED = ("controller.estimator", "controller.learning_rate", "plant.noise_snr_db",
+           "estimator", "learning_rate", "noise_snr_db")
+
+
+def _left_out_note(df, plotted: int) -> str:
+    """What the map does not show: the runs left out (by estimator: RLS has no ``mu``;
+    runs that raised) and the grid's other axes, pooled into each cell."""
+    parts = []
+    left = len(df) - plotted
+    if left:
+        raised = (df["error"].notna().to_numpy() if "error" in df.columns
+                  else np.zeros(len(df), bool))
+        errors = int(raised.sum())
+        by = {}
+        for e, x, r in zip(df["estimator"], _floats(df["mu_over_eta"]), raised):
+            if not r and not np.isfinite(x):
+                by[str(e)] = by.get(str(e), 0) + 1
+        what = [f"{k} {e}" for e, k in sorted(by.items())]
+        if errors:
+            what.append(f"{errors} that raised")
+        parts.append(f"{left} left out ({', '.join(what)}: no mu/eta to map)"
+                     if not errors else f"{left} left out ({', '.join(what)})")
+    pooled = []
+    for c in df.columns:
+        if c in _MAPPED or not ("." in c or c in ("seed", "steps")):
+            continue
+        n = len({repr(v) for v in df[c]})
+        if n > 1:
+            pooled.append(f"{c} ({n} values)")
+    if pooled:
+        parts.append("pooled in each cell: " + ", ".join(pooled))
+    return ("\n" + "; ".join(parts)) if parts else ""
+
+
 def _edges(values: np.ndarray, log: bool) -> np.ndarray:
     v = np.sort(values)
     if log:
@@ -173,16 +208,20 @@ def stability_map(df, path: str | Path | None = None, title: str | None = None,
         ax.set_title(_NAMES.get(e, e), fontsize=10)
         ax.set_xlabel("learning rate mu / eta" + (" (median over the run)"
                                                   if e != "nlms" else ""))
-    # ticks on the grid's rates when there are few (a rate grid, e.g. NLMS), else decades
-    grid_x = sorted({float(f"{c['x']:.6g}") for c in cells if np.isfinite(c["x"])})
-    on_grid = len(grid_x) <= 10
-    ticks = grid_x if on_grid else [
-        t for t in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100)
-        if min(x_min, 0.9) <= t <= max(x_max, 2.2)]
-    for ax in axes:
+    # ticks on each panel's own rates when there are few (a rate grid, e.g. NLMS), with
+    # the two bounds; else decades
+    for ax, e in zip(axes, estimators):
+        grid_x = sorted({float(f"{c['x']:.3g}") for c in cells
+                         if c["estimator"] == e and np.isfinite(c["x"])})
+        on_grid = len(grid_x) <= 10
+        # the bounds get a tick of their own unless a rate's label would sit on it
+        bounds = {b for b in (1.0, 2.0) if all(abs(math.log(x / b)) > 0.15 for x in grid_x)}
+        ticks = sorted(set(grid_x) | bounds) if on_grid else [
+            t for t in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100)
+            if min(x_min, 0.9) <= t <= max(x_max, 2.2)]
         ax.set_xlim(min(x_min, 0.9), max(x_max, 2.2))
         ax.set_xticks(ticks)
-        ax.xaxis.set_major_formatter(FormatStrFormatter("%g"))
+        ax.xaxis.set_major_formatter(FormatStrFormatter("%.3g"))
         ax.xaxis.set_minor_formatter(NullFormatter())
         if on_grid:                       # close rates on a log axis: slanted labels
             ax.tick_params(axis="x", labelrotation=45, labelsize=8)
@@ -204,8 +243,8 @@ def stability_map(df, path: str | Path | None = None, title: str | None = None,
     runs = sum(c["runs"] for c in cells)
     div = sum(c["diverged"] for c in cells)
     fig.suptitle((title + "\n" if title else "") +
-                 f"{runs} runs, {div} diverged (x; grey: every run of the cell diverged)",
-                 fontsize=10)
+                 f"{runs} runs, {div} diverged (x; grey: every run of the cell diverged)"
+                 + _left_out_note(df, runs), fontsize=10)
     if path is not None:
         fig.savefig(path, dpi=130)
     return fig
