@@ -54,6 +54,12 @@ def test_nested_grid_tables_equal_quoted_dotted_keys(tmp_path):
     assert [r.run_id for r in a] == [r.run_id for r in b]
     # a grid path may create a key the base does not have
     assert a[0].data["plant"]["noise_snr_db"] == 10
+    # both spellings at once are one path given twice, named as such
+    both = tmp_path / "c.toml"
+    both.write_text(quoted.read_text() + "plant.noise_snr_db = [30]\n")
+    with pytest.raises(ConfigError, match="given twice") as exc:
+        load_sweep(both)
+    assert exc.value.path == 'grid."plant.noise_snr_db"'
 
 
 def test_run_hash_is_of_the_full_configuration():

@@ -137,8 +137,15 @@ def parse_sweep(data: dict) -> SweepSpec:
     if not isinstance(grid, dict):
         raise ConfigError("grid", f"expected a table, got {describe(grid)}")
     axes = []
+    given = {}
     for path, values in _flatten(grid):
         key = grid_key(path)
+        # "plant.noise_snr_db" = [...] beside [grid.plant] noise_snr_db = [...]: one path
+        # given twice would make every run a duplicate of another
+        if path in given:
+            raise ConfigError(key, "given twice (as a quoted dotted key and through a "
+                                   "nested table); give each path once")
+        given[path] = True
         if not isinstance(values, list) or not values:
             raise ConfigError(key, f"expected a non-empty list of values, got "
                                    f"{describe(values)}")
