@@ -47,9 +47,8 @@ def test_lost_readings_leave_a_perfect_model_perfect():
     assert all(held)
 
 
-def test_divergence_declared_before_overflow():
-    """LMS far past its bound (mu = 3 against eta ~ 0.1) grows the parameters geometrically;
-    the loop says so as soon as the prediction leaves the measured scale by 1e6."""
+def _diverging_lms_run(warmup):
+    """LMS at mu = 3 on the 2x2 U-model plant, 400 samples: (result, reference)."""
     plant = umodel_2x2_plant()
     model = plant.structure()
     imc = IMCConfig(degree=model.degree, a0=model.a0, estimator="lms", learning_rate=3.0,
@@ -57,7 +56,13 @@ def test_divergence_declared_before_overflow():
     ctl = UModelIMC(model, imc, plant.u_min, plant.u_max, np.random.default_rng(0),
                     u_rest=plant.rest_input())
     r = reachable_steps(plant, 40, 401, np.random.default_rng(1))
-    res = simulate(plant, ctl, r, None, 400, 0)
+    return simulate(plant, ctl, r, None, 400, warmup), r
+
+
+def test_divergence_declared_before_overflow():
+    """LMS far past its bound (mu = 3 against eta ~ 0.1) grows the parameters geometrically;
+    the loop says so as soon as the prediction leaves the measured scale by 1e6."""
+    res, _ = _diverging_lms_run(warmup=0)
     assert res.diverged and res.diverged_at < 100
     k = res.diverged_at
     assert np.all(np.isfinite(res.parameters[:k + 1])) and np.all(np.isfinite(res.output))
@@ -67,14 +72,7 @@ def test_diverged_controller_leaves_the_loop_and_the_input_is_held():
     """After the controller declares divergence the run goes on to its end with the input
     of that sample held (a supervisor's trip), so the metrics are numbers over the whole
     window: the plant's tracking with the controller out of the loop."""
-    plant = umodel_2x2_plant()
-    model = plant.structure()
-    imc = IMCConfig(degree=model.degree, a0=model.a0, estimator="lms", learning_rate=3.0,
-                    excitation_steps=20)
-    ctl = UModelIMC(model, imc, plant.u_min, plant.u_max, np.random.default_rng(0),
-                    u_rest=plant.rest_input())
-    r = reachable_steps(plant, 40, 401, np.random.default_rng(1))
-    res = simulate(plant, ctl, r, None, 400, 100)
+    res, r = _diverging_lms_run(warmup=100)
     k = res.diverged_at
     assert res.diverged and k < 100 and res.steps == 400
     assert np.all(res.inputs[k:] == res.inputs[k])                  # held
