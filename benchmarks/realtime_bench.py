@@ -37,8 +37,12 @@ def _server(config, rate, duration, *extra):
                              "--address", "udp://127.0.0.1:0", "--rate", str(rate),
                              "--duration", str(duration), "--json", *map(str, extra + PRIO)],
                             env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    ready, _, _ = select.select([proc.stderr], [], [], 60)   # --json: the line is on stderr
-    line = proc.stderr.readline() if ready else ""
+    # --json: the line is on stderr, after a warning if real-time priority was refused
+    deadline = time.monotonic() + 60
+    line = "x"
+    while line and not line.startswith("listening on "):
+        ready, _, _ = select.select([proc.stderr], [], [], max(0.0, deadline - time.monotonic()))
+        line = proc.stderr.readline() if ready else ""
     if not line.startswith("listening on "):
         proc.kill()
         raise RuntimeError(f"plant server did not start: {line!r}")

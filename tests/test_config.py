@@ -149,6 +149,8 @@ def test_metrics_warmup():
     (lambda d: d["reference"].update(hold=100.0), "reference.hold"),
     (lambda d: d.update(controller={"degree": 3.0}), "controller.degree"),
     (lambda d: d.update(metrics={"warmup": 10.0}), "metrics.warmup"),
+    (lambda d: d.update(controller={"estimator": "eq38", "excitation_steps": 0}),
+     "controller.excitation_steps"),
 ])
 def test_parse_config_errors_name_the_key(data, path):
     d = _cfg()

@@ -66,15 +66,25 @@ def _umodel(*args, **kw):
                             preexec_fn=_default_sigint, **kw)
 
 
+def _line_starting(stream, prefix, timeout):
+    """The first line of ``stream`` that starts with ``prefix`` ("" if none in time)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        ready, _, _ = select.select([stream], [], [], max(0.0, deadline - time.monotonic()))
+        line = stream.readline() if ready else ""
+        if not line or line.startswith(prefix):
+            return line
+
+
 class Server:
     """``umodel plant-server`` on a free port; ``address`` once it listens."""
 
     def __init__(self, config, rate, duration, *extra):
         self.proc = _umodel("plant-server", config, "--address", "udp://127.0.0.1:0",
                             "--rate", rate, "--duration", duration, "--json", *extra)
-        # with --json the "listening" line is on stderr (stdout: one JSON object)
-        ready, _, _ = select.select([self.proc.stderr], [], [], 30)
-        line = self.proc.stderr.readline() if ready else ""
+        # with --json the "listening" line is on stderr (stdout: one JSON object), after
+        # a warning if real-time priority was refused
+        line = _line_starting(self.proc.stderr, "listening on ", 30)
         if not line.startswith("listening on "):
             self.stop()
             raise RuntimeError(f"server did not start: {line!r} {self.proc.stderr.read()}")

@@ -93,6 +93,9 @@ def test_grid_key_names():
     ({"seed": []}, "grid.seed"),
     ({"seed": [0, 1, 0]}, "grid.seed[2]"),
     ({"steps.x": [1]}, 'grid."steps.x"'),
+    # eq38 needs a start-up excitation: caught when the runs are checked, before any runs
+    ({"controller.estimator": ["eq38"], "controller.excitation_steps": [20, 0]},
+     'grid."controller.excitation_steps"[1]'),
 ])
 def test_bad_grid_names_the_value(grid, where):
     with pytest.raises(ConfigError) as err:

@@ -368,8 +368,11 @@ def test_map_title_says_what_the_map_leaves_out():
         "estimator": ["nlms", "nlms", "rls", "nlms"], "learning_rate": [0.5, 0.5, 0.9, 1.0],
         "noise_snr_db": [20.0] * 4, "mu_over_eta": [0.5, 0.5, np.nan, np.nan],
         "diverged": [False] * 4, "seed": [0, 1, 0, 0], "controller.degree": [3, 3, 3, 3],
+        "grid.steps": [300, 500, 300, 300], "steps": [300, 500, 300, 300],
         "error": [None, None, None, "ValueError: boom"]})
     note = _left_out_note(df, plotted=2)
     assert "2 left out (1 rls, 1 that raised)" in note
-    assert "pooled in each cell: seed (2 values)" in note and "degree" not in note
+    # a grid over steps is the column grid.steps; the bare steps is the summary's own
+    assert "pooled in each cell: seed (2 values), grid.steps (2 values)" in note
+    assert note.count("steps") == 1 and "degree" not in note
     assert _left_out_note(df.iloc[:1], plotted=1) == ""

@@ -78,9 +78,12 @@ def enter_realtime(command: str, rt_priority: int | None):
             print(f"umodel {command}: warning: no real-time priority ({why}); "
                   f"running under the normal scheduler", file=sys.stderr)
 
-    def _term(signum, frame):
-        raise KeyboardInterrupt
-    return signal.signal(signal.SIGTERM, _term)
+    return signal.signal(signal.SIGTERM, raise_keyboard_interrupt)
+
+
+def raise_keyboard_interrupt(signum, frame):
+    """A SIGTERM handler: stop the way Ctrl-C does (KeyboardInterrupt)."""
+    raise KeyboardInterrupt
 
 
 def write_log(result, path: str | Path):

@@ -18,6 +18,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ConfigError, UModelError
+from .common import raise_keyboard_interrupt
 
 __all__ = ["main", "COMMANDS"]
 
@@ -70,7 +71,7 @@ def main(argv=None) -> int:
     old_term = None
     if (threading.current_thread() is threading.main_thread()
             and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL):
-        old_term = signal.signal(signal.SIGTERM, _terminate)
+        old_term = signal.signal(signal.SIGTERM, raise_keyboard_interrupt)
     try:
         return _dispatch(handlers, args, debug)
     finally:
@@ -108,10 +109,6 @@ def _dispatch(handlers, args, debug) -> int:
         print(f"umodel {args.command}: failed: {type(exc).__name__}: {exc} "
               f"(run with --debug for the traceback)", file=sys.stderr)
         return 1
-
-
-def _terminate(signum, frame):
-    raise KeyboardInterrupt
 
 
 #: optional dependencies (import name) and the extra of pyproject.toml that installs each

@@ -5,8 +5,9 @@ Without ``--plant-address`` or ``--serial`` the configured plant runs in this pr
 (on the real clock, or with ``--virtual-time`` on a virtual clock: deterministic, as fast
 as the machine goes). Exit status: 0 at the end of the run, 1 if the plant stopped
 answering, the loop stalled, diverged or could not hold the rate (one-line reason on
-stderr; the summary still printed if the loop ran, not when it could not start), 130 after Ctrl-C or SIGTERM (safe state, log closed,
-summary printed), 2 for a bad configuration or option.
+stderr; the summary still printed if the loop ran, not when it could not start), 130
+after Ctrl-C or SIGTERM (safe state, log closed, summary printed), 2 for a bad
+configuration or option.
 """
 
 from __future__ import annotations

@@ -89,9 +89,13 @@ def print_summary(s: dict, cfg):
           f"singular Jacobians: {s['singular_jacobian_steps']}; "
           f"unreachable targets: {s['unreachable_steps']}")
     if s["diverged"]:
-        if s["steps_run"] < s["steps"]:
+        if s["steps_run"] < s["steps"] and s["diverged_at"] == s["steps_run"]:
             print(f"DIVERGED at step {s['diverged_at']}: the plant's output left every "
-                  f"bound, the run stopped after {s['steps_run']} steps")
+                  f"bound, the run stopped there")
+        elif s["steps_run"] < s["steps"]:
+            print(f"DIVERGED at step {s['diverged_at']}: the controller left the loop "
+                  f"there (input held); the plant's output then left every bound at "
+                  f"step {s['steps_run']}, where the run stopped")
         else:
             print(f"DIVERGED at step {s['diverged_at']}: the controller left the loop "
                   f"there and the input was held to the end (the metrics include that)")

@@ -49,8 +49,9 @@ def add_parser(sub):
     return p
 
 
-#: a scheduler's address as dask.distributed takes it: ``[tcp://|tls://|ucx://]HOST:PORT``
-_ADDRESS = re.compile(r"^(?:(tcp|tls|ucx)://)?(\[[0-9a-fA-F:.]+\]|[^:/\s\[\]]+):(\d{1,5})$")
+#: a scheduler's address as dask.distributed takes it: ``[tcp|tls|ucx|ws|wss://]HOST:PORT``
+_ADDRESS = re.compile(
+    r"^(?:(tcp|tls|ucx|ws|wss)://)?(\[[0-9a-fA-F:.]+\]|[^:/\s\[\]]+):(\d{1,5})$")
 
 
 def _check_scheduler_address(address: str):
@@ -59,8 +60,8 @@ def _check_scheduler_address(address: str):
     m = _ADDRESS.match(address)
     if m is None or not 0 < int(m.group(3)) < 65536:
         raise ConfigError("--scheduler", f"expected an address like tcp://127.0.0.1:8786 "
-                                         f"(tcp://, tls:// or ucx://, a host and a port "
-                                         f"1-65535), got {address!r}")
+                                         f"(tcp://, tls://, ucx://, ws:// or wss://, a host "
+                                         f"and a port 1-65535), got {address!r}")
 
 
 def main(args: argparse.Namespace) -> int:

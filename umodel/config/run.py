@@ -16,7 +16,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..control.imc import ESTIMATORS, IMCConfig, UModelIMC, default_excitation_steps
+from ..control.imc import (ESTIMATORS, IMCConfig, UModelIMC, default_excitation_steps,
+                           require_excitation)
 from ..control.pid import PIDController, PIDGains, static_decoupler, tune_pid
 from ..errors import ConfigError, UModelError
 from ..inversion import REMEDIES, NewtonOptions
@@ -370,6 +371,7 @@ def _parse_controller(t: Table, plant) -> dict:
                                   min_value=0.0, max_value=0.5))
     if cfg.inverse == "roots" and (plant.p, plant.m) != (1, 1):
         raise ConfigError(t.key("inverse"), "'roots' is for SISO plants only")
+    require_excitation(cfg.estimator, cfg.excitation_steps, t.key("excitation_steps"))
     t.finish(_IMC_KEYS)
     return {"type": "umodel-imc", "imc": cfg}
 

@@ -122,6 +122,16 @@ class IMCConfig:
             raise ConfigError("controller.probe_amplitude", "expected 0 <= amplitude <= 0.5")
 
 
+def require_excitation(estimator: str, excitation_steps: int | None,
+                       path: str = "controller.excitation_steps"):
+    """The y' rules (eq38, eq36) from ``Theta(0) = 0`` need a start-up excitation: their
+    rate needs the model's derivative, which is 0 there (UModelIMC.step)."""
+    if excitation_steps == 0 and estimator in ("eq38", "eq36"):
+        raise ConfigError(path, f"expected an int >= 1 with estimator {estimator!r}: its "
+                                f"rate needs the model's derivative y', which is 0 at the "
+                                f"initial parameters Theta(0) = 0")
+
+
 def default_excitation_steps(n: int) -> int:
     """Default start-up excitation length: ``clip(3 n, 30, 300)`` samples for ``n``
     parameters per output row."""
@@ -189,12 +199,8 @@ class UModelIMC:
         n = model.n_features
         self.n_excitation = (config.excitation_steps if config.excitation_steps is not None
                              else default_excitation_steps(n))
-        if (theta0 is None and self.n_excitation == 0
-                and config.estimator in ("eq38", "eq36")):
-            raise ConfigError("controller.excitation_steps",
-                              f"expected an int >= 1 with estimator {config.estimator!r}: its "
-                              f"rate needs the model's derivative y', which is 0 at the "
-                              f"initial parameters Theta(0) = 0")
+        if theta0 is None:
+            require_excitation(config.estimator, self.n_excitation)
         theta = model.zeros() if theta0 is None else np.array(theta0, float)
         if config.estimator == "rls":
             self._est = RLSState.initial(theta, config.rls_p0)

@@ -2,7 +2,8 @@
 
 * :class:`SimulatedHardware` runs a configured plant in the same process on the loop's
   clock; on a :class:`~umodel.realtime.hardware.VirtualClock` the run is deterministic and
-  sample for sample the same as :func:`umodel.simulation.simulate`.
+  sample for sample the same as :func:`umodel.simulation.simulate` (up to a divergence:
+  the loop stops there with the safe input, ``simulate`` holds the input to the end).
 * :class:`UDPHardware` talks to ``umodel plant-server`` (or any rig that speaks
   :mod:`umodel.realtime.packet`).
 * :class:`SerialHardware` talks to a microcontroller board over a serial line (pyserial)

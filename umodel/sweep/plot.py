@@ -98,7 +98,9 @@ def _left_out_note(df, plotted: int) -> str:
                      if not errors else f"{left} left out ({', '.join(what)})")
     pooled = []
     for c in df.columns:
-        if c in _MAPPED or not ("." in c or c in ("seed", "steps")):
+        # the grid's paths (a top-level key such as steps is the column grid.steps; the
+        # bare steps column is the summary's) and seed
+        if c in _MAPPED or not ("." in c or c == "seed"):
             continue
         n = len({repr(v) for v in df[c]})
         if n > 1:
