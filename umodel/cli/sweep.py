@@ -56,7 +56,8 @@ _ADDRESS = re.compile(
 
 def _check_scheduler_address(address: str):
     """A scheduler address that cannot be one is an option error (exit 2), not a failure
-    to connect: ``tcp://HOST:PORT`` (or ``tls://``, or ``HOST:PORT``)."""
+    to connect: ``tcp://HOST:PORT`` (or another of :data:`_ADDRESS`'s schemes, or
+    ``HOST:PORT``)."""
     m = _ADDRESS.match(address)
     if m is None or not 0 < int(m.group(3)) < 65536:
         raise ConfigError("--scheduler", f"expected an address like tcp://127.0.0.1:8786 "

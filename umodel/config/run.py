@@ -213,7 +213,7 @@ def _steps(t: Table, plant):
 def _within_output_range(t: Table, key, values, plant):
     """Set points the plant cannot physically reach are a configuration error: the robot
     arm's joints end at hard stops (ERRATA 9: reject unreachable targets clearly)."""
-    geometry = getattr(getattr(plant, "params", None), "geometry", None)
+    geometry = getattr(plant, "geometry", None)      # RobotArm.geometry (config/arm.py)
     if geometry is None:
         return
     lim = geometry.limits

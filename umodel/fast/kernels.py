@@ -1395,39 +1395,32 @@ def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E,
             return t, (t if diverged_at < 0 else diverged_at)
         for r in range(p):
             y[r] = y0[r] + noise[t, r]
-        if diverged_at >= 0:
-            # the controller declared divergence: out of the loop, the input held
-            # (umodel.simulation.simulate); its record stays NaN, its flags 0
-            for r in range(p):
-                Y0[t, r] = y0[r]
-                Y[t, r] = y[r]
-            for i in range(m):
-                U[t, i] = out_u[i]
-            _plant_advance(PS, PI, out_u, y0, 0)
-            continue
-        imc_step(S, I, y, ref[t + 1])
-        for r in range(p):
             Y0[t, r] = y0[r]
             Y[t, r] = y[r]
-            YM[t, r] = S[oym + r]
-            E[t, r] = S[otg + r]
-            MU[t, r] = S[omu + r]
-            YP[t, r] = S[oyp + r]
+        # after the controller declared divergence it is out of the loop and its input
+        # held (umodel.simulation.simulate); its record stays NaN, its flags 0
+        if diverged_at < 0:
+            imc_step(S, I, y, ref[t + 1])
+            for r in range(p):
+                YM[t, r] = S[oym + r]
+                E[t, r] = S[otg + r]
+                MU[t, r] = S[omu + r]
+                YP[t, r] = S[oyp + r]
+            ETA[t] = S[F_OUT_ETA]
+            FL[t, 0] = I[I_EXCITING]
+            FL[t, 1] = I[I_SINGULAR]
+            FL[t, 2] = I[I_UNREACHABLE]
+            FL[t, 3] = I[I_AT_LIMIT]
+            FL[t, 4] = I[I_REJECTED]
+            FL[t, 5] = I[I_UPDATED]
+            if record:
+                TH[t] = theta
+                if I[I_HAS_PHI]:
+                    PHI[t] = phi
+            if I[I_DIVERGED]:
+                diverged_at = t
         for i in range(m):
             U[t, i] = out_u[i]
-        ETA[t] = S[F_OUT_ETA]
-        FL[t, 0] = I[I_EXCITING]
-        FL[t, 1] = I[I_SINGULAR]
-        FL[t, 2] = I[I_UNREACHABLE]
-        FL[t, 3] = I[I_AT_LIMIT]
-        FL[t, 4] = I[I_REJECTED]
-        FL[t, 5] = I[I_UPDATED]
-        if record:
-            TH[t] = theta
-            if I[I_HAS_PHI]:
-                PHI[t] = phi
-        if I[I_DIVERGED]:
-            diverged_at = t
         _plant_advance(PS, PI, out_u, y0, 0)
     return steps, diverged_at
 

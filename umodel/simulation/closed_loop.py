@@ -154,29 +154,26 @@ def simulate(plant, controller, reference: np.ndarray, noise: np.ndarray | None 
             n_done = t
             break
         y = y0 + v[t]
-        if tripped:
-            # after the controller declared divergence it is out of the loop, and the
-            # actuator holds the last input it gave: the rest of the run, and its
-            # metrics, are what the plant does then
-            Y0[t], Y[t], U[t] = y0, y, u
-            state = plant.step(state, u)
-            continue
-        u, info = controller.step(y, reference[t + 1])
+        # after the controller declared divergence it is out of the loop, and the actuator
+        # holds the last input it gave: the rest of the run, and its metrics, are what the
+        # plant does then
+        if not tripped:
+            u, info = controller.step(y, reference[t + 1])
+            if info is not None:
+                YM[t], E[t], MU[t], ETA[t], YP[t] = (info.y_model, info.target, info.mu,
+                                                      info.eta, info.yprime)
+                for k in _FLAGS:
+                    flags[k][t] = getattr(info, k, False)
+            if record:
+                TH[t] = controller.theta
+                phi = getattr(controller, "_phi_prev", None)
+                if phi is not None:
+                    if PHI is None:
+                        PHI = np.full((steps, phi.size), np.nan)
+                    PHI[t] = phi
+            if getattr(controller, "diverged", False):
+                diverged_at, tripped = t, True
         Y0[t], Y[t], U[t] = y0, y, u
-        if info is not None:
-            YM[t], E[t], MU[t], ETA[t], YP[t] = (info.y_model, info.target, info.mu,
-                                                  info.eta, info.yprime)
-            for k in _FLAGS:
-                flags[k][t] = getattr(info, k, False)
-        if record:
-            TH[t] = controller.theta
-            phi = getattr(controller, "_phi_prev", None)
-            if phi is not None:
-                if PHI is None:
-                    PHI = np.full((steps, phi.size), np.nan)
-                PHI[t] = phi
-        if getattr(controller, "diverged", False):
-            diverged_at, tripped = t, True
         state = plant.step(state, u)
     seconds = time.perf_counter() - t0
 
