@@ -14,7 +14,7 @@ from ..errors import ConfigError
 
 __all__ = ["to_jsonable", "print_json", "write_log", "LOG_FORMATS"]
 
-LOG_FORMATS = (".csv", ".parquet", ".npz", ".json")
+LOG_FORMATS = (".csv", ".parquet", ".mat", ".npz", ".json")
 
 
 def to_jsonable(obj):
@@ -87,25 +87,7 @@ def raise_keyboard_interrupt(signum, frame):
 
 
 def write_log(result, path: str | Path):
-    """Write the sampled signals of a run; the format follows the file ending."""
-    p = Path(path)
-    cols = result.columns()
-    suffix = p.suffix.lower()
-    tmp = p.with_name(p.name + ".part")
-    if suffix == ".csv":
-        names = list(cols)
-        data = np.column_stack([np.asarray(cols[n], float) for n in names])
-        np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="",
-                   fmt="%.10g")
-    elif suffix == ".parquet":
-        import pandas as pd
-        pd.DataFrame(cols).to_parquet(tmp, index=False)
-    elif suffix == ".npz":
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **cols)
-    elif suffix == ".json":
-        tmp.write_text(json.dumps(to_jsonable(cols), allow_nan=False))
-    else:
-        raise ConfigError("--log", f"unknown log format {suffix!r} (use one of "
-                                   f"{', '.join(LOG_FORMATS)})")
-    tmp.replace(p)
+    """Write the sampled signals of a run; the format follows the file ending
+    (:func:`umodel.simulation.export.save`)."""
+    from ..simulation.export import save
+    save(result, path)

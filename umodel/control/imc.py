@@ -32,6 +32,7 @@ measured outputs are always used (the model is not yet worth anything).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -196,6 +197,15 @@ class UModelIMC:
         if config.inverse == "roots" and (model.p, model.m) != (1, 1):
             raise ConfigError("controller.inverse", "'roots' is for SISO models only")
         self.rng = rng
+        self._rng_state = copy.deepcopy(rng.bit_generator.state)
+        self._theta0 = None if theta0 is None else np.array(theta0, float)
+        self._u_rest = None if u_rest is None else np.asarray(u_rest, float)
+        self._init_state()
+
+    def _init_state(self):
+        """The state of construction (used by :meth:`reset`)."""
+        model, config = self.model, self.config
+        theta0, u_rest = self._theta0, self._u_rest
         n = model.n_features
         self.n_excitation = (config.excitation_steps if config.excitation_steps is not None
                              else default_excitation_steps(n))
@@ -229,6 +239,18 @@ class UModelIMC:
         self.diverged = False
 
     # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the state of construction: zero (or the given) parameters, the start-up
+        excitation again, and the random generator rewound, so that the run repeats."""
+        self.rng.bit_generator.state = copy.deepcopy(self._rng_state)
+        self._init_state()
+
+    @property
+    def regressor(self) -> np.ndarray | None:
+        """``phi(t)``, the regressor built at the last step to predict ``y(t+1)``
+        (Eq. 15); ``None`` before the first step."""
+        return self._phi_prev
+
     @property
     def theta(self) -> np.ndarray:
         """Current parameter estimate ``Theta^(t)`` (p x n)."""

@@ -66,11 +66,18 @@ class PIDController:
             raise ConfigError("controller", f"PID decoupler must be {self.m}x{self.p}")
         self.u0 = (0.5 * (self.u_min + self.u_max) if g.u0 is None
                    else np.asarray(g.u0, float))
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the state of construction: integral and derivative states at zero."""
         self._I = np.zeros(self.p)
         self._D = np.zeros(self.p)
+        self._y_prev = None
+        self.__dict__.pop("_u", None)
         self.diverged = False
 
     def step(self, y, r_next):
+        """Take ``y(t)`` and ``r(t+1)``; return ``u(t)`` and ``None`` (no model to report)."""
         g = self.gains
         y = np.asarray(y, float)
         if not np.all(np.isfinite(y)):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -48,6 +49,7 @@ class FastIMC:
         self.config = config
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
+        self._args = (rng, copy.deepcopy(rng.bit_generator.state), u_rest, theta0)
         self._S, self._I = pack_controller(model, config, u_min, u_max, rng, u_rest, theta0)
         self._with_info = bool(info)
         self.specialised = bool(specialise)
@@ -55,6 +57,15 @@ class FastIMC:
         self._kernels()
         self._views()
         self._bind()
+
+    def reset(self) -> None:
+        """Back to the state of construction (the excitation levels drawn again from the
+        rewound generator), as :meth:`UModelIMC.reset`."""
+        rng, state, u_rest, theta0 = self._args
+        rng.bit_generator.state = copy.deepcopy(state)
+        S, I = pack_controller(self.model, self.config, self.u_min, self.u_max, rng,
+                               u_rest, theta0)
+        self._S[:], self._I[:] = S, I
 
     def _kernels(self):
         """The kernel module this controller runs: the generic one, or the one
@@ -178,7 +189,7 @@ class FastIMC:
         return self._uprev.copy()
 
     @property
-    def _phi_prev(self):
+    def regressor(self):
         """``phi(t)`` built at the last step (None before the first), as UModelIMC."""
         return self._phi if self._I[K.I_HAS_PHI] else None
 

@@ -1,13 +1,47 @@
 """What every plant offers the simulator, the real-time loop and the sweeps.
 
-A plant is a frozen description plus pure functions of an explicit state::
+A plant is a description plus functions of an explicit state::
 
     state = plant.initial_state()
     y     = plant.output(state)        # y°(t), noise-free
     state = plant.step(state, u)       # apply u(t), held for one sample -> time t+1
+    plant.release(state)               # the run is over (frees an FMU; no-op by default)
 
 By ERRATA item 1, ``u(t)`` first acts on ``y(t+1)``: ``output`` never depends on the
 input being chosen, so there is no algebraic loop.
+
+Writing a plant
+---------------
+Subclass :class:`Plant` and set, in ``__init__`` or as dataclass fields:
+
+``p``, ``m``
+    numbers of outputs and inputs;
+``u_min``, ``u_max``
+    actuator limits, float arrays of length ``m`` with ``u_min < u_max``;
+``dt``
+    sample time in seconds (default 1.0, for plants defined in discrete time);
+``output_names``, ``input_names``
+    optional names, used in logs and figures.
+
+and implement :meth:`~Plant.initial_state`, :meth:`~Plant.output` and :meth:`~Plant.step`.
+
+**Who clips.** Every driver (the simulator, the real-time loop, the sweeps) hands
+:meth:`~Plant.step` an input already clipped to ``[u_min, u_max]``, and records that
+clipped input; a plant may clip again (:meth:`Plant.clip`) but need not.
+
+**Pure state.** ``step`` returns the next state and should leave its argument alone, so
+that a state can be kept and stepped twice (the steady-state search, the tuner and the
+sweeps rely on it only through :meth:`initial_state`, which must give a fresh state on
+every call). A plant whose state is a handle on something outside Python (an FMU) may
+advance it in place and return it; it then frees it in :meth:`release`, which every
+driver calls on every exit path.
+
+**Steady state.** :meth:`steady_state` maps a constant input to the output it holds.
+Plants with a closed form override it; every other plant gets it by simulation: the input
+is held from :meth:`initial_state` until the output settles, and a plant that does not
+settle raises :class:`~umodel.errors.UnreachableError` saying so. It is what the
+``reachable-steps`` reference, the PID tuner's operating points and the static decoupler
+are built on.
 """
 
 from __future__ import annotations
@@ -19,7 +53,14 @@ import numpy as np
 
 from ..errors import UnreachableError
 
-__all__ = ["Plant", "recursion_stable", "recursion_steady_state"]
+__all__ = ["Plant", "recursion_stable", "recursion_steady_state", "simulated_steady_state"]
+
+#: the steady-state search by simulation: at most this many samples ...
+SETTLE_MAX_STEPS = 20000
+#: ... until the output moves less than ``SETTLE_RTOL * (1 + |y|)`` over a window of
+#: ``SETTLE_WINDOW`` samples, twice in a row
+SETTLE_RTOL = 1e-7
+SETTLE_WINDOW = 50
 
 
 def recursion_stable(a: np.ndarray) -> bool:
@@ -49,8 +90,71 @@ def recursion_steady_state(a: np.ndarray, w: np.ndarray) -> np.ndarray:
         raise UnreachableError("plant: I - sum(a) is singular, no steady state")
 
 
+def simulated_steady_state(plant, u, max_steps: int = SETTLE_MAX_STEPS,
+                           rtol: float = SETTLE_RTOL, window: int = SETTLE_WINDOW):
+    """The output a constant input ``u`` holds, found by simulating the plant.
+
+    ``u`` (clipped to the limits) is held from :meth:`Plant.initial_state`; the output
+    is taken as settled when it moved less than ``rtol * (1 + |y|)`` (per output) over
+    each of the last two windows of ``window`` samples.
+
+    Raises
+    ------
+    UnreachableError
+        The output did not settle within ``max_steps`` samples, or left the finite
+        numbers.
+    """
+    u = plant.clip(u)
+    state = plant.initial_state()
+    try:
+        y = np.asarray(plant.output(state), float)
+        marks = [y]
+        for t in range(1, max_steps + 1):
+            state = plant.step(state, u)
+            y = np.asarray(plant.output(state), float)
+            if not np.all(np.isfinite(y)):
+                raise UnreachableError(f"{plant.kind}: the output is not finite after "
+                                       f"{t} samples at the constant input "
+                                       f"{np.round(u, 6).tolist()}: no steady state")
+            if t % window == 0:
+                marks.append(y)
+                if len(marks) >= 3:
+                    tol = rtol * (1.0 + np.abs(y))
+                    if (np.all(np.abs(marks[-1] - marks[-2]) <= tol)
+                            and np.all(np.abs(marks[-2] - marks[-3]) <= tol)):
+                        return y
+    finally:
+        plant.release(state)
+    raise UnreachableError(
+        f"{plant.kind}: the output did not settle within {max_steps} samples "
+        f"({max_steps * plant.dt:g} s) at the constant input {np.round(u, 6).tolist()} "
+        f"(it still moved by {np.max(np.abs(marks[-1] - marks[-2])):.3g} in the last "
+        f"{window} samples): no steady state to build on")
+
+
 class Plant(ABC):
-    """Abstract plant with ``p`` outputs, ``m`` inputs and actuator limits."""
+    """Abstract plant with ``p`` outputs, ``m`` inputs and actuator limits.
+
+    See the module documentation for what a subclass sets and implements.
+
+    Examples
+    --------
+    A first-order lag with a saturating valve, ``y(t+1) = 0.9 y(t) + 0.1 tanh(2 u(t))``:
+
+    >>> import numpy as np
+    >>> from umodel import Plant
+    >>> class Lag(Plant):
+    ...     p, m = 1, 1
+    ...     u_min, u_max = np.array([-1.0]), np.array([1.0])
+    ...     def initial_state(self):
+    ...         return np.zeros(1)
+    ...     def output(self, state):
+    ...         return state.copy()
+    ...     def step(self, state, u):
+    ...         return 0.9 * state + 0.1 * np.tanh(2 * u)
+    >>> np.round(Lag().steady_state([0.5]), 4)      # tanh(1), found by simulation
+    array([0.7616])
+    """
 
     #: configuration name (``[plant] type``)
     kind: str = "plant"
@@ -90,9 +194,17 @@ class Plant(ABC):
     def clip(self, u) -> np.ndarray:
         return np.clip(np.asarray(u, float), self.u_min, self.u_max)
 
+    def release(self, state) -> None:
+        """The run that ``state`` belongs to is over: free what it holds (default: nothing).
+
+        Drivers call it on every exit path, errors and interrupts included."""
+
     def steady_state(self, u: np.ndarray) -> np.ndarray:
-        """Output held at steady state by a constant input ``u``."""
-        raise UnreachableError(f"{self.kind}: no steady-state map available")
+        """Output held at steady state by a constant input ``u``.
+
+        By simulation (:func:`simulated_steady_state`) unless a subclass has a closed form.
+        """
+        return simulated_steady_state(self, u)
 
     def reachable_levels(self, rng: np.random.Generator, n: int,
                          margin: float = 0.1) -> np.ndarray:

@@ -10,7 +10,8 @@ import numpy as np
 from ..errors import ConfigError
 from ..plants.base import Plant
 
-__all__ = ["steps", "random_steps", "reachable_steps", "hold_levels"]
+__all__ = ["steps", "random_steps", "reachable_steps", "hold_levels", "sine", "multisine",
+           "from_table"]
 
 
 def hold_levels(levels: np.ndarray, hold: int, n: int) -> np.ndarray:
@@ -46,3 +47,92 @@ def reachable_steps(plant: Plant, hold: int, n: int, rng: np.random.Generator,
         raise ConfigError("reference.type",
                           f"'reachable-steps' needs a plant with a steady state: {exc}")
     return hold_levels(levels, hold, n)
+
+
+def sine(offset, amplitude, period: float, n: int, phase=0.0) -> np.ndarray:
+    """``r_i(t) = offset_i + amplitude_i sin(2 pi t / period + phase_i)``, ``t = 0..n-1``.
+
+    ``period`` is in samples; ``offset``, ``amplitude`` and ``phase`` (radians) are one
+    value per output, or one for all.
+    """
+    offset, amplitude = np.atleast_1d(np.asarray(offset, float)), np.atleast_1d(
+        np.asarray(amplitude, float))
+    phase = np.atleast_1d(np.asarray(phase, float))
+    t = np.arange(n)[:, None]
+    return offset + amplitude * np.sin(2 * np.pi * t / float(period) + phase)
+
+
+def multisine(offset, amplitude, periods, n: int) -> np.ndarray:
+    """A sum of sines of the given ``periods`` (samples) per output, peak ``amplitude``.
+
+    Schroeder's phases ``phi_k = -pi k (k - 1) / K`` keep the crest factor low
+    (Schroeder, IEEE Trans. Inf. Theory 16, 1970); output ``i`` is shifted by
+    ``2 pi i k / (K p)`` so the outputs are not copies of each other. Each output is
+    scaled so that its largest deviation from ``offset`` over the ``n`` samples is
+    ``amplitude``.
+    """
+    offset = np.atleast_1d(np.asarray(offset, float))
+    amplitude = np.atleast_1d(np.asarray(amplitude, float))
+    periods = np.asarray(periods, float).ravel()
+    p = max(offset.size, amplitude.size)
+    K = periods.size
+    k = np.arange(1, K + 1)
+    t = np.arange(n)[:, None, None]
+    phase = -np.pi * k * (k - 1) / K + 2 * np.pi * np.arange(p)[:, None] * k / (K * p)
+    s = np.sin(2 * np.pi * t / periods[None, None, :] + phase[None, :, :]).sum(axis=2)
+    peak = np.max(np.abs(s), axis=0)
+    return offset + amplitude * s / np.where(peak > 0, peak, 1.0)
+
+
+def from_table(columns: dict, n: int, dt: float, names=(), p: int | None = None,
+               interpolation: str = "hold", source: str = "reference") -> np.ndarray:
+    """A reference from recorded columns (a CSV or Parquet file read into a dict).
+
+    Parameters
+    ----------
+    columns : dict of name -> 1-D array
+        One column per output in order, or columns named as the outputs (``names``);
+        an optional column ``"t"`` (seconds) is resampled to ``t = k dt``.
+    n : int
+        Samples wanted; past the last row the last value is held.
+    interpolation : ``"hold"`` or ``"linear"``
+        With a time column: the last value given at or before each sample time (a
+        set-point schedule), or linear interpolation between rows.
+
+    Raises
+    ------
+    ConfigError
+        On the ``source`` key, naming what does not fit.
+    """
+    cols = {str(k): np.asarray(v, float) for k, v in columns.items()}
+    t = cols.pop("t", None)
+    if names and all(nm in cols for nm in names):
+        data = np.column_stack([cols[nm] for nm in names])
+    elif p is None or len(cols) == p:
+        data = np.column_stack(list(cols.values())) if cols else np.zeros((0, 0))
+    else:
+        raise ConfigError(source, f"expected {p} reference columns (one per output"
+                                  + (f", or columns named {', '.join(names)}" if names else "")
+                                  + f") besides an optional 't', got {len(cols)}: "
+                                  + ", ".join(cols))
+    if data.shape[0] == 0:
+        raise ConfigError(source, "the file has no rows")
+    if not np.all(np.isfinite(data)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(data), axis=1))[0])
+        raise ConfigError(source, f"row {row + 1} of the data holds a value that is not a "
+                                  f"finite number")
+    if t is None:
+        out = data[:n]
+    else:
+        if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise ConfigError(source, "column 't' must be finite and strictly increasing")
+        ts = np.arange(n) * float(dt)
+        if interpolation == "linear":
+            out = np.column_stack([np.interp(ts, t, data[:, i]) for i in range(data.shape[1])])
+        else:
+            idx = np.clip(np.searchsorted(t, ts + 1e-9 * float(dt), side="right") - 1, 0,
+                          len(t) - 1)
+            out = data[idx]
+    if len(out) < n:
+        out = np.vstack([out, np.repeat(out[-1:], n - len(out), axis=0)])
+    return out

@@ -1,8 +1,8 @@
 """The closed-loop simulator: plant -> measurement -> controller -> input -> plant.
 
-One loop drives any :class:`~umodel.plants.Plant` with any controller that has
-``step(y, r_next) -> (u, info)``; the real-time loop and the sweeps drive the same
-controllers.
+One loop drives any :class:`~umodel.plants.Plant` with any
+:class:`~umodel.control.Controller` (``step(y, r_next) -> (u, info)``, ``reset``,
+``diverged``); the real-time loop and the sweeps drive the same controllers.
 """
 
 from __future__ import annotations
@@ -12,9 +12,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import DimensionError, DivergenceError
 from .metrics import tracking_metrics
 
-__all__ = ["SimulationResult", "simulate", "DIVERGENCE_FACTOR"]
+__all__ = ["SimulationResult", "simulate", "default_warmup", "as_reference",
+           "DIVERGENCE_FACTOR"]
 
 #: a run is declared diverged when ``|y°| > DIVERGENCE_FACTOR * (1 + max |r|)``
 DIVERGENCE_FACTOR = 1e6
@@ -85,6 +87,24 @@ class SimulationResult:
         out.update(self.info)
         return out
 
+    def to_dataframe(self):
+        """The sampled signals as a pandas DataFrame indexed by time
+        (:func:`umodel.simulation.export.to_dataframe`)."""
+        from .export import to_dataframe
+        return to_dataframe(self)
+
+    def save(self, path):
+        """Write the sampled signals by file ending: ``.csv``, ``.parquet``, ``.mat``,
+        ``.npz`` or ``.json`` (:func:`umodel.simulation.export.save`)."""
+        from .export import save
+        return save(self, path)
+
+    def to_control(self):
+        """The run as python-control's ``TimeResponseData``
+        (:func:`umodel.simulation.export.to_control`)."""
+        from .export import to_control
+        return to_control(self)
+
     def columns(self) -> dict:
         """Named 1-D columns of the sampled signals, for logs."""
         cols = {"t": self.time}
@@ -107,30 +127,118 @@ class SimulationResult:
         return cols
 
 
-def simulate(plant, controller, reference: np.ndarray, noise: np.ndarray | None = None,
-             steps: int | None = None, warmup: int = 0,
+def as_reference(reference, plant, steps: int | None = None) -> np.ndarray:
+    """The reference ``r(0..steps)`` as a ``(steps + 1, p)`` float array.
+
+    ``reference`` is an array (1-D for one output, or ``(n, p)``), or a callable ``r(t)`` of
+    the time in seconds returning a scalar or ``p`` values, sampled at ``t = k dt``
+    (then ``steps`` is required).
+    """
+    p = plant.p
+    if callable(reference):
+        if steps is None:
+            raise DimensionError("steps: required when the reference is a function r(t)")
+        dt = float(getattr(plant, "dt", 1.0))
+        rows = []
+        for k in range(int(steps) + 1):
+            v = np.asarray(reference(k * dt), float).reshape(-1)
+            if v.size == 1 and p > 1:
+                v = np.repeat(v, p)
+            if v.size != p:
+                raise DimensionError(f"reference: r(t) returned {v.size} values at "
+                                     f"t = {k * dt:g}, expected {p}")
+            rows.append(v)
+        r = np.array(rows)
+    else:
+        r = np.asarray(reference, float)
+        if r.ndim == 1 and p == 1:
+            r = r[:, None]
+        if r.ndim != 2 or r.shape[1] != p or r.shape[0] < 1:
+            raise DimensionError(f"reference: expected an array of shape (steps + 1, {p}), "
+                                 f"got {r.shape}")
+    if not np.all(np.isfinite(r)):
+        raise DimensionError("reference: holds a value that is not a finite number")
+    return r
+
+
+def default_warmup(reference: np.ndarray, steps: int, controller=None) -> int:
+    """The metrics' warm-up when none is given: what ``umodel simulate`` uses.
+
+    One hold of a piecewise-constant reference (the samples the first level is held);
+    for a reference with no holds (a sine, recorded data) the controller's start-up
+    excitation (``n_excitation``) where it has one, else 0. Never more than half the run.
+    """
+    r = np.asarray(reference, float)[:steps + 1]
+    changes = np.flatnonzero(np.any(r[1:] != r[:-1], axis=1)) if len(r) > 1 else []
+    if len(changes) == 0:
+        hold = 0
+    else:
+        runs = np.diff(np.concatenate([[-1], changes, [len(r) - 1]]))
+        # piecewise constant: every level held at least 2 samples
+        hold = int(changes[0] + 1) if np.min(runs[:-1]) >= 2 else 0
+    if hold == 0:
+        hold = int(getattr(controller, "n_excitation", 0) or 0)
+    return int(min(hold, steps // 2))
+
+
+def simulate(plant, controller, reference, noise: np.ndarray | None = None,
+             steps: int | None = None, warmup: int | None = None,
              record_parameters: bool = True) -> SimulationResult:
     """Run ``controller`` against ``plant`` for ``steps`` samples.
 
     Parameters
     ----------
     plant : Plant
-    controller
-        Has ``step(y, r_next) -> (u, info)``; ``info`` may carry the fields of
-        :class:`~umodel.control.imc.StepInfo`.
-    reference : (steps + 1, p) array
-        ``r(t)``; ``r(t+1)`` is handed to the controller at ``t``.
+    controller : Controller
+        Has ``step(y, r_next) -> (u, info)`` and ``diverged`` (:mod:`umodel.control.protocol`);
+        ``info`` may carry the fields of :class:`~umodel.control.imc.StepInfo`.
+    reference : (steps + 1, p) array, or callable
+        ``r(t)``; ``r(t+1)`` is handed to the controller at ``t``. A shorter array holds
+        its last row; a callable ``r(t)`` of the time in seconds (a scalar or a length-p
+        vector) is sampled at ``t * plant.dt``; a 1-D array is one output's reference.
     noise : (steps, p) array, optional
         ``v(t)`` added to the measured output.
-    warmup : int
-        Samples left out of the metrics.
+    steps : int, optional
+        Samples to run (default: ``len(reference) - 1``).
+    warmup : int, optional
+        Samples left out of the metrics; default :func:`default_warmup` (one hold of the
+        reference, as ``umodel simulate``).
+
+    Returns
+    -------
+    SimulationResult
+
+    Notes
+    -----
+    The input the controller returns is clipped to ``[u_min, u_max]`` before it reaches
+    the plant, and the clipped input is recorded. :meth:`Plant.release` is called on every
+    exit path.
+
+    Examples
+    --------
+    >>> import umodel
+    >>> from umodel.plants import heat_exchanger
+    >>> plant = heat_exchanger()
+    >>> ctl = umodel.default_controller(plant, hold=300, seed=0)
+    >>> r = umodel.signals.steps([[1.0, 0.8], [2.0, 1.7]], 300, 1201)
+    >>> res = umodel.simulate(plant, ctl, r)
+    >>> res.steps, res.diverged, res.metrics["relative_rmse"][0] < 0.1
+    (1200, False, True)
     """
-    reference = np.asarray(reference, float)
-    steps = len(reference) - 1 if steps is None else steps
+    if steps is not None and (isinstance(steps, bool) or int(steps) != steps or steps < 1):
+        raise DimensionError(f"steps: expected an integer >= 1, got {steps!r}")
+    reference = as_reference(reference, plant, steps)
+    steps = len(reference) - 1 if steps is None else int(steps)
+    if steps < 1:
+        raise DimensionError("reference: expected at least 2 samples (r(0) and r(1))")
     if reference.shape[0] < steps + 1:
         reference = np.vstack([reference, reference[-1:].repeat(steps + 1 - len(reference), 0)])
     p, m = plant.p, plant.m
+    if warmup is None:
+        warmup = default_warmup(reference, steps, controller)
     v = np.zeros((steps, p)) if noise is None else np.asarray(noise, float)
+    if v.shape != (steps, p):
+        raise DimensionError(f"noise: expected shape ({steps}, {p}), got {v.shape}")
     Y0, Y, U = np.full((steps, p), np.nan), np.full((steps, p), np.nan), np.full((steps, m), np.nan)
     YM, E, MU, YP = (np.full((steps, p), np.nan) for _ in range(4))
     ETA = np.full(steps, np.nan)
@@ -142,40 +250,50 @@ def simulate(plant, controller, reference: np.ndarray, noise: np.ndarray | None 
     bound = DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(reference))))
 
     t0 = time.perf_counter()
-    state = plant.initial_state()
     diverged_at = None
     tripped = False
     n_done = steps
-    for t in range(steps):
-        y0 = plant.output(state)
-        if not np.all(np.isfinite(y0)) or np.max(np.abs(y0)) > bound:
-            # the plant's output itself diverged: nothing left to run
-            diverged_at = t if diverged_at is None else diverged_at
-            n_done = t
-            break
-        y = y0 + v[t]
-        # after the controller declared divergence it is out of the loop, and the actuator
-        # holds the last input it gave: the rest of the run, and its metrics, are what the
-        # plant does then
-        if not tripped:
-            u, info = controller.step(y, reference[t + 1])
-            if info is not None:
-                YM[t], E[t], MU[t], ETA[t], YP[t] = (info.y_model, info.target, info.mu,
-                                                      info.eta, info.yprime)
-                for k in _FLAGS:
-                    flags[k][t] = getattr(info, k, False)
-            if record:
-                TH[t] = controller.theta
-                phi = getattr(controller, "_phi_prev", None)
-                if phi is not None:
-                    if PHI is None:
-                        PHI = np.full((steps, phi.size), np.nan)
-                    PHI[t] = phi
-            if getattr(controller, "diverged", False):
-                diverged_at, tripped = t, True
-        Y0[t], Y[t], U[t] = y0, y, u
-        state = plant.step(state, u)
+    u_lo, u_hi = np.asarray(plant.u_min, float), np.asarray(plant.u_max, float)
+    state = plant.initial_state()
+    try:
+        for t in range(steps):
+            y0 = plant.output(state)
+            if not np.all(np.isfinite(y0)) or np.max(np.abs(y0)) > bound:
+                # the plant's output itself diverged: nothing left to run
+                diverged_at = t if diverged_at is None else diverged_at
+                n_done = t
+                break
+            y = y0 + v[t]
+            # after the controller declared divergence it is out of the loop, and the
+            # actuator holds the last input it gave: the rest of the run, and its metrics,
+            # are what the plant does then
+            if not tripped:
+                u, info = controller.step(y, reference[t + 1])
+                u = np.clip(np.asarray(u, float).reshape(m), u_lo, u_hi)
+                if not np.all(np.isfinite(u)):
+                    raise DivergenceError(f"the controller returned a non-finite input "
+                                          f"at sample {t}: {u.tolist()}")
+                if info is not None:
+                    YM[t], E[t], MU[t], ETA[t], YP[t] = (info.y_model, info.target,
+                                                          info.mu, info.eta, info.yprime)
+                    for k in _FLAGS:
+                        flags[k][t] = getattr(info, k, False)
+                if record:
+                    TH[t] = controller.theta
+                    phi = getattr(controller, "regressor", None)
+                    if phi is not None:
+                        if PHI is None:
+                            PHI = np.full((steps, phi.size), np.nan)
+                        PHI[t] = phi
+                if getattr(controller, "diverged", False):
+                    diverged_at, tripped = t, True
+            Y0[t], Y[t], U[t] = y0, y, u
+            state = plant.step(state, u)
+    finally:
+        plant.release(state)
     seconds = time.perf_counter() - t0
+    extra = getattr(controller, "extra_info", None)
+    info_out = dict(extra()) if callable(extra) else {}
 
     sl = slice(0, n_done)
     metrics = tracking_metrics(reference[:steps][sl], Y0[sl], U[sl], plant.u_min,
@@ -189,4 +307,5 @@ def simulate(plant, controller, reference: np.ndarray, noise: np.ndarray | None 
         flags={k: f[sl] for k, f in flags.items()}, metrics=metrics,
         diverged=diverged_at is not None, diverged_at=diverged_at, seconds=seconds,
         dt=plant.dt, output_names=plant.output_names_or_default(),
-        input_names=plant.input_names_or_default(), steps_requested=steps)
+        input_names=plant.input_names_or_default(), steps_requested=steps,
+        info=info_out)
