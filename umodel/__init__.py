@@ -1,14 +1,27 @@
 """umodel: adaptive U-model based internal model control of nonlinear MIMO plants.
 
+Bring a plant, get its controller, close the loop::
+
+    import umodel
+    from umodel.plants import from_control          # or FunctionPlant, FMUPlant, a Plant
+    plant = from_control(sys, u_min=[0, 0], u_max=[10, 10], dt=5.0)
+    ctl = umodel.default_controller(plant, hold=300, seed=0)
+    res = umodel.simulate(plant, ctl, reference)     # a SimulationResult
+    res.metrics, res.save("run.mat"), res.to_control()
+
 The public API by folder, in the order data flows through a loop:
 
-``umodel.plants``      plants (Hammerstein, the paper's heat exchanger, a U-model plant)
-``umodel.signals``     references and measurement noise
+``umodel.plants``      plants: :class:`Plant` (the protocol), Hammerstein and the paper's
+                       heat exchanger, a U-model plant, the robot arm, and a user's own
+                       (:class:`~umodel.plants.FunctionPlant`,
+                       :func:`~umodel.plants.from_control`, :class:`~umodel.plants.FMUPlant`)
+``umodel.signals``     references (steps, sines, recorded data) and measurement noise
 ``umodel.model``       the U-model: structure, regressor, output, Jacobian (Eq. 2-6, 14-16)
 ``umodel.estimation``  LMS and its learning-rate rules (Eq. 17, 25, 36-38), RLS
 ``umodel.inversion``   Newton-Raphson inverse with limits and remedies (Eq. 7-12)
-``umodel.control``     the adaptive IMC loop (Fig. 1) and a PID baseline
-``umodel.simulation``  the closed-loop simulator, its result object and metrics
+``umodel.control``     the :class:`~umodel.control.Controller` protocol, the adaptive IMC
+                       loop (Fig. 1) and a PID baseline
+``umodel.simulation``  the closed-loop simulator, its result object, metrics and exporters
 ``umodel.analysis``    energy ratios, lossless map, small-gain bound (Eq. 28-38), figures
 ``umodel.config``      run configurations (TOML) checked at the edge
 ``umodel.cli``         the ``umodel`` command
@@ -16,10 +29,14 @@ The public API by folder, in the order data flows through a loop:
 
 __version__ = "0.1.0"
 
+from . import signals  # noqa: E402,F401
 from .config import build, load_config, parse_config, run  # noqa: E402
-from .control import IMCConfig, UModelIMC  # noqa: E402
+from .config.controllers import default_controller  # noqa: E402
+from .control import Controller, IMCConfig, UModelIMC  # noqa: E402
 from .model import A0Spec, UModel  # noqa: E402
+from .plants import Plant  # noqa: E402
 from .simulation import SimulationResult, simulate  # noqa: E402
 
-__all__ = ["__version__", "A0Spec", "UModel", "IMCConfig", "UModelIMC", "SimulationResult",
-           "simulate", "build", "load_config", "parse_config", "run"]
+__all__ = ["__version__", "Plant", "Controller", "default_controller", "simulate",
+           "SimulationResult", "A0Spec", "UModel", "IMCConfig", "UModelIMC", "build",
+           "load_config", "parse_config", "run", "signals"]

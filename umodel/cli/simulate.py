@@ -59,10 +59,9 @@ def main(args: argparse.Namespace) -> int:
         write_log(result, args.log)
     if args.plot:
         from ..analysis.figures import tracking_figure
-        from ..config.run import metrics_warmup
         tracking_figure(result, args.plot,
                         title=f"{cfg.plant.kind}: {describe_controller(cfg)}, seed {cfg.seed}",
-                        warmup=metrics_warmup(cfg))
+                        warmup=result.warmup)
     summary = result.summary()
     if args.json:
         print_json(summary)

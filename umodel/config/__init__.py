@@ -7,4 +7,4 @@ from .run import (PLANTS, REFERENCE_MAKERS, REFERENCES, Built, RunConfig, build,
 __all__ = ["PLANTS", "REFERENCES", "REFERENCE_MAKERS", "Built", "RunConfig", "build",
            "default_imc", "load_config", "make_reference", "parse_config",
            "register_plant", "register_reference", "run"]
-from . import arm  # noqa: F401
+from . import arm, user  # noqa: F401,E402

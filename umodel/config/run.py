@@ -8,6 +8,7 @@ registries ``PLANTS``, ``REFERENCES`` and ``CONTROLLERS``, so a new plant adds o
 
 from __future__ import annotations
 
+import contextvars
 import copy
 import tomllib
 from dataclasses import dataclass, replace
@@ -19,11 +20,12 @@ import numpy as np
 from ..control.imc import (ESTIMATORS, IMCConfig, UModelIMC, default_excitation_steps,
                            require_excitation)
 from ..control.pid import PIDController, PIDGains, static_decoupler, tune_pid
-from ..errors import ConfigError, UModelError
+from ..errors import ConfigError, UModelError, UnreachableError
 from ..inversion import REMEDIES, NewtonOptions
 from ..model import A0Spec, UModel
 from ..plants import HammersteinPlant, UModelPlant, heat_exchanger
 from ..signals import random_steps, reachable_steps, steps as steps_reference, white_noise
+from .controllers import make_controller
 from .schema import (Table, get_bool, get_float, get_int, get_matrix, get_matrix_list,
                      get_padded_rows, get_str, get_table, get_vector)
 
@@ -32,6 +34,18 @@ __all__ = ["RunConfig", "load_config", "read_toml", "parse_config", "build", "ru
 
 PLANTS: dict[str, Callable[[Table], Any]] = {}
 REFERENCES: dict[str, Callable] = {}
+
+#: the key under which :func:`load_config` records the config file's folder in the raw
+#: data, so that relative paths (``plant.path``, ``reference.path``, a factory's module)
+#: resolve against it wherever the data is parsed again (sweeps, workers)
+CONFIG_DIR_KEY = "__dir__"
+_CONFIG_DIR: contextvars.ContextVar[Path | None] = contextvars.ContextVar("config_dir",
+                                                                          default=None)
+
+
+def config_dir() -> Path | None:
+    """Folder of the configuration file being parsed (``None`` for a dict from Python)."""
+    return _CONFIG_DIR.get()
 
 
 def register_plant(name):
@@ -72,8 +86,11 @@ class RunConfig:
 
 # ---------------------------------------------------------------- loading
 def load_config(path: str | Path) -> RunConfig:
-    """Read and check a run configuration file."""
-    return parse_config(read_toml(path))
+    """Read and check a run configuration file (relative paths in it are relative to its
+    folder)."""
+    data = read_toml(path)
+    data[CONFIG_DIR_KEY] = str(Path(path).resolve().parent)
+    return parse_config(data)
 
 
 def read_toml(path: str | Path) -> dict:
@@ -93,8 +110,25 @@ def read_toml(path: str | Path) -> dict:
     return data
 
 
-def parse_config(data: dict) -> RunConfig:
-    """Check a run configuration given as a dict (the parsed TOML)."""
+def parse_config(data: dict, base_dir: str | Path | None = None) -> RunConfig:
+    """Check a run configuration given as a dict (the parsed TOML).
+
+    ``base_dir`` is the folder relative paths are taken from (default: the one
+    :func:`load_config` recorded, else the working directory).
+    """
+    if not isinstance(data, dict):
+        raise ConfigError("", f"expected a table of keys, got {type(data).__name__}")
+    if base_dir is None:
+        base_dir = data.get(CONFIG_DIR_KEY)
+    token = _CONFIG_DIR.set(Path(base_dir) if base_dir is not None else None)
+    try:
+        return _parse_config(data)
+    finally:
+        _CONFIG_DIR.reset(token)
+
+
+def _parse_config(raw: dict) -> RunConfig:
+    data = {k: v for k, v in raw.items() if k != CONFIG_DIR_KEY}
     top = Table(data, "")
     steps = get_int(top, "steps", min_value=1)
     seed = get_int(top, "seed", default=0, min_value=0)
@@ -119,7 +153,7 @@ def parse_config(data: dict) -> RunConfig:
     if warmup is not None and warmup >= steps:
         raise ConfigError("metrics.warmup", f"expected fewer samples than steps = {steps}, "
                                             f"got {warmup}")
-    return RunConfig(data, steps, seed, plant, snr, {"type": rtype, **reference},
+    return RunConfig(raw, steps, seed, plant, snr, {"type": rtype, **reference},
                      controller, warmup)
 
 
@@ -411,18 +445,13 @@ def build(cfg: RunConfig, controller_override: dict | None = None) -> Built:
     warmup = metrics_warmup(cfg)
     spec = controller_override or cfg.controller or {"type": "umodel-imc",
                                                      "imc": default_imc(plant)}
-    model = true_theta = None
-    if spec["type"] == "pid":
-        controller = make_pid(spec, plant, reference, warmup)
-    else:
-        imc = spec["imc"]
-        model = UModel(plant.p, plant.m, imc.degree, imc.a0)
-        if imc.excitation_steps is None and hold > 0:
-            imc = replace(imc, excitation_steps=start_up_length(model, hold))
-        controller = UModelIMC(model, imc, plant.u_min, plant.u_max, c_rng,
-                               u_rest=plant.rest_input())
-        if isinstance(plant, UModelPlant) and model == plant.structure():
-            true_theta = plant.true_theta(model)
+    controller, model = make_controller(spec, plant, hold, c_rng, reference, warmup)
+    true_theta = None
+    if model is not None and isinstance(plant, UModelPlant) and model == plant.structure():
+        true_theta = plant.true_theta(model)
+    if cfg.warmup is None and hold == 0:
+        # no holds (a sine, recorded data): the start-up excitation is left out instead
+        warmup = min(int(getattr(controller, "n_excitation", 0)), cfg.steps // 2)
     return Built(cfg, plant, controller, reference, noise, warmup, model, true_theta)
 
 
@@ -452,21 +481,26 @@ def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDContro
 
 
 def tuned_pid(plant, reference, warmup, decouple=True) -> PIDGains:
-    """The project's tuned baseline: the plant's own tuner if it has one, else ITAE.
+    """The project's tuned baseline: the plant's own tuner if it has one, else ITAE over
+    :func:`pid_tuning_reference` (steps between steady states of the operating range).
 
-    The ITAE is taken over :func:`pid_tuning_reference` when the plant has a steady-state
-    map, else over the first samples of the run's own reference.
+    Raises
+    ------
+    UnreachableError
+        The plant has no steady state at some corner of its operating range (it did not
+        settle there): fixed gains cannot be tuned over that range, and the tuner says so
+        rather than tune on something else.
     """
     hook = getattr(plant, "tuned_pid", None)
     if hook is not None:
         return hook()
     hold = int(np.clip(warmup or 200, 50, 200))
     try:
-        tuning, w = pid_tuning_reference(plant, hold), hold
-    except UModelError:
-        n = min(len(reference) - 1, 1600)
-        tuning, w = reference[:n + 1], min(warmup, n // 2)
-    return tune_pid(plant, tuning, warmup=w, decouple=decouple)
+        tuning = pid_tuning_reference(plant, hold)
+    except UnreachableError as exc:
+        raise UnreachableError(f"cannot tune the PID baseline: its tuning steps between the "
+                               f"steady states of the operating range, and {exc}")
+    return tune_pid(plant, tuning, warmup=hold, decouple=decouple)
 
 
 def pid_tuning_reference(plant, hold: int) -> np.ndarray:

@@ -63,6 +63,8 @@ class SimulationResult:
     output_names: tuple = ()
     input_names: tuple = ()
     info: dict = field(default_factory=dict)
+    warmup: int = 0
+    """First sample of the metrics' window."""
     steps_requested: int | None = None
     """Samples the run was asked for (more than :attr:`steps` if the plant's output
     diverged; a controller that declares divergence is taken out of the loop and the
@@ -307,5 +309,5 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
         flags={k: f[sl] for k, f in flags.items()}, metrics=metrics,
         diverged=diverged_at is not None, diverged_at=diverged_at, seconds=seconds,
         dt=plant.dt, output_names=plant.output_names_or_default(),
-        input_names=plant.input_names_or_default(), steps_requested=steps,
+        input_names=plant.input_names_or_default(), warmup=int(warmup), steps_requested=steps,
         info=info_out)

@@ -1,0 +1,396 @@
+"""A user's own plant and controller: the Plant and Controller protocols, FunctionPlant,
+python-control systems, the ``python`` plant type and data references in run files,
+and results in CSV, Parquet, MAT and python-control's TimeResponseData."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import umodel
+from umodel.config import build, load_config, parse_config
+from umodel.errors import DimensionError, UnreachableError
+from umodel.plants import FunctionPlant, from_control, heat_exchanger
+
+control = pytest.importorskip("control")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "umodel", *map(str, args)],
+                          capture_output=True, text=True, timeout=300, cwd=cwd)
+
+
+# ------------------------------------------------------------------ protocols
+def test_default_controller_is_the_cli_controller():
+    """``default_controller(plant, hold, seed)`` and a run file with the same plant,
+    reference and seed choose the same inputs, sample for sample."""
+    cfg = load_config(ROOT / "examples" / "heat_exchanger.toml").with_overrides(steps=700)
+    b = build(cfg)
+    cli = umodel.run(cfg)
+    ctl = umodel.default_controller(b.plant, hold=300, seed=cfg.seed)
+    py = umodel.simulate(b.plant, ctl, b.reference, b.noise)
+    np.testing.assert_array_equal(py.inputs, cli.inputs)
+    assert py.warmup == b.warmup == 300        # the CLI's default: one hold
+    assert py.metrics == cli.metrics
+
+
+def test_default_controller_overrides_are_checked_as_toml_keys():
+    plant = heat_exchanger()
+    assert umodel.default_controller(plant, estimator="nlms").config.estimator == "nlms"
+    with pytest.raises(umodel.errors.ConfigError, match="degree"):
+        umodel.default_controller(plant, degree=0)
+    with pytest.raises(umodel.errors.ConfigError, match="stpes|unknown key"):
+        umodel.default_controller(plant, stpes=3)
+
+
+def test_reset_repeats_the_run_exactly():
+    """Controller protocol: ``reset`` rewinds parameters, excitation and randomness."""
+    plant = heat_exchanger()
+    r = umodel.signals.steps([[1.0, 0.8], [2.0, 1.7]], 200, 601)
+    for ctl in (umodel.default_controller(plant, hold=200, seed=3),
+                umodel.default_controller(plant, type="pid", kp=0.2, ki=0.05, kd=0.0)):
+        a = umodel.simulate(plant, ctl, r)
+        ctl.reset()
+        b = umodel.simulate(plant, ctl, r)
+        np.testing.assert_array_equal(a.inputs, b.inputs)
+        assert isinstance(ctl, umodel.Controller)
+
+
+class _Proportional:
+    """A user's own controller: only the protocol (step, reset, diverged)."""
+
+    def __init__(self, k):
+        self.k, self.diverged, self.calls = k, False, 0
+
+    def step(self, y, r_next):
+        self.calls += 1
+        return 0.5 + self.k * (np.asarray(r_next) - y), None
+
+    def reset(self):
+        self.calls = 0
+
+
+def test_a_users_controller_runs_and_its_inputs_are_clipped_by_the_driver():
+    plant = FunctionPlant(lambda x, u: 0.8 * x + 0.2 * u, lambda x: x, x0=[0.0],
+                          u_min=[0.0], u_max=[1.0])
+    ctl = _Proportional(k=100.0)                 # asks for far more than the limits
+    res = umodel.simulate(plant, ctl, np.full(101, 0.7))
+    assert ctl.calls == 100
+    assert np.all((res.inputs >= 0.0) & (res.inputs <= 1.0))
+    assert res.inputs[0, 0] == 1.0               # 0.5 + 100 * 0.7 clipped to u_max
+
+
+# -------------------------------------------------------------- FunctionPlant
+def test_function_plant_discrete_matches_its_recursion():
+    plant = FunctionPlant(lambda x, u: np.array([0.5 * x[0] + u[0] ** 2, x[0]]),
+                          lambda x: x[:1] + x[1:], x0=[1.0, 0.0], u_min=[-1], u_max=[1])
+    s = plant.initial_state()
+    x = np.array([1.0, 0.0])
+    for u in (0.3, -0.8, 1.0):
+        assert plant.output(s)[0] == pytest.approx(x[0] + x[1])
+        s = plant.step(s, np.array([u]))
+        x = np.array([0.5 * x[0] + u ** 2, x[0]])
+    assert plant.output(s)[0] == pytest.approx(x[0] + x[1])
+
+
+def test_function_plant_continuous_zoh_matches_the_exact_solution():
+    """``dx/dt = -x + u`` with ``u`` held over ``dt``: ``x(dt) = e^-dt x + (1 - e^-dt) u``
+    (the exact zero-order-hold solution), to the solver's tolerance."""
+    plant = FunctionPlant(lambda x, u: -x + u, lambda x: x, x0=[2.0], u_min=[-5],
+                          u_max=[5], dt=0.5, continuous=True)
+    s = plant.step(plant.initial_state(), np.array([1.0]))
+    exact = np.exp(-0.5) * 2.0 + (1 - np.exp(-0.5)) * 1.0
+    assert plant.output(s)[0] == pytest.approx(exact, rel=1e-7)
+
+
+def test_function_plant_errors_name_what_is_wrong():
+    with pytest.raises(DimensionError, match="update"):
+        FunctionPlant(lambda x, u: np.zeros(3), lambda x: x[:1], x0=[0.0, 0.0],
+                      u_min=[0], u_max=[1])
+    with pytest.raises(DimensionError, match="u_min"):
+        FunctionPlant(lambda x, u: x, lambda x: x, x0=[0.0], u_min=[1], u_max=[0])
+
+
+# ---------------------------------------------------------------- steady state
+def test_steady_state_by_simulation_and_an_integrator_that_never_settles():
+    lag = FunctionPlant(lambda x, u: 0.9 * x + 0.1 * np.tanh(u), lambda x: x, x0=[0.0],
+                        u_min=[-2], u_max=[2])
+    assert lag.steady_state([1.0])[0] == pytest.approx(np.tanh(1.0), rel=1e-6)
+    integ = FunctionPlant(lambda x, u: x + u, lambda x: x, x0=[0.0], u_min=[0.1],
+                          u_max=[1])
+    with pytest.raises(UnreachableError, match="did not settle"):
+        integ.steady_state([0.5])
+    # the PID tuner says why it cannot tune instead of tuning on something else
+    from umodel.config.run import tuned_pid
+    with pytest.raises(UnreachableError, match="cannot tune the PID"):
+        tuned_pid(integ, None, 100)
+
+
+def test_reachable_steps_and_the_tuned_pid_work_on_a_function_plant():
+    plant = FunctionPlant(lambda x, u: 0.8 * x + 0.2 * (u + 0.5 * u ** 3), lambda x: x,
+                          x0=[0.0], u_min=[-1], u_max=[1])
+    r = umodel.signals.reachable_steps(plant, 60, 361, np.random.default_rng(1))
+    ctl = umodel.default_controller(plant, hold=60, type="pid")
+    res = umodel.simulate(plant, ctl, r)
+    assert res.metrics["relative_rmse"][0] < 0.5 and not res.diverged
+
+
+# ------------------------------------------------------------- python-control
+def _zoh_reference(sys, x0, U, dt):
+    """python-control's own ``input_output_response``, one sample at a time with the
+    input held (a zero-order hold), from the state the last sample ended in."""
+    x, ys = np.asarray(x0, float), []
+    for u in U:
+        resp = control.input_output_response(
+            sys, [0.0, dt], np.column_stack([u, u]), x, return_states=True,
+            solve_ivp_kwargs={"rtol": 1e-11, "atol": 1e-12})
+        ys.append(resp.outputs[:, 0] if resp.outputs.ndim > 1 else np.atleast_1d(
+            resp.outputs[0]))
+        x = resp.states[:, -1]
+    return np.array(ys)
+
+
+def test_from_control_nonlinear_matches_input_output_response():
+    def upd(t, x, u, params):
+        return np.array([-params["a"] * np.sqrt(max(x[0], 0.0)) + u[0],
+                         x[0] - x[1]])
+
+    sys = control.nlsys(upd, lambda t, x, u, p: x[1:], states=2, inputs=1, outputs=1,
+                        params={"a": 0.5})
+    plant = from_control(sys, [0.0], [1.0], dt=0.5, x0=[1.0, 0.2])
+    U = np.random.default_rng(0).uniform(0, 1, (12, 1))
+    s, ys = plant.initial_state(), []
+    for u in U:
+        ys.append(plant.output(s))
+        s = plant.step(s, u)
+    ref = _zoh_reference(sys, [1.0, 0.2], U, 0.5)
+    np.testing.assert_allclose(np.array(ys), ref, rtol=1e-6, atol=1e-8)
+
+
+def test_from_control_continuous_linear_matches_input_output_response():
+    sys = control.ss([[-0.5, 1.0], [0.0, -2.0]], [[0.0], [1.0]], [[1.0, 0.0]], 0)
+    plant = from_control(sys, [-1.0], [1.0], dt=0.2, x0=[0.3, -0.1])
+    U = np.random.default_rng(1).uniform(-1, 1, (15, 1))
+    s, ys = plant.initial_state(), []
+    for u in U:
+        ys.append(plant.output(s))
+        s = plant.step(s, u)
+    np.testing.assert_allclose(np.array(ys), _zoh_reference(sys, [0.3, -0.1], U, 0.2),
+                               rtol=1e-7, atol=1e-9)
+
+
+def test_from_control_discrete_and_transfer_function():
+    G = control.tf([0.5], [1.0, -0.5], dt=1.0)        # y(t+1) = 0.5 y + 0.5 u: gain 1
+    plant = from_control(G, [0.0], [2.0])
+    assert plant.dt == 1.0
+    U = np.linspace(0, 2, 10)
+    resp = control.forced_response(G, np.arange(10), U, 0.0)
+    s, ys = plant.initial_state(), []
+    for u in U:
+        ys.append(plant.output(s)[0])
+        s = plant.step(s, np.array([u]))
+    np.testing.assert_allclose(ys, resp.outputs, atol=1e-12)
+    assert plant.steady_state([1.5])[0] == pytest.approx(1.5)
+    with pytest.raises(DimensionError, match="dt"):
+        from_control(control.tf([1.0], [1.0, 1.0]), [0], [1])       # continuous, no dt
+
+
+# ------------------------------------------------------------------ results
+def test_results_export_to_dataframe_mat_parquet_and_python_control(tmp_path):
+    scipy_io = pytest.importorskip("scipy.io")
+    pd = pytest.importorskip("pandas")
+    plant = heat_exchanger()
+    r = umodel.signals.steps([[1.0, 0.8], [2.0, 1.7]], 100, 301)
+    res = umodel.simulate(plant, umodel.default_controller(plant, hold=100), r)
+    df = res.to_dataframe()
+    assert len(df) == 300 and df.index.name == "t" and "u_u1" in df
+    mat = scipy_io.loadmat(res.save(tmp_path / "run.mat"))
+    for k in ("t", "r", "y", "y_measured", "u", "y_model"):
+        assert k in mat
+    np.testing.assert_array_equal(mat["u"], res.inputs)
+    assert mat["t"].shape == (300, 1)
+    back = pd.read_parquet(res.save(tmp_path / "run.parquet"))
+    np.testing.assert_array_equal(back["y_y1"].to_numpy(), res.output[:, 0])
+    resp = res.to_control()
+    assert resp.outputs.shape == (2, 300) and resp.inputs.shape == (2, 300)
+    info = control.step_info(resp.outputs[0, 100:200], resp.time[100:200])
+    assert np.isfinite(info["SettlingTime"])
+
+
+def test_references_from_python_callables_and_1d_arrays():
+    plant = FunctionPlant(lambda x, u: 0.5 * x + u, lambda x: x, x0=[0.0], u_min=[-1],
+                          u_max=[1])
+    ctl = _Proportional(0.0)
+    res = umodel.simulate(plant, ctl, lambda t: np.sin(t), steps=50)
+    np.testing.assert_allclose(res.reference[:, 0], np.sin(np.arange(50)))
+    res = umodel.simulate(plant, ctl, np.linspace(0, 1, 21))
+    assert res.steps == 20
+
+
+# ----------------------------------------------------------- run files (TOML)
+_MODULE = '''
+import numpy as np
+import umodel
+
+class Tank(umodel.Plant):
+    """y(t+1) = a y + b sqrt(u): a plant the project has never seen."""
+    p, m = 1, 1
+    u_min, u_max = np.array([0.0]), np.array([4.0])
+    def __init__(self, a=0.9, b=0.2):
+        self.a, self.b = a, b
+    def initial_state(self):
+        return np.zeros(1)
+    def output(self, s):
+        return s.copy()
+    def step(self, s, u):
+        return self.a * s + self.b * np.sqrt(np.clip(u, 0, None))
+
+def make(a=0.9, b=0.2):
+    return Tank(a, b)
+
+def make_ss():
+    import control
+    return control.ss([[-0.2]], [[0.2]], [[1.0]], [[0.0]])
+
+def not_a_plant():
+    return 42
+'''
+
+
+@pytest.fixture()
+def user_dir(tmp_path):
+    d = tmp_path / "elsewhere"
+    d.mkdir()
+    (d / "my_tank_plants.py").write_text(_MODULE)
+    return d
+
+
+def _write(d, body, name="run.toml"):
+    p = d / name
+    p.write_text(textwrap.dedent(body))
+    return p
+
+
+def test_python_plant_from_the_cli_with_logs_every_loader_reads(user_dir, tmp_path):
+    scipy_io = pytest.importorskip("scipy.io")
+    pd = pytest.importorskip("pandas")
+    cfg = _write(user_dir, """
+        steps = 600
+        [plant]
+        type = "python"
+        factory = "my_tank_plants:make"
+        params = { a = 0.85 }
+        noise_snr_db = 30
+        [reference]
+        type = "reachable-steps"
+        hold = 150
+    """)
+    out = tmp_path / "out"
+    out.mkdir()
+    p = _cli("simulate", cfg, "--json", "--log", out / "run.mat", "--plot", out / "run.png",
+             cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert s["outputs"] == 1 and not s["diverged"] and s["relative_rmse"][0] < 0.3
+    assert (out / "run.png").stat().st_size > 10_000
+    assert scipy_io.loadmat(out / "run.mat")["u"].shape == (600, 1)
+    p = _cli("simulate", cfg, "--log", out / "run.parquet", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert len(pd.read_parquet(out / "run.parquet")) == 600
+    p = _cli("simulate", cfg, "--log", out / "run.csv", cwd=tmp_path)
+    assert len(pd.read_csv(out / "run.csv")) == 600
+
+
+def test_python_factory_returning_a_control_system(user_dir):
+    cfg = _write(user_dir, """
+        steps = 300
+        [plant]
+        type = "python"
+        factory = "my_tank_plants:make_ss"
+        u_min = [0.0]
+        u_max = [2.0]
+        dt = 1.0
+        [reference]
+        type = "sine"
+        offset = [1.0]
+        amplitude = [0.4]
+        period = 100
+    """)
+    c = load_config(cfg)
+    res = umodel.run(c)
+    assert res.warmup == umodel.build(c).controller.n_excitation    # no hold: the start-up
+    assert res.metrics["relative_rmse"][0] < 0.3
+
+
+@pytest.mark.parametrize("plant, key, words", [
+    ('factory = "no_such_module_xyz:make"', "plant.factory", "cannot import"),
+    ('factory = "my_tank_plants:nothing"', "plant.factory", "no attribute"),
+    ('factory = "my_tank_plants"', "plant.factory", "module:callable"),
+    ('factory = "my_tank_plants:not_a_plant"', "plant.factory", "umodel.Plant"),
+    ('factory = "my_tank_plants:make"\nparams = { gain = 2 }', "plant.params", "gain"),
+    ('factory = "my_tank_plants:make_ss"', "plant.u_min", "missing"),
+    ('factory = "my_tank_plants:make_ss"\nu_min = [0]\nu_max = [1]', "plant.dt", "dt"),
+])
+def test_bad_python_plant_tables_exit_2_naming_the_key(user_dir, plant, key, words):
+    cfg = _write(user_dir, f"""
+steps = 10
+[plant]
+type = "python"
+{plant}
+[reference]
+type = "steps"
+levels = [[1.0]]
+hold = 5
+""")
+    p = _cli("simulate", cfg)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.count("\n") == 1 and key in p.stderr and words in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_file_reference_with_time_column_named_columns_and_parquet(user_dir):
+    pd = pytest.importorskip("pandas")
+    (user_dir / "ref.csv").write_text("t,y1\n0,0.5\n2.5,1.0\n7,0.2\n")
+    base = {"steps": 10, "plant": {"type": "python", "factory": "my_tank_plants:make"},
+            "reference": {"type": "file", "path": "ref.csv"}}
+    cfg = parse_config(base, base_dir=user_dir)
+    r = umodel.build(cfg).reference[:, 0]
+    # hold: the value given at or before t = 0, 1, 2, ... (dt = 1)
+    np.testing.assert_array_equal(r[:9], [0.5, 0.5, 0.5, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2])
+    base["reference"]["interpolation"] = "linear"
+    r = umodel.build(parse_config(base, base_dir=user_dir)).reference[:, 0]
+    assert r[1] == pytest.approx(0.5 + 0.5 * 1 / 2.5)
+    pd.DataFrame({"y1": [0.1, 0.2, 0.3]}).to_parquet(user_dir / "ref.parquet")
+    base["reference"] = {"type": "file", "path": "ref.parquet"}
+    r = umodel.build(parse_config(base, base_dir=user_dir)).reference[:, 0]
+    np.testing.assert_array_equal(r[:5], [0.1, 0.2, 0.3, 0.3, 0.3])   # last value held
+    (user_dir / "bad.csv").write_text("a,b\n1,2\n")
+    base["reference"] = {"type": "file", "path": "bad.csv"}
+    with pytest.raises(umodel.errors.ConfigError, match="reference.path"):
+        parse_config(base, base_dir=user_dir)
+
+
+def test_multisine_has_the_asked_peak_and_periods():
+    r = umodel.signals.multisine([1.0, 2.0], [0.5, 0.2], [50, 25, 10], 200)
+    np.testing.assert_allclose(np.max(np.abs(r - [1.0, 2.0]), axis=0), [0.5, 0.2])
+    np.testing.assert_allclose(r[:50], r[50:100], atol=1e-12)        # period 50 in all
+
+
+def test_examples_run():
+    """The README's and docs' example scripts run as written (shortened)."""
+    for script, args in (("custom_plant.py", ["--steps", "400"]),
+                         ("control_plant.py", ["--steps", "300"])):
+        p = subprocess.run([sys.executable, str(ROOT / "examples" / script), *args],
+                           capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        assert "relative_rmse" in p.stdout
+    p = _cli("simulate", ROOT / "examples" / "own_plant" / "own_plant_control.toml",
+             "--json", "--steps", "300")
+    assert p.returncode == 0, p.stderr

@@ -1,0 +1,88 @@
+"""The controller a run gets: the one :func:`default_controller` returns from Python and
+``umodel simulate`` builds from a run file, by the same code."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..control.imc import UModelIMC
+from ..errors import ConfigError
+from ..model import UModel
+from .schema import Table
+
+__all__ = ["default_controller", "make_controller", "controller_rng"]
+
+
+def controller_rng(seed: int) -> np.random.Generator:
+    """The controller's generator of a run with master ``seed`` (the third child of
+    ``SeedSequence(seed)``; the reference and the noise take the first two)."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+
+
+def make_controller(spec: dict, plant, hold: int, rng: np.random.Generator,
+                    reference: np.ndarray | None = None, warmup: int = 0):
+    """The controller of a checked ``[controller]`` spec, and its model (``None`` for PID).
+
+    ``hold`` is the reference's samples per level (0 if it has none): with a step
+    reference the start-up excitation is sized to end within the first hold
+    (:func:`~umodel.config.run.start_up_length`).
+    """
+    from .run import make_pid, start_up_length
+    if spec["type"] == "pid":
+        return make_pid(spec, plant, reference, warmup), None
+    imc = spec["imc"]
+    model = UModel(plant.p, plant.m, imc.degree, imc.a0)
+    if imc.excitation_steps is None and hold > 0:
+        imc = replace(imc, excitation_steps=start_up_length(model, hold))
+    return UModelIMC(model, imc, plant.u_min, plant.u_max, rng,
+                     u_rest=plant.rest_input()), model
+
+
+def default_controller(plant, hold: int | None = None, seed: int = 0, **overrides):
+    """The controller ``umodel simulate`` builds for ``plant``.
+
+    Parameters
+    ----------
+    plant : Plant
+    hold : int, optional
+        Samples each level of a step reference is held; the start-up excitation then ends
+        within the first hold, as ``umodel simulate`` sizes it. ``None``: no holds (a
+        sine, recorded data), the controller's own default length.
+    seed : int
+        The run's master seed (the controller draws its start-up excitation from the same
+        child generator as ``umodel simulate`` with ``seed = seed``).
+    **overrides
+        Keys of the ``[controller]`` table (docs/contract.md), checked the same way:
+        ``estimator="nlms"``, ``learning_rate=0.5``, ``degree=2``, ``type="pid"``, ...
+
+    Returns
+    -------
+    Controller
+        A :class:`~umodel.control.imc.UModelIMC` (or a tuned
+        :class:`~umodel.control.pid.PIDController` for ``type="pid"``).
+
+    Examples
+    --------
+    >>> import umodel
+    >>> from umodel.plants import heat_exchanger
+    >>> ctl = umodel.default_controller(heat_exchanger(), hold=300, seed=0)
+    >>> ctl.config.estimator, ctl.config.degree, ctl.n_excitation
+    ('rls', 3, 51)
+    >>> umodel.default_controller(heat_exchanger(), degree=2).config.degree
+    2
+    """
+    from .run import _parse_controller, default_imc
+    if hold is not None and (isinstance(hold, bool) or int(hold) != hold or hold < 1):
+        raise ConfigError("hold", f"expected an integer >= 1 or None, got {hold!r}")
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise ConfigError("seed", f"expected an integer >= 0, got {seed!r}")
+    if overrides:
+        spec = _parse_controller(Table(dict(overrides), ""), plant)
+    else:
+        spec = {"type": "umodel-imc", "imc": default_imc(plant)}
+    h = int(hold or 0)
+    warmup = h
+    controller, _ = make_controller(spec, plant, h, controller_rng(int(seed)), None, warmup)
+    return controller
