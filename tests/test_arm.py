@@ -10,8 +10,9 @@ from umodel.cli.main import main as cli_main
 from umodel.config import build, parse_config
 from umodel.control.pid import PIDController
 from umodel.errors import ConfigError, UnreachableError
-from umodel.plants.robot_arm import (ARM_DEFAULTS, RobotArm, _pid_arm_run, arm_energy,
-                                     pid_tuning_reference, tune_arm_pid)
+from umodel.plants.robot_arm import ARM_DEFAULTS, RobotArm, arm_energy
+from umodel.tuning import PID_TUNERS
+from umodel.tuning.arm import _pid_arm_run, pid_tuning_reference, tune_arm_pid
 from umodel.simulation import simulate
 
 
@@ -162,15 +163,15 @@ def test_pid_kernel_equals_the_pid_controller():
     ref = pid_tuning_reference(arm)
     res = simulate(arm, PIDController(gains, arm.u_min, arm.u_max), ref, None, len(ref) - 1)
     err = np.empty((len(ref) - 1, 2))
-    _pid_arm_run(np.r_[gains.kp, gains.ki, gains.kd], gains.derivative_filter, arm._cv,
-                 arm.dt / arm.substeps, arm.substeps, ref, arm._noise, arm._adc_lo, arm._lsb,
-                 arm._adc_max, err)
+    cv, h, nsub, noise, lo, lsb, top = arm.kernel_args()
+    _pid_arm_run(np.r_[gains.kp, gains.ki, gains.kd], gains.derivative_filter, cv, h, nsub,
+                 ref, noise, lo, lsb, top, err)
     np.testing.assert_allclose(res.reference - res.output, err, atol=1e-12)
 
 
 def test_tuned_pid_is_cached_and_settles_at_no_load():
     arm = RobotArm(load="strings")
-    g1, g2 = arm.tuned_pid(), RobotArm().tuned_pid()
+    g1, g2 = PID_TUNERS["robot-arm"](arm), PID_TUNERS["robot-arm"](RobotArm())
     assert g1 is g2                                   # tuned on the no-load arm, cached
     from umodel.experiments.section6 import step_metrics
     ref = pid_tuning_reference(RobotArm())

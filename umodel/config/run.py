@@ -330,9 +330,10 @@ def default_imc(plant) -> IMCConfig:
         # the analysis of Sections 4-5 is about LMS-family updates: NLMS at half the bound
         return IMCConfig(degree=s.degree, a0=s.a0, estimator="nlms", learning_rate=0.5,
                          regressor_outputs="measured", feedback_filter=0.1)
-    hook = getattr(plant, "default_controller", None)
-    if hook is not None:
-        return hook()
+    from ..tuning import CONTROLLER_PRESETS
+    preset = CONTROLLER_PRESETS.get(getattr(plant, "kind", None))
+    if preset is not None:
+        return preset(plant)
     return IMCConfig(estimator="rls", learning_rate=0.999)
 
 
@@ -491,9 +492,10 @@ def tuned_pid(plant, reference, warmup, decouple=True) -> PIDGains:
         settle there): fixed gains cannot be tuned over that range, and the tuner says so
         rather than tune on something else.
     """
-    hook = getattr(plant, "tuned_pid", None)
-    if hook is not None:
-        return hook()
+    from ..tuning import PID_TUNERS
+    tuner = PID_TUNERS.get(getattr(plant, "kind", None))
+    if tuner is not None:
+        return tuner(plant)
     hold = int(np.clip(warmup or 200, 50, 200))
     try:
         tuning = pid_tuning_reference(plant, hold)

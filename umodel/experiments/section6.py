@@ -150,7 +150,7 @@ def run_experiment(exp: Experiment, simulate_fn=None):
 
 def retuned_pid_config(data: dict) -> dict:
     """``[controller]`` of a PID tuned by the same ITAE procedure on the *loaded* arm."""
-    from ..plants.robot_arm import PID_TUNING, tune_arm_pid
+    from ..tuning.arm import PID_TUNING, tune_arm_pid
     plant = parse_config(dict(data, controller={"type": "pid"})).plant
     g = tune_arm_pid(plant)
     return {"type": "pid", "kp": g.kp.tolist(), "ki": g.ki.tolist(), "kd": g.kd.tolist(),
