@@ -3,35 +3,17 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 from pathlib import Path
 
-import numpy as np
 
 from ..errors import ConfigError
+from ..simulation.export import to_jsonable
 
 __all__ = ["to_jsonable", "print_json", "write_log", "LOG_FORMATS"]
 
 LOG_FORMATS = (".csv", ".parquet", ".mat", ".npz", ".json")
-
-
-def to_jsonable(obj):
-    """Numbers, lists and dicts only; non-finite floats become ``None`` (never NaN in JSON)."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
 
 
 def print_json(obj, stream=None):

@@ -17,10 +17,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..control.imc import (ESTIMATORS, IMCConfig, UModelIMC, default_excitation_steps,
+from ..control.imc import (ESTIMATORS, IMCConfig, default_excitation_steps,
                            require_excitation)
 from ..control.pid import PIDController, PIDGains, static_decoupler, tune_pid
-from ..errors import ConfigError, UModelError, UnreachableError
+from ..errors import ConfigError, UnreachableError
 from ..inversion import REMEDIES, NewtonOptions
 from ..model import A0Spec, UModel
 from ..plants import HammersteinPlant, UModelPlant, heat_exchanger

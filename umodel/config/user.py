@@ -43,7 +43,7 @@ from ..errors import ConfigError, UModelError
 from ..plants.base import Plant
 from ..signals.references import from_table, multisine, sine
 from .run import REFERENCE_MAKERS, config_dir, register_plant, register_reference
-from .schema import Table, describe, get_float, get_int, get_str, get_table, get_vector
+from .schema import Table, describe, get_float, get_str, get_table, get_vector
 
 __all__ = ["python_plant", "load_factory", "read_columns"]
 

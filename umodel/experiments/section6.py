@@ -311,7 +311,7 @@ def reproduce(out: str | Path = "reproduce-out", quick: bool = False, progress: 
     summary["comparison"] = _comparison(summary)
     summary["meta"] = {"quick": bool(quick), "seconds": time.perf_counter() - t0}
     _write_tables(out, summary, [e.key for e in exps])
-    from ..cli.common import to_jsonable
+    from ..simulation.export import to_jsonable
     (out / "summary.json").write_text(json.dumps(to_jsonable(summary), indent=2,
                                                  allow_nan=False) + "\n")
     return summary

@@ -17,7 +17,7 @@ no algebraic loop.
 from __future__ import annotations
 
 import inspect
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 

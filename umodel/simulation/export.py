@@ -16,23 +16,26 @@ import numpy as np
 
 from ..errors import ConfigError
 
-__all__ = ["FORMATS", "save", "to_dataframe", "to_control", "mat_arrays"]
+__all__ = ["FORMATS", "save", "to_dataframe", "to_control", "mat_arrays", "to_jsonable"]
 
 #: file endings :func:`save` knows
 FORMATS = (".csv", ".parquet", ".mat", ".npz", ".json")
 
 
-def _jsonable(obj):
+def to_jsonable(obj):
+    """Numbers, lists and dicts only; non-finite floats become ``None`` (never NaN in JSON)."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [to_jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
     if isinstance(obj, np.integer):
         return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
     return obj
 
 
@@ -98,7 +101,7 @@ def save(result, path: str | os.PathLike) -> Path:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, **cols)
         else:
-            tmp.write_text(json.dumps(_jsonable(cols), allow_nan=False))
+            tmp.write_text(json.dumps(to_jsonable(cols), allow_nan=False))
         tmp.replace(p)
     finally:
         if tmp.exists():

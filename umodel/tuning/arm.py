@@ -12,7 +12,7 @@ from ..control.imc import IMCConfig
 from ..control.pid import PIDGains
 from ..inversion import NewtonOptions
 from ..model import A0Spec
-from ..plants.robot_arm import _njit, arm_rk4, read_sensor
+from ..plants.robot_arm import RobotArm, _njit, arm_rk4, read_sensor
 
 __all__ = ["default_arm_controller", "paper_arm_controller", "tune_arm_pid", "pid_itae",
            "pid_tuning_reference", "PID_TUNING"]
