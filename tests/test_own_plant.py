@@ -394,3 +394,36 @@ def test_examples_run():
     p = _cli("simulate", ROOT / "examples" / "own_plant" / "own_plant_control.toml",
              "--json", "--steps", "300")
     assert p.returncode == 0, p.stderr
+
+
+def test_a_python_plant_in_a_sweep_on_local_workers(user_dir, tmp_path):
+    """Sweeps take a user's plant: the factory module is found from the sweep file's
+    folder in every Dask worker process, and each row equals a single run."""
+    pd = pytest.importorskip("pandas")
+    pytest.importorskip("dask.distributed")
+    sweep = _write(user_dir, """
+        [base]
+        steps = 300
+        [base.plant]
+        type = "python"
+        factory = "my_tank_plants:make"
+        [base.reference]
+        type = "reachable-steps"
+        hold = 100
+        [grid]
+        seed = [0, 1]
+        "plant.params.a" = [0.8, 0.9]
+    """, "sweep.toml")
+    out = tmp_path / "rows.parquet"
+    p = _cli("sweep", sweep, "--out", out, "--workers", "2", "--no-progress", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    rows = pd.read_parquet(out)
+    assert len(rows) == 4 and not rows["error"].fillna("").astype(bool).any()
+    one = rows.iloc[0]
+    cfg = parse_config({"steps": 300, "seed": int(one["seed"]),
+                        "plant": {"type": "python", "factory": "my_tank_plants:make",
+                                  "params": {"a": float(one["plant.params.a"])}},
+                        "reference": {"type": "reachable-steps", "hold": 100}},
+                       base_dir=user_dir)
+    single = umodel.run(cfg).summary()
+    assert one["rmse_0"] == pytest.approx(single["rmse"][0], rel=1e-12)

@@ -110,8 +110,13 @@ def set_path(data: dict, path: str, value: Any) -> None:
 # ----------------------------------------------------------------- loading
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and check a sweep file (``[base]`` and ``[grid]``)."""
-    from ..config.run import read_toml
-    return parse_sweep(read_toml(path))
+    from ..config.run import CONFIG_DIR_KEY, read_toml
+    data = read_toml(path)
+    if isinstance(data.get("base"), dict):
+        # relative paths of the base (a plant's factory module, an FMU, a reference file)
+        # resolve against the sweep file's folder, in every worker
+        data["base"][CONFIG_DIR_KEY] = str(Path(path).resolve().parent)
+    return parse_sweep(data)
 
 
 def parse_sweep(data: dict) -> SweepSpec:
