@@ -427,3 +427,52 @@ def test_a_python_plant_in_a_sweep_on_local_workers(user_dir, tmp_path):
                        base_dir=user_dir)
     single = umodel.run(cfg).summary()
     assert one["rmse_0"] == pytest.approx(single["rmse"][0], rel=1e-12)
+
+
+class _NarendraPlant(umodel.Plant):
+    """Narendra & Parthasarathy (IEEE Trans. Neural Networks 1(1), 1990), Example 2:
+    ``y(k+1) = y(k) y(k-1) (y(k) + 2.5) / (1 + y(k)^2 + y(k-1)^2) + u(k)``; the limits
+    written as plain lists, as a user would."""
+
+    p, m = 1, 1
+    u_min, u_max = [-2.0], [2.0]
+
+    def initial_state(self):
+        return np.zeros(2)
+
+    def output(self, s):
+        return s[:1].copy()
+
+    def step(self, s, u):
+        y, y1 = s
+        return np.array([y * y1 * (y + 2.5) / (1 + y * y + y1 * y1) + u[0], y])
+
+
+def test_a_plant_from_the_literature_through_python_and_the_cli_gives_one_run(tmp_path):
+    import inspect
+    (tmp_path / "narendra.py").write_text("import numpy as np, umodel\n"
+                                          + inspect.getsource(_NarendraPlant))
+    cfg = _write(tmp_path, """
+        steps = 800
+        seed = 4
+        [plant]
+        type = "python"
+        factory = "narendra:_NarendraPlant"
+        noise_snr_db = 30
+        [reference]
+        type = "sine"
+        offset = [0.5]
+        amplitude = [1.0]
+        period = 50
+    """)
+    p = _cli("simulate", cfg, "--json")
+    assert p.returncode == 0, p.stderr
+    cli = json.loads(p.stdout)
+    c = load_config(cfg)
+    b = build(c)
+    plant = _NarendraPlant()
+    ctl = umodel.default_controller(plant, seed=4)          # no hold: a sine
+    res = umodel.simulate(plant, ctl, umodel.signals.sine([0.5], [1.0], 50, 801), b.noise)
+    assert res.metrics["rmse"] == cli["rmse"] and not res.diverged
+    assert res.warmup == ctl.n_excitation
+    assert isinstance(plant.u_min, np.ndarray)             # made arrays by the driver

@@ -73,7 +73,9 @@ def default_controller(plant, hold: int | None = None, seed: int = 0, **override
     >>> umodel.default_controller(heat_exchanger(), degree=2).config.degree
     2
     """
+    from ..plants.base import checked_plant
     from .run import _parse_controller, default_imc
+    checked_plant(plant)
     if hold is not None and (isinstance(hold, bool) or int(hold) != hold or hold < 1):
         raise ConfigError("hold", f"expected an integer >= 1 or None, got {hold!r}")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:

@@ -95,17 +95,12 @@ def _is_control_system(obj) -> bool:
 
 def check_plant(plant, key: str = "plant.factory") -> Plant:
     """A user's plant that keeps the Plant contract: sizes, limits, a finite first output."""
-    for name in ("p", "m"):
-        v = getattr(plant, name, None)
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ConfigError(key, f"the plant's {name} must be an int >= 1, got {v!r}")
-    for name in ("u_min", "u_max"):
-        v = np.asarray(getattr(plant, name, None), float)
-        if v.shape != (plant.m,) or not np.all(np.isfinite(v)):
-            raise ConfigError(key, f"the plant's {name} must be {plant.m} finite numbers, "
-                                   f"got {getattr(plant, name, None)!r}")
-    if np.any(np.asarray(plant.u_min) >= np.asarray(plant.u_max)):
-        raise ConfigError(key, "the plant's u_min must be < u_max")
+    from ..plants.base import checked_plant
+    try:
+        checked_plant(plant)
+    except UModelError as exc:
+        raise ConfigError(key, f"the factory's plant breaks the Plant protocol: "
+                               f"{str(exc).removeprefix('plant: ')}")
     dt = getattr(plant, "dt", 1.0)
     if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
         raise ConfigError(key, f"the plant's dt must be a number > 0, got {dt!r}")

@@ -51,9 +51,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UnreachableError
+from ..errors import DimensionError, UnreachableError
 
-__all__ = ["Plant", "recursion_stable", "recursion_steady_state", "simulated_steady_state"]
+__all__ = ["Plant", "recursion_stable", "recursion_steady_state", "simulated_steady_state",
+           "checked_plant"]
 
 #: the steady-state search by simulation: at most this many samples ...
 SETTLE_MAX_STEPS = 20000
@@ -132,6 +133,43 @@ def simulated_steady_state(plant, u, max_steps: int = SETTLE_MAX_STEPS,
         f"{window} samples): no steady state to build on")
 
 
+def checked_plant(plant):
+    """``plant``, checked against the protocol, its limits made float arrays in place.
+
+    Every driver calls it first, so that a subclass may write ``u_min = [0, 0]``.
+
+    Raises
+    ------
+    DimensionError
+        ``p`` or ``m`` not an int >= 1, or limits that are not ``m`` finite numbers with
+        ``u_min < u_max``.
+    """
+    for name in ("p", "m"):
+        v = getattr(plant, name, None)
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise DimensionError(f"plant: {name} must be an int >= 1, got {v!r}")
+    lims = []
+    for name in ("u_min", "u_max"):
+        raw = getattr(plant, name, None)
+        try:
+            v = np.asarray(raw, float).reshape(-1)
+        except (TypeError, ValueError):
+            v = np.array([])
+        if v.shape != (plant.m,) or not np.all(np.isfinite(v)):
+            raise DimensionError(f"plant: {name} must be {plant.m} finite numbers (m = "
+                                 f"{plant.m}), got {raw!r}")
+        lims.append(v)
+    if not np.all(lims[0] < lims[1]):
+        i = int(np.flatnonzero(~(lims[0] < lims[1]))[0])
+        raise DimensionError(f"plant: u_min[{i}] = {lims[0][i]} must be < u_max[{i}] = "
+                             f"{lims[1][i]}")
+    for name, v in zip(("u_min", "u_max"), lims):
+        if not (isinstance(getattr(plant, name), np.ndarray)
+                and getattr(plant, name).dtype == float):
+            object.__setattr__(plant, name, v)
+    return plant
+
+
 class Plant(ABC):
     """Abstract plant with ``p`` outputs, ``m`` inputs and actuator limits.
 
@@ -188,11 +226,13 @@ class Plant(ABC):
 
     def rest_input(self) -> np.ndarray:
         """Input the plant rests at before the run: 0 where inside the limits, else mid-range."""
-        mid = 0.5 * (self.u_min + self.u_max)
-        return np.where((self.u_min <= 0) & (self.u_max >= 0), 0.0, mid)
+        lo, hi = np.asarray(self.u_min, float), np.asarray(self.u_max, float)
+        return np.where((lo <= 0) & (hi >= 0), 0.0, 0.5 * (lo + hi))
 
     def clip(self, u) -> np.ndarray:
-        return np.clip(np.asarray(u, float), self.u_min, self.u_max)
+        """``u`` clipped to ``[u_min, u_max]``, as a float array."""
+        return np.clip(np.asarray(u, float), np.asarray(self.u_min, float),
+                       np.asarray(self.u_max, float))
 
     def release(self, state) -> None:
         """The run that ``state`` belongs to is over: free what it holds (default: nothing).
@@ -213,8 +253,9 @@ class Plant(ABC):
         Inputs are drawn uniformly in the limits shrunk by ``margin`` of the range on each
         side, so that every level is reachable with room to spare (ERRATA item 11).
         """
-        span = self.u_max - self.u_min
-        lo, hi = self.u_min + margin * span, self.u_max - margin * span
+        u_min, u_max = np.asarray(self.u_min, float), np.asarray(self.u_max, float)
+        span = u_max - u_min
+        lo, hi = u_min + margin * span, u_max - margin * span
         return np.array([self.steady_state(rng.uniform(lo, hi)) for _ in range(n)])
 
     def output_names_or_default(self) -> tuple[str, ...]:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DimensionError, DivergenceError
+from ..plants.base import checked_plant
 from .metrics import tracking_metrics
 
 __all__ = ["SimulationResult", "simulate", "default_warmup", "as_reference",
@@ -229,6 +230,7 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
     """
     if steps is not None and (isinstance(steps, bool) or int(steps) != steps or steps < 1):
         raise DimensionError(f"steps: expected an integer >= 1, got {steps!r}")
+    checked_plant(plant)
     reference = as_reference(reference, plant, steps)
     steps = len(reference) - 1 if steps is None else int(steps)
     if steps < 1:
@@ -236,6 +238,7 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
     if reference.shape[0] < steps + 1:
         reference = np.vstack([reference, reference[-1:].repeat(steps + 1 - len(reference), 0)])
     p, m = plant.p, plant.m
+    u_lo, u_hi = plant.u_min, plant.u_max
     if warmup is None:
         warmup = default_warmup(reference, steps, controller)
     v = np.zeros((steps, p)) if noise is None else np.asarray(noise, float)
@@ -255,7 +258,6 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
     diverged_at = None
     tripped = False
     n_done = steps
-    u_lo, u_hi = np.asarray(plant.u_min, float), np.asarray(plant.u_max, float)
     state = plant.initial_state()
     try:
         for t in range(steps):
@@ -298,8 +300,8 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
     info_out = dict(extra()) if callable(extra) else {}
 
     sl = slice(0, n_done)
-    metrics = tracking_metrics(reference[:steps][sl], Y0[sl], U[sl], plant.u_min,
-                               plant.u_max, warmup, plant.dt)
+    metrics = tracking_metrics(reference[:steps][sl], Y0[sl], U[sl], u_lo, u_hi, warmup,
+                               plant.dt)
     return SimulationResult(
         time=np.arange(n_done) * plant.dt, reference=reference[:steps][sl], output=Y0[sl],
         measured=Y[sl], inputs=U[sl], model_output=YM[sl], target=E[sl], mu=MU[sl],
