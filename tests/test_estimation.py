@@ -13,7 +13,7 @@ import pytest
 
 from umodel.config import build, load_config
 from umodel.control import UModelIMC
-from umodel.errors import ConfigError
+from umodel.errors import ParameterError
 from umodel.estimation import (LMSState, RLSState, constant, eq36, eq38, eta_of, lms_update,
                                make_rate, normalized, rls_update)
 from umodel.simulation import simulate
@@ -73,9 +73,9 @@ def test_rate_rules_as_documented():
                        ("eq36", "eq36")):
         r = make_rate(name, 0.7)
         assert r.rule == rule and r.lr == 0.7
-    with pytest.raises(ConfigError) as exc:
+    with pytest.raises(ParameterError) as exc:
         make_rate("sgd", 0.1)
-    assert exc.value.path == "controller.estimator"
+    assert exc.value.name == "IMCConfig.estimator"
 
 
 def test_nlms_a_posteriori_error_eq35():

@@ -9,7 +9,6 @@ import pytest
 
 from conftest import umodel_2x2_plant
 from umodel.control import IMCConfig, UModelIMC
-from umodel.errors import ConfigError
 from umodel.model import A0Spec, UModel
 from umodel.plants import UModelPlant
 from umodel.signals import reachable_steps
@@ -152,16 +151,22 @@ def test_step_info_timing():
 
 
 def test_imc_config_is_checked():
-    with pytest.raises(ConfigError) as exc:
+    """The library names its own parameter (a domain error); the config layer alone turns
+    it into the run file's key path."""
+    from umodel.config.keys import key_of
+    from umodel.errors import ParameterError
+    with pytest.raises(ParameterError) as exc:
         IMCConfig(estimator="adam")
-    assert exc.value.path == "controller.estimator"
-    with pytest.raises(ConfigError):
+    assert exc.value.name == "IMCConfig.estimator"
+    assert key_of(exc.value.name) == "controller.estimator"
+    assert key_of("NewtonOptions.remedy") == "controller.singular_remedy"
+    with pytest.raises(ParameterError):
         IMCConfig(estimator="rls", learning_rate=1.5)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ParameterError):
         IMCConfig(learning_rate=-1.0)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ParameterError):
         IMCConfig(feedback_filter=0.0)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ParameterError):
         UModelIMC(UModel(2, 2, 2, A0Spec("constant")), IMCConfig(inverse="roots"),
                   np.zeros(2), np.ones(2), np.random.default_rng(0))
     assert IMCConfig(estimator="lms").learning_rate == 0.05

@@ -9,7 +9,7 @@ import pytest
 from conftest import umodel_2x2_plant
 from umodel.config.run import start_up_length
 from umodel.control import IMCConfig, UModelIMC
-from umodel.errors import ConfigError
+from umodel.errors import ParameterError
 from umodel.inversion import NewtonOptions, NewtonSolver
 from umodel.model import A0Spec, UModel
 from umodel.plants import UModelPlant
@@ -183,6 +183,6 @@ def test_yprime_rules_need_an_excitation():
     plant = umodel_2x2_plant()
     model = plant.structure()
     imc = IMCConfig(degree=model.degree, a0=model.a0, estimator="eq38", excitation_steps=0)
-    with pytest.raises(ConfigError, match="y'") as exc:
+    with pytest.raises(ParameterError, match="y'") as exc:
         UModelIMC(model, imc, plant.u_min, plant.u_max, np.random.default_rng(0))
-    assert exc.value.path == "controller.excitation_steps"
+    assert exc.value.name == "IMCConfig.excitation_steps"

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings, strategies as st
 
-from umodel.errors import ConfigError
+from umodel.errors import ParameterError
 from umodel.inversion import REMEDIES, NewtonOptions, NewtonSolver, roots_inverse
 from umodel.inversion.newton import GRID_CANDIDATES, PROBE_ITER, grid_search, grid_size
 from umodel.model import UModel
@@ -283,10 +283,10 @@ def test_newton_stays_inside_limits_from_outside_start():
 
 
 def test_newton_options_are_checked():
-    with pytest.raises(ConfigError) as exc:
+    with pytest.raises(ParameterError) as exc:
         NewtonOptions(remedy="lu")
-    assert exc.value.path == "controller.singular_remedy"
-    with pytest.raises(ConfigError):
+    assert exc.value.name == "NewtonOptions.remedy"
+    with pytest.raises(ParameterError):
         NewtonOptions(max_iter=0)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ParameterError):
         NewtonOptions(tol=0.0)

@@ -6,8 +6,8 @@ turns :class:`ConfigError` into exit status 2 and the others into exit status 1.
 
 from __future__ import annotations
 
-__all__ = ["UModelError", "ConfigError", "DimensionError", "ConvergenceError",
-           "DivergenceError", "UnreachableError"]
+__all__ = ["UModelError", "ConfigError", "ParameterError", "DimensionError",
+           "ConvergenceError", "DivergenceError", "UnreachableError"]
 
 
 class UModelError(Exception):
@@ -29,6 +29,24 @@ class ConfigError(UModelError, ValueError):
         self.path = path
         self.detail = message
         super().__init__(f"{path}: {message}" if path else message)
+
+
+class ParameterError(UModelError, ValueError):
+    """A library parameter has a value outside its documented type or bounds.
+
+    Parameters
+    ----------
+    name : str
+        ``Owner.field`` of the parameter, e.g. ``"IMCConfig.degree"``; the configuration
+        layer maps it to the key path of a run file (``controller.degree``).
+    message : str
+        What was expected and what was found.
+    """
+
+    def __init__(self, name: str, message: str):
+        self.name = name
+        self.detail = message
+        super().__init__(f"{name}: {message}")
 
 
 class DimensionError(UModelError, ValueError):

@@ -17,12 +17,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..control.imc import (ESTIMATORS, IMCConfig, default_excitation_steps,
+from ..control.imc import (IMCConfig, default_excitation_steps,
                            require_excitation)
 from ..control.pid import PIDController, PIDGains, static_decoupler, tune_pid
-from ..errors import ConfigError, UnreachableError
-from ..inversion import REMEDIES, NewtonOptions
-from ..model import A0Spec, UModel
+from ..errors import ConfigError, ParameterError, UnreachableError
+from ..model import UModel
 from ..plants import HammersteinPlant, UModelPlant, heat_exchanger
 from ..signals import random_steps, reachable_steps, steps as steps_reference, white_noise
 from .controllers import make_controller
@@ -314,12 +313,11 @@ def reference_hold(spec: dict, plant) -> int:
 
 
 # ------------------------------------------------------------- controllers
-_IMC_KEYS = {"type", "estimator", "learning_rate", "degree", "a0", "output_lags",
-             "input_lags", "rbf_neurons", "rbf_width", "inverse", "singular_remedy",
-             "newton_max_iter", "newton_tol", "newton_max_step", "newton_restarts",
-             "newton_restart_cooldown",
-             "excitation_steps", "excitation_hold", "excitation_band", "feedback_filter",
-             "regressor_outputs", "rls_p0", "probe_after", "probe_amplitude"}
+def _imc_keys():
+    from .keys import IMC_KEYS
+    return {"type", *IMC_KEYS}
+
+
 _PID_KEYS = {"type", "kp", "ki", "kd", "derivative_filter", "decouple"}
 
 
@@ -362,52 +360,15 @@ def _parse_controller(t: Table, plant) -> dict:
             raise ConfigError(t.key("type"), f"pid needs as many inputs as outputs "
                                              f"({plant.p} outputs, {plant.m} inputs)")
         return out
-    base = default_imc(plant)
-    est = get_str(t, "estimator", default=base.estimator, choices=list(ESTIMATORS))
-    lr_default = base.learning_rate if est == base.estimator else None
-    lr = get_float(t, "learning_rate", default=lr_default, min_value=0.0, strict_min=True)
-    a0 = A0Spec(
-        kind=get_str(t, "a0", default=base.a0.kind, choices=["constant", "arx", "rbf",
-                                                             "arx+rbf"]),
-        output_lags=get_int(t, "output_lags", default=base.a0.output_lags, min_value=0),
-        input_lags=get_int(t, "input_lags", default=base.a0.input_lags, min_value=0),
-        rbf_neurons=get_int(t, "rbf_neurons", default=base.a0.rbf_neurons, min_value=1),
-        rbf_width=get_float(t, "rbf_width", default=base.a0.rbf_width, min_value=0.0,
-                            strict_min=True))
-    newton = NewtonOptions(
-        max_iter=get_int(t, "newton_max_iter", default=base.newton.max_iter, min_value=1),
-        tol=get_float(t, "newton_tol", default=base.newton.tol, min_value=0.0,
-                      strict_min=True),
-        remedy=get_str(t, "singular_remedy", default=base.newton.remedy,
-                       choices=list(REMEDIES)),
-        max_step=get_float(t, "newton_max_step", default=base.newton.max_step,
-                           min_value=0.0, strict_min=True),
-        restarts=get_bool(t, "newton_restarts", default=base.newton.restarts),
-        restart_cooldown=get_int(t, "newton_restart_cooldown",
-                                 default=base.newton.restart_cooldown, min_value=0))
-    cfg = IMCConfig(
-        degree=get_int(t, "degree", default=base.degree, min_value=1, max_value=12),
-        a0=a0, estimator=est, learning_rate=lr,
-        rls_p0=get_float(t, "rls_p0", default=base.rls_p0, min_value=0.0, strict_min=True),
-        inverse=get_str(t, "inverse", default=base.inverse, choices=["newton", "roots"]),
-        newton=newton,
-        excitation_steps=get_int(t, "excitation_steps", default=base.excitation_steps,
-                                 min_value=0),
-        excitation_hold=get_int(t, "excitation_hold", default=base.excitation_hold,
-                                min_value=1),
-        excitation_band=get_float(t, "excitation_band", default=base.excitation_band,
-                                  min_value=0.0, strict_min=True, max_value=1.0),
-        feedback_filter=get_float(t, "feedback_filter", default=base.feedback_filter,
-                                  min_value=0.0, strict_min=True, max_value=1.0),
-        regressor_outputs=get_str(t, "regressor_outputs", default=base.regressor_outputs,
-                                  choices=["filtered", "measured"]),
-        probe_after=get_int(t, "probe_after", default=base.probe_after, min_value=0),
-        probe_amplitude=get_float(t, "probe_amplitude", default=base.probe_amplitude,
-                                  min_value=0.0, max_value=0.5))
+    from .keys import read_imc
+    cfg = read_imc(t, default_imc(plant))
     if cfg.inverse == "roots" and (plant.p, plant.m) != (1, 1):
         raise ConfigError(t.key("inverse"), "'roots' is for SISO plants only")
-    require_excitation(cfg.estimator, cfg.excitation_steps, t.key("excitation_steps"))
-    t.finish(_IMC_KEYS)
+    try:
+        require_excitation(cfg.estimator, cfg.excitation_steps)
+    except ParameterError as exc:
+        raise ConfigError(t.key("excitation_steps"), exc.detail) from None
+    t.finish(_imc_keys())
     return {"type": "umodel-imc", "imc": cfg}
 
 

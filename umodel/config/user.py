@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError, UModelError
+from ..errors import ConfigError, DimensionError, UModelError
 from ..plants.base import Plant
 from ..signals.references import from_table, multisine, sine
 from .run import REFERENCE_MAKERS, config_dir, register_plant, register_reference
@@ -260,15 +260,16 @@ def _file(t: Table, plant):
     t.finish({"type", "path", "interpolation"})
     columns = read_columns(path, t.key("path"))
     # checked here, with the names of the outputs, so a wrong file is a config error
-    table = from_table(columns, 2, plant.dt, plant.output_names_or_default(), plant.p,
-                       interp, t.key("path"))
-    del table
+    try:
+        from_table(columns, 2, plant.dt, plant.output_names_or_default(), plant.p, interp)
+    except DimensionError as exc:
+        raise ConfigError(t.key("path"), f"{path.name}: {exc}")
     return {"path": str(path), "columns": columns, "interpolation": interp}
 
 
 def _make_file(spec, plant, n, rng):
     return from_table(spec["columns"], n, plant.dt, plant.output_names_or_default(),
-                      plant.p, spec["interpolation"], "reference.path")
+                      plant.p, spec["interpolation"])
 
 
 def _offset_amplitude(t: Table, plant):

@@ -37,10 +37,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import DimensionError, ParameterError
 from ..estimation import (LMSState, RLSState, eta_of, lms_update, make_rate, rls_update)
 from ..inversion import NewtonOptions, NewtonSolver, roots_inverse
 from ..model import A0Spec, Normalisation, UModel
+from ..params import check_fields, param
 
 __all__ = ["IMCConfig", "UModelIMC", "StepInfo"]
 
@@ -52,85 +53,69 @@ DIVERGENCE_FACTOR = 1e6
 
 @dataclass(frozen=True)
 class IMCConfig:
-    """Settings of the adaptive U-model IMC controller (``[controller]`` of a run file)."""
+    """Settings of the adaptive U-model IMC controller (``[controller]`` of a run file).
 
-    degree: int = 3
-    """``M``, degree of the U-model in ``U(t-1)`` (Eq. 4)."""
+    Each field's type, default, bounds and documentation are declared once
+    (:func:`umodel.params.param`); the run-file reader and the key table of
+    docs/configuration.md are made from them.
+    """
+
+    degree: int = param(3, doc="`M`, degree of the U-model in `U(t-1)` (Eq. 4)",
+                        min=1, max=12)
     a0: A0Spec = field(default_factory=A0Spec)
     """Structure of ``A_0`` (Eq. 14)."""
-    estimator: str = "rls"
-    """``lms``, ``nlms``, ``eq38``, ``eq36`` or ``rls`` (Eq. 17, 36, 38)."""
-    learning_rate: float | None = None
-    """Rate (LMS), multiple of ``eta`` (NLMS) or of a bound (eq38/eq36), or RLS forgetting
-    factor. ``None`` picks the estimator's default (see :data:`DEFAULT_RATES`)."""
-    rls_p0: float = 1e3
-    """RLS: initial covariance ``P(0) = p0 I`` (also the cap on ``trace P / n``)."""
-    inverse: str = "newton"
-    """``newton`` (MIMO, Eq. 12) or ``roots`` (SISO only, polynomial roots)."""
+    estimator: str = param("rls", doc="the update rule (Eq. 17, 36, 38): constant-rate "
+                           "LMS, normalised LMS, the paper's Eq. 38 rule, the rule "
+                           "consistent with Eq. 36, or recursive least squares",
+                           choices=ESTIMATORS)
+    learning_rate: float | None = param(
+        None, kind=float, optional=True, min=0.0, strict_min=True,
+        doc="`lms`: mu [0.05]; `nlms`: multiple of eta [0.5]; `eq38`/`eq36`: multiple of "
+            "the bound [0.95 / 0.5]; `rls`: forgetting factor, at most 1 [0.999]")
+    rls_p0: float = param(1e3, doc="RLS initial covariance `P = p0 I`, also the cap on "
+                          "`trace(P)/n`", min=0.0, strict_min=True)
+    inverse: str = param("newton", doc="`newton` (Eq. 12), or `roots` (SISO only: the real "
+                         "polynomial root nearest the previous input)",
+                         choices=("newton", "roots"))
     newton: NewtonOptions = field(default_factory=NewtonOptions)
     """Newton-Raphson settings."""
-    excitation_steps: int | None = None
-    """Open-loop excitation samples at start; ``None``: ``clip(3 n, 30, 300)`` with ``n``
-    the number of parameters per output."""
-    excitation_hold: int = 4
-    """Samples each excitation level is held."""
-    excitation_band: float = 0.8
-    """Excitation levels are uniform in this central fraction of each input's range."""
-    feedback_filter: float = 0.1
-    """``alpha`` of the model-error filter; 1.0 feeds the model error back unfiltered."""
-    regressor_outputs: str = "filtered"
-    """``filtered`` (``y_m + d_f``) or ``measured`` past outputs in ``A_0``."""
-    probe_after: int = 0
-    """Samples in a row with an unreachable target after which the input is probed (0 =
-    never): a model that believes a target out of reach at an interior input keeps that
-    input constant, and a constant input teaches the estimator nothing about the slope."""
-    probe_amplitude: float = 0.02
-    """Probing square wave amplitude, as a fraction of each input's range."""
+    excitation_steps: int | None = param(
+        None, kind=int, optional=True, min=0,
+        doc="open-loop start-up samples; default `clip(3 n, 30, 300)` (`n` parameters per "
+            "output), kept within the first hold of a step reference")
+    excitation_hold: int = param(4, doc="samples each start-up level is held", min=1)
+    excitation_band: float = param(0.8, doc="start-up levels are uniform in this central "
+                                   "fraction of each input's range", min=0.0,
+                                   strict_min=True, max=1.0)
+    feedback_filter: float = param(0.1, doc="`alpha` of the model-error filter; 1.0 feeds "
+                                   "the model error back unfiltered (the paper)", min=0.0,
+                                   strict_min=True, max=1.0)
+    regressor_outputs: str = param("filtered", doc="past outputs in `A_0`: `filtered` "
+                                   "(`y_m + d_f`) or `measured` (the paper)",
+                                   choices=("filtered", "measured"))
+    probe_after: int = param(0, doc="samples in a row with the target out of reach after "
+                             "which the input is probed by a square wave (0: never)", min=0)
+    probe_amplitude: float = param(0.02, doc="probing amplitude, as a fraction of each "
+                                   "input's range", min=0.0, max=0.5)
 
     def __post_init__(self):
-        if self.estimator not in ESTIMATORS:
-            raise ConfigError("controller.estimator",
-                              f"expected one of {list(ESTIMATORS)}, got {self.estimator!r}")
+        check_fields(self)
         if self.learning_rate is None:
             object.__setattr__(self, "learning_rate", DEFAULT_RATES[self.estimator])
-        lr = self.learning_rate
-        if not (np.isfinite(lr) and lr > 0):
-            raise ConfigError("controller.learning_rate", f"expected a number > 0, got {lr}")
-        if self.estimator == "rls" and not 0 < lr <= 1:
-            raise ConfigError("controller.learning_rate",
-                              f"rls forgetting factor must be in (0, 1], got {lr}")
-        if self.inverse not in ("newton", "roots"):
-            raise ConfigError("controller.inverse",
-                              f"expected 'newton' or 'roots', got {self.inverse!r}")
-        if not 0 < self.feedback_filter <= 1:
-            raise ConfigError("controller.feedback_filter",
-                              f"expected 0 < alpha <= 1, got {self.feedback_filter}")
-        if self.regressor_outputs not in ("filtered", "measured"):
-            raise ConfigError("controller.regressor_outputs",
-                              f"expected 'filtered' or 'measured', got "
-                              f"{self.regressor_outputs!r}")
-        if self.excitation_steps is not None and self.excitation_steps < 0:
-            raise ConfigError("controller.excitation_steps", "expected an int >= 0")
-        if self.excitation_hold < 1:
-            raise ConfigError("controller.excitation_hold", "expected an int >= 1")
-        if not 0 < self.excitation_band <= 1:
-            raise ConfigError("controller.excitation_band", "expected 0 < band <= 1")
-        if not self.rls_p0 > 0:
-            raise ConfigError("controller.rls_p0", "expected a number > 0")
-        if self.probe_after < 0:
-            raise ConfigError("controller.probe_after", "expected an int >= 0")
-        if not 0 <= self.probe_amplitude <= 0.5:
-            raise ConfigError("controller.probe_amplitude", "expected 0 <= amplitude <= 0.5")
+        if self.estimator == "rls" and not 0 < self.learning_rate <= 1:
+            raise ParameterError("IMCConfig.learning_rate", f"rls forgetting factor must be "
+                                                            f"in (0, 1], got "
+                                                            f"{self.learning_rate}")
 
 
-def require_excitation(estimator: str, excitation_steps: int | None,
-                       path: str = "controller.excitation_steps"):
+def require_excitation(estimator: str, excitation_steps: int | None):
     """The y' rules (eq38, eq36) from ``Theta(0) = 0`` need a start-up excitation: their
     rate needs the model's derivative, which is 0 there (UModelIMC.step)."""
     if excitation_steps == 0 and estimator in ("eq38", "eq36"):
-        raise ConfigError(path, f"expected an int >= 1 with estimator {estimator!r}: its "
-                                f"rate needs the model's derivative y', which is 0 at the "
-                                f"initial parameters Theta(0) = 0")
+        raise ParameterError("IMCConfig.excitation_steps",
+                             f"expected an int >= 1 with estimator {estimator!r}: its rate "
+                             f"needs the model's derivative y', which is 0 at the initial "
+                             f"parameters Theta(0) = 0")
 
 
 def default_excitation_steps(n: int) -> int:
@@ -193,9 +178,10 @@ class UModelIMC:
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
         if self.u_min.shape != (model.m,) or self.u_max.shape != (model.m,):
-            raise ConfigError("plant.u_min", f"expected {model.m} limits")
+            raise DimensionError(f"u_min, u_max: expected {model.m} limits each, got "
+                                 f"{self.u_min.shape} and {self.u_max.shape}")
         if config.inverse == "roots" and (model.p, model.m) != (1, 1):
-            raise ConfigError("controller.inverse", "'roots' is for SISO models only")
+            raise ParameterError("IMCConfig.inverse", "'roots' is for SISO models only")
         self.rng = rng
         self._rng_state = copy.deepcopy(rng.bit_generator.state)
         self._theta0 = None if theta0 is None else np.array(theta0, float)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ConfigError, UModelError
+from ..errors import DimensionError, UModelError
 
 __all__ = ["PIDGains", "PIDController", "tune_pid", "steady_state_gain", "static_decoupler"]
 
@@ -63,7 +63,8 @@ class PIDController:
         self.m = len(self.u_min)
         self.K = np.eye(self.m, self.p) if g.decoupler is None else np.asarray(g.decoupler)
         if self.K.shape != (self.m, self.p):
-            raise ConfigError("controller", f"PID decoupler must be {self.m}x{self.p}")
+            raise DimensionError(f"PID decoupler: expected {self.m}x{self.p}, got "
+                                 f"{self.K.shape[0]}x{self.K.shape[1]}")
         self.u0 = (0.5 * (self.u_min + self.u_max) if g.u0 is None
                    else np.asarray(g.u0, float))
         self.reset()
@@ -151,7 +152,7 @@ def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = Tru
     simulate_fn = simulate_fn or simulate
     p, m = plant.p, plant.m
     if p != m:
-        raise ConfigError("controller.type", f"pid needs as many inputs as outputs, "
+        raise DimensionError(f"pid needs as many inputs as outputs, "
                                              f"got {p} outputs and {m} inputs")
     u0 = 0.5 * (plant.u_min + plant.u_max) if u0 is None else np.asarray(u0, float)
     K = static_decoupler(plant, u0) if decouple else None

@@ -29,7 +29,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ParameterError
 
 __all__ = ["constant", "normalized", "eq38", "eq36", "make_rate", "eta_of", "RATE_RULES"]
 
@@ -83,5 +83,5 @@ def make_rate(estimator: str, lr: float) -> Rate:
     try:
         return RATE_RULES[estimator](lr)
     except KeyError:
-        raise ConfigError("controller.estimator",
+        raise ParameterError("IMCConfig.estimator",
                           f"expected one of {sorted(RATE_RULES) + ['rls']}, got {estimator!r}")

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..params import check_fields, param
 from ..model.umodel import UModel
 
 __all__ = ["NewtonOptions", "NewtonResult", "NewtonSolver", "REMEDIES", "grid_size",
@@ -131,45 +131,35 @@ def grid_search(c, A, target, u_min, u_max, u_away=None, count=1):
 class NewtonOptions:
     """Settings of the Newton-Raphson inverse."""
 
-    max_iter: int = 20
-    """Iteration cap per sample."""
-    tol: float = 1e-9
-    """Stop when ``||F(U) - E||_2 <= tol * (1 + ||E||_inf)``."""
-    remedy: str = "regularize"
-    """Singular-Jacobian remedy: ``"pinv"``, ``"previous"`` or ``"regularize"``."""
-    regularization: float = 1e-6
-    """``lambda`` of the ``"regularize"`` remedy, relative to ``trace(J'J) / m``."""
-    singular_cond: float = 1e8
-    """A Jacobian whose condition number exceeds this counts as singular."""
-    max_step: float = 0.5
-    """Largest move of one input in one iteration, as a fraction of its range."""
-    restarts: bool = True
-    """When the warm start does not converge (a limit or a local minimum of the residual,
-    e.g. the wrong branch of a non-monotone polynomial), search globally: evaluate the
-    residual on a grid over the limits (:func:`grid_size` points per input, limits
-    included), restart from the best grid points away from the warm start's result
-    (:data:`GRID_CANDIDATES`, in different basins) for :data:`PROBE_ITER` iterations
-    each, run the best of them on, and keep the best result. (More than four inputs:
-    restarts from the centre and from the centre moved a quarter range along each
-    axis.)"""
-    restart_cooldown: int = 0
-    """After a restart search that found nothing better than the warm start (the target
-    is simply out of reach, e.g. noise at the edge of the reachable set), skip the search
-    on this many following non-converged samples. 0 (default) always searches, which
-    tracks best; a few samples bound the compute time of a real-time step when targets
-    sit out of reach (on the heat exchanger, 8 roughly doubles the relative RMSE, still
-    below 0.1)."""
+    max_iter: int = param(20, doc="Newton iterations per sample", min=1, max=1000)
+    tol: float = param(1e-9, doc="stop when `||F(U) - E||_2 <= tol (1 + ||E||_inf)`",
+                       min=0.0, strict_min=True)
+    remedy: str = param("regularize", doc="singular-Jacobian remedy: pseudoinverse, the "
+                        "previous Jacobian's inverse, or a Levenberg-Marquardt step",
+                        choices=REMEDIES)
+    regularization: float = param(1e-6, doc="`lambda` of the `regularize` remedy, relative "
+                                  "to `trace(J'J) / m`", min=0.0, strict_min=True)
+    singular_cond: float = param(1e8, doc="a Jacobian whose condition number exceeds this "
+                                 "counts as singular", min=1.0)
+    max_step: float = param(0.5, doc="largest move of one input in one iteration, as a "
+                            "fraction of its range", min=0.0, strict_min=True)
+    restarts: bool = param(True, doc="when the warm start does not converge, restart from "
+                           "the best points of a grid over the limits (the right branch "
+                           "of a non-monotone polynomial)")
+    restart_cooldown: int = param(0, doc="samples without a restart search after one that "
+                                  "found nothing better", min=0)
+
+    # restarts: evaluate the residual on a grid over the limits (:func:`grid_size` points
+    # per input, limits included), restart from the best grid points away from the warm
+    # start's result (:data:`GRID_CANDIDATES`, in different basins) for
+    # :data:`PROBE_ITER` iterations each, run the best of them on, and keep the best
+    # result (more than four inputs: restarts from the centre and from the centre moved a
+    # quarter range along each axis). restart_cooldown bounds the compute time of a
+    # real-time step when targets sit out of reach (on the heat exchanger, 8 roughly
+    # doubles the relative RMSE, still below 0.1).
 
     def __post_init__(self):
-        if self.remedy not in REMEDIES:
-            raise ConfigError("controller.singular_remedy",
-                              f"expected one of {list(REMEDIES)}, got {self.remedy!r}")
-        if self.max_iter < 1:
-            raise ConfigError("controller.newton_max_iter", "expected an int >= 1")
-        if not self.tol > 0:
-            raise ConfigError("controller.newton_tol", "expected a number > 0")
-        if self.restart_cooldown < 0:
-            raise ConfigError("controller.newton_restart_cooldown", "expected an int >= 0")
+        check_fields(self)
 
 
 @dataclass(frozen=True)

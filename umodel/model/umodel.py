@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DimensionError
+from ..params import check_fields, param
 
 __all__ = ["A0Spec", "Normalisation", "UModel"]
 
@@ -60,24 +61,19 @@ def _powers(u: np.ndarray, degree: int) -> np.ndarray:
 class A0Spec:
     """How the ``A_0`` term of the U-model is built from past data (Eq. 14)."""
 
-    kind: str = "arx"
-    """One of ``"constant"``, ``"arx"``, ``"rbf"``, ``"arx+rbf"``."""
-    output_lags: int = 2
-    """ARX: number of past outputs ``y(t-1) ... y(t-na)``."""
-    input_lags: int = 1
-    """ARX: number of past inputs ``U(t-2) ... U(t-1-nb)``, each with powers 1..M."""
-    rbf_neurons: int = 2
-    """RBF: number of Gaussian neurons."""
-    rbf_width: float = 1.0
-    """RBF: width ``w`` of every Gaussian, in normalised output units."""
+    kind: str = param("arx", doc="features of `A_0`: a constant, an ARX regressor (past "
+                      "outputs and powers of past inputs), the paper's RBF network, or both",
+                      choices=_KINDS)
+    output_lags: int = param(2, doc="ARX: past outputs `y(t-1) ... y(t-na)`", min=0, max=50)
+    input_lags: int = param(1, doc="ARX: past inputs `U(t-2) ... U(t-1-nb)`, each with "
+                            "powers 1..M", min=0, max=50)
+    rbf_neurons: int = param(2, doc="RBF: Gaussian neurons (centres on the diagonal of the "
+                             "normalised output box)", min=1, max=200)
+    rbf_width: float = param(1.0, doc="RBF: width of every Gaussian, in normalised output "
+                             "units", min=0.0, strict_min=True)
 
     def __post_init__(self):
-        if self.kind not in _KINDS:
-            raise ValueError(f"A0Spec.kind: expected one of {_KINDS}, got {self.kind!r}")
-        if self.output_lags < 0 or self.input_lags < 0:
-            raise ValueError("A0Spec lags must be >= 0")
-        if self.rbf_neurons < 1 or not self.rbf_width > 0:
-            raise ValueError("A0Spec: rbf_neurons >= 1 and rbf_width > 0 required")
+        check_fields(self)
 
     @property
     def has_arx(self) -> bool:

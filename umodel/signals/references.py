@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, DimensionError
 from ..plants.base import Plant
 
 __all__ = ["steps", "random_steps", "reachable_steps", "hold_levels", "sine", "multisine",
@@ -85,7 +85,7 @@ def multisine(offset, amplitude, periods, n: int) -> np.ndarray:
 
 
 def from_table(columns: dict, n: int, dt: float, names=(), p: int | None = None,
-               interpolation: str = "hold", source: str = "reference") -> np.ndarray:
+               interpolation: str = "hold") -> np.ndarray:
     """A reference from recorded columns (a CSV or Parquet file read into a dict).
 
     Parameters
@@ -101,8 +101,8 @@ def from_table(columns: dict, n: int, dt: float, names=(), p: int | None = None,
 
     Raises
     ------
-    ConfigError
-        On the ``source`` key, naming what does not fit.
+    DimensionError
+        Naming what does not fit (the configuration layer puts the key in front).
     """
     cols = {str(k): np.asarray(v, float) for k, v in columns.items()}
     t = cols.pop("t", None)
@@ -111,21 +111,21 @@ def from_table(columns: dict, n: int, dt: float, names=(), p: int | None = None,
     elif p is None or len(cols) == p:
         data = np.column_stack(list(cols.values())) if cols else np.zeros((0, 0))
     else:
-        raise ConfigError(source, f"expected {p} reference columns (one per output"
+        raise DimensionError(f"expected {p} reference columns (one per output"
                                   + (f", or columns named {', '.join(names)}" if names else "")
                                   + f") besides an optional 't', got {len(cols)}: "
                                   + ", ".join(cols))
     if data.shape[0] == 0:
-        raise ConfigError(source, "the file has no rows")
+        raise DimensionError("the file has no rows")
     if not np.all(np.isfinite(data)):
         row = int(np.flatnonzero(~np.all(np.isfinite(data), axis=1))[0])
-        raise ConfigError(source, f"row {row + 1} of the data holds a value that is not a "
+        raise DimensionError(f"row {row + 1} of the data holds a value that is not a "
                                   f"finite number")
     if t is None:
         out = data[:n]
     else:
         if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
-            raise ConfigError(source, "column 't' must be finite and strictly increasing")
+            raise DimensionError("column 't' must be finite and strictly increasing")
         ts = np.arange(n) * float(dt)
         if interpolation == "linear":
             out = np.column_stack([np.interp(ts, t, data[:, i]) for i in range(data.shape[1])])

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ParameterError
 
 __all__ = ["FORMATS", "save", "to_dataframe", "to_control", "mat_arrays", "to_jsonable"]
 
@@ -80,7 +80,7 @@ def save(result, path: str | os.PathLike) -> Path:
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix not in FORMATS:
-        raise ConfigError("path", f"expected a file ending in one of {', '.join(FORMATS)}, "
+        raise ParameterError("path", f"expected a file ending in one of {', '.join(FORMATS)}, "
                                   f"got {p.name!r}")
     cols = result.columns()
     tmp = p.with_name(f".{p.name}.{os.getpid()}.part")
