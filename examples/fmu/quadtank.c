@@ -47,7 +47,7 @@ enum { INSTANTIATED, INITIALISATION, STEPPING, TERMINATED, FAILED };
 typedef struct {
     double r[NVARS];
     int mode;
-    fmi2String name;
+    char name[128];
     const fmi2CallbackFunctions *cb;
 } Model;
 
@@ -101,7 +101,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     if (!m) return NULL;
     memcpy(m->r, START, sizeof(START));
     m->mode = INSTANTIATED;
-    m->name = name;
+    strncpy(m->name, name ? name : "", sizeof(m->name) - 1);   /* the caller's string may not live on */
     m->cb = cb;
     return m;
 }
