@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import gc
 import importlib.util
+import os
 import shutil
 import subprocess
 import sys
@@ -327,8 +328,9 @@ def test_missing_fmpy_names_the_package_and_the_extra(monkeypatch, tmp_path):
 def test_importing_umodel_does_not_import_fmpy():
     code = ("import sys, umodel, umodel.plants, umodel.plants.fmu, umodel.config.fmu_plant; "
             "print('fmpy' in sys.modules)")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         cwd=REPO, env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
+                         cwd=REPO, env=env)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
 
