@@ -268,7 +268,7 @@ def test_a_copy_of_the_plant_runs_on_its_own(tank_fmu):
 @pytest.mark.parametrize("kw, where, text", [
     (dict(outputs=["h1", "h9"]), "outputs[1]", "no variable 'h9'"),
     (dict(outputs=["level"]), "outputs[0]", "its outputs: h1, h2"),
-    (dict(inputs=["h1", "v2"]), "inputs[0]", "not an input"),
+    (dict(inputs=["h1", "v2"]), "inputs[0]", "causality 'output' (continuous); an input"),
     (dict(inputs=["v1", "v1"]), "inputs[1]", "listed twice"),
     (dict(start={"h9": 1.0}), "start.h9", "no variable 'h9'"),
     (dict(start={"h1": "full"}), "start.h1", "expected a real value"),

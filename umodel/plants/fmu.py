@@ -409,9 +409,9 @@ def _check_variable(variables: dict, name: str, where: str, as_input: bool) -> N
                                  f"and writes Real variables")
     if as_input and not (v.causality == "input"
                          or (v.causality == "parameter" and v.variability == "tunable")):
-        raise ConfigError(where, f"variable '{name}' is a {v.causality} "
-                                 f"({v.variability}), not an input the FMU lets change "
-                                 f"while it runs")
+        raise ConfigError(where, f"variable '{name}' has causality '{v.causality}' "
+                                 f"({v.variability}); an input must have causality "
+                                 f"'input' (or be a tunable parameter)")
 
 
 def _limit(value, key: str, m: int) -> np.ndarray:
