@@ -19,7 +19,7 @@ __all__ = ["Plant", "HammersteinPlant", "heat_exchanger", "HEAT_EXCHANGER_LIMITS
 
 def __getattr__(name):
     # FMUPlant needs FMPy (the umodel[fmu] extra): imported on first use only
-    if name == "FMUPlant":
-        from .fmu import FMUPlant
-        return FMUPlant
+    if name in ("FMUPlant", "FMUError"):
+        from . import fmu
+        return getattr(fmu, name)
     raise AttributeError(f"module 'umodel.plants' has no attribute {name!r}")
