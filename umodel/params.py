@@ -11,7 +11,7 @@ TOML reader, the documentation's key tables, the error messages) takes them from
 >>> Filter(alpha=2.0)
 Traceback (most recent call last):
 ...
-umodel.errors.ParameterError: Filter.alpha: expected a number <= 1.0, got 2.0
+umodel.errors.ParameterError: Filter.alpha: expected a number <= 1, got 2.0
 """
 
 from __future__ import annotations
