@@ -5,7 +5,7 @@ Plant keys (all optional)::
 
     load = "none" | "strings"          the elastic-string load of Section 6.1
     string_stiffness_scale = 1.0       multiplies the documented string stiffnesses
-    dt = 0.1                           sample time (s), see RobotArm
+    dt = 0.1                           sample time (s), see RobotArm; 1e-6 .. 10
     substeps = 8                       RK4 steps per sample
     q1_limit_deg = 60, q2_limit_deg = 180
     any other field of :class:`~umodel.plants.robot_arm.ArmParams` by its name
@@ -15,7 +15,8 @@ Plant keys (all optional)::
 
 Reference keys::
 
-    hold_s = 4.0            seconds each target is held (the paper's 4 s)
+    hold_s = 4.0            seconds each target is held (the paper's 4 s); at most
+                            MAX_STEPS sample times
     margin_deg = 5.0        random targets keep this far inside the joint limits
     targets = [[x, y], ...] optional explicit tip targets (m), cycled; else random
     elbow = "nearest"       "nearest" (to the previous set point), "up" (+1) or "down" (-1)
@@ -32,12 +33,16 @@ from ..errors import ConfigError, UnreachableError
 from ..plants.kinematics import inverse, random_targets
 from ..plants.robot_arm import ARM_DEFAULTS, ArmParams, RobotArm
 from ..signals.references import hold_levels
-from .run import REFERENCE_MAKERS, register_plant, register_reference
-from .schema import Table, get_float, get_int, get_matrix, get_str
+from .run import MAX_STEPS, REFERENCE_MAKERS, register_plant, register_reference
+from .schema import MAX_INT, Table, get_float, get_int, get_matrix, get_str
 
 __all__ = ["arm_plant", "workspace_reference", "workspace_targets"]
 
-_INT_FIELDS = {"adc_bits", "sensor_seed"}
+_INT_FIELDS = {"adc_bits": (2, 24), "sensor_seed": (0, MAX_INT)}
+#: sample times of the arm (s): a 1 MHz loop to one sample per 10 s
+DT_RANGE = (1e-6, 10.0)
+#: largest ``string_stiffness_scale`` (strings a million times the documented ones)
+MAX_STRING_SCALE = 1e6
 _ELBOWS = {"nearest": None, "up": 1, "down": -1}
 
 
@@ -45,8 +50,9 @@ _ELBOWS = {"nearest": None, "up": 1, "down": -1}
 def arm_plant(t: Table) -> RobotArm:
     """Build the arm from its ``[plant]`` table (keys in the module doc)."""
     load = get_str(t, "load", default="none", choices=["none", "strings"])
-    scale = get_float(t, "string_stiffness_scale", default=1.0, min_value=0.0)
-    dt = get_float(t, "dt", default=0.1, min_value=0.0, strict_min=True)
+    scale = get_float(t, "string_stiffness_scale", default=1.0, min_value=0.0,
+                      max_value=MAX_STRING_SCALE)
+    dt = get_float(t, "dt", default=0.1, min_value=DT_RANGE[0], max_value=DT_RANGE[1])
     substeps = get_int(t, "substeps", default=8, min_value=1, max_value=1000)
     over = {}
     for f in fields(ArmParams):
@@ -60,7 +66,11 @@ def arm_plant(t: Table) -> RobotArm:
         if name not in t:
             t.raw(name, None)
             continue
-        over[name] = (get_int(t, name) if name in _INT_FIELDS else get_float(t, name))
+        if name in _INT_FIELDS:
+            lo, hi = _INT_FIELDS[name]
+            over[name] = get_int(t, name, min_value=lo, max_value=hi)
+        else:
+            over[name] = get_float(t, name)
     params = ArmParams(**{**{f.name: getattr(ARM_DEFAULTS, f.name) for f in fields(ArmParams)},
                           **over})
     t.finish()
@@ -79,6 +89,9 @@ def workspace_reference(t: Table, plant) -> dict:
     if hold_s < plant.dt:
         raise ConfigError(t.key("hold_s"), f"expected at least one sample time "
                                            f"({plant.dt:g} s), got {hold_s:g}")
+    if hold_s / plant.dt > MAX_STEPS:
+        raise ConfigError(t.key("hold_s"), f"expected at most {MAX_STEPS} sample times "
+                                           f"({MAX_STEPS * plant.dt:g} s), got {hold_s:g}")
     margin = math.radians(get_float(t, "margin_deg", default=5.0, min_value=0.0))
     lim = plant.geometry.limits
     if margin >= lim.min():

@@ -9,6 +9,9 @@ registries ``PLANTS``, ``REFERENCES`` and ``CONTROLLERS``, so a new plant adds o
 from __future__ import annotations
 
 import copy
+import math
+import os
+import stat
 import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -23,12 +26,32 @@ from ..errors import ConfigError, UModelError
 from ..inversion import REMEDIES, NewtonOptions
 from ..model import A0Spec, UModel
 from ..plants import HammersteinPlant, UModelPlant, heat_exchanger
+from ..plants.base import recursion_steady_state
 from ..signals import random_steps, reachable_steps, steps as steps_reference, white_noise
-from .schema import (Table, get_bool, get_float, get_int, get_matrix, get_matrix_list,
-                     get_padded_rows, get_str, get_table, get_vector)
+from .schema import (MAX_DEPTH, Table, check_depth, get_bool, get_float, get_int,
+                     get_matrix, get_matrix_list, get_padded_rows, get_str, get_table,
+                     get_vector)
 
 __all__ = ["RunConfig", "load_config", "read_toml", "parse_config", "build", "run", "Built",
-           "PLANTS", "REFERENCES", "register_plant", "register_reference"]
+           "PLANTS", "REFERENCES", "register_plant", "register_reference",
+           "steady_state_range", "MAX_STEPS", "MAX_LAGS", "MAX_RBF_NEURONS",
+           "MAX_RECORDED_VALUES", "MAX_FILE_BYTES"]
+
+# ------------------------------------------------------------------ bounds
+# Upper bounds on sizes (docs/contract.md section 3): far beyond any run the paper or the
+# examples make, and small enough that no configuration can exhaust the memory or run
+# for days without saying so.
+
+#: samples of one run (``steps``, ``--steps``, every ``hold``)
+MAX_STEPS = 1_000_000
+#: past outputs / inputs in the A_0 regressor (``output_lags``, ``input_lags``)
+MAX_LAGS = 100
+#: RBF neurons of A_0 (``rbf_neurons``)
+MAX_RBF_NEURONS = 1000
+#: Newton iterations per sample (``newton_max_iter``)
+MAX_NEWTON_ITER = 1000
+#: values recorded by a run: ``steps x p x n`` parameters (n regressor entries), 0.8 GB
+MAX_RECORDED_VALUES = 100_000_000
 
 PLANTS: dict[str, Callable[[Table], Any]] = {}
 REFERENCES: dict[str, Callable] = {}
@@ -76,27 +99,70 @@ def load_config(path: str | Path) -> RunConfig:
     return parse_config(read_toml(path))
 
 
+#: largest configuration (or sweep) file read, in bytes (docs/contract.md section 3)
+MAX_FILE_BYTES = 1 << 20
+
+
 def read_toml(path: str | Path) -> dict:
-    """Parse a TOML file; an unreadable file or bad TOML is a :class:`ConfigError`."""
+    """Parse a TOML file; an unreadable file or bad TOML is a :class:`ConfigError`.
+
+    Only a regular file (or a symbolic link to one) of at most :data:`MAX_FILE_BYTES`
+    is read: a device (``/dev/zero``), a FIFO or a folder is refused before anything is
+    read, so nothing can block or fill the memory.
+    """
     path = Path(path)
+    where = str(path)
     try:
-        text = path.read_text(encoding="utf-8")   # TOML is UTF-8
+        # O_NONBLOCK: opening a FIFO must not wait for a writer; fstat then refuses it
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except OSError as exc:
-        raise ConfigError(str(path), f"cannot read file: {exc.strerror or exc}")
+        raise ConfigError(where, f"cannot read file: {exc.strerror or exc}")
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise ConfigError(where, f"cannot read file: not a regular file "
+                                     f"({_file_kind(info.st_mode)})")
+        if info.st_size > MAX_FILE_BYTES:
+            raise ConfigError(where, f"cannot read file: {info.st_size} bytes, more than "
+                                     f"the {MAX_FILE_BYTES} a configuration may have")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(where, f"cannot read file: {exc.strerror or exc}")
+    finally:
+        os.close(fd)
+    if len(raw) > MAX_FILE_BYTES:      # grew since fstat
+        raise ConfigError(where, f"cannot read file: more than {MAX_FILE_BYTES} bytes")
+    try:
+        text = raw.decode("utf-8")   # TOML is UTF-8
     except UnicodeDecodeError as exc:
-        raise ConfigError(str(path), f"not valid TOML: not UTF-8 text ({exc.reason} at "
-                                     f"byte {exc.start})")
+        raise ConfigError(where, f"not valid TOML: not UTF-8 text ({exc.reason} at "
+                                 f"byte {exc.start})")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), f"not valid TOML: {exc}")
+        raise ConfigError(where, f"not valid TOML: {exc}")
+    except RecursionError:
+        raise ConfigError(where, f"not valid TOML here: arrays or inline tables nested "
+                                 f"more than {MAX_DEPTH} deep") from None
+    check_depth(data)
     return data
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISFIFO, "a FIFO"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a file"
 
 
 def parse_config(data: dict) -> RunConfig:
     """Check a run configuration given as a dict (the parsed TOML)."""
+    check_depth(data)
     top = Table(data, "")
-    steps = get_int(top, "steps", min_value=1)
+    steps = get_int(top, "steps", min_value=1, max_value=MAX_STEPS)
     seed = get_int(top, "seed", default=0, min_value=0)
     pt = get_table(top, "plant")
     ptype = get_str(pt, "type", choices=sorted(PLANTS))
@@ -119,6 +185,8 @@ def parse_config(data: dict) -> RunConfig:
     if warmup is not None and warmup >= steps:
         raise ConfigError("metrics.warmup", f"expected fewer samples than steps = {steps}, "
                                             f"got {warmup}")
+    _check_recorded_size(steps, plant, controller)
+    _check_noise_level(snr, reference, plant, rtype)
     return RunConfig(data, steps, seed, plant, snr, {"type": rtype, **reference},
                      controller, warmup)
 
@@ -205,7 +273,8 @@ def _umodel(t: Table):
 def _steps(t: Table, plant):
     levels = get_matrix(t, "levels", shape=(None, plant.p))
     _within_output_range(t, "levels", levels, plant)
-    hold = get_int(t, "hold", min_value=1)
+    _within_steady_state_range(t, "levels", levels, plant)
+    hold = get_int(t, "hold", min_value=1, max_value=MAX_STEPS)
     t.finish({"type", "levels", "hold"})
     return {"levels": levels, "hold": hold}
 
@@ -225,6 +294,134 @@ def _within_output_range(t: Table, key, values, plant):
                                      f"(joint {j + 1}'s hard stops), got {v:g}")
 
 
+def steady_state_range(plant) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per output, the least and greatest steady state of inputs within the limits.
+
+    Exact for the plants whose steady state is a sum of one function per input (the
+    Hammerstein plants, the heat exchanger, the U-model plant): the range over the box of
+    limits is then the sum of each input's range. A plant of another type may offer
+    ``steady_state_range() -> (lo, hi)``; ``None`` where no range is known.
+    """
+    hook = getattr(plant, "steady_state_range", None)
+    if callable(hook):
+        return hook()
+    with np.errstate(over="ignore", invalid="ignore"):
+        try:
+            if isinstance(plant, HammersteinPlant):
+                # y = G N(u), G = (I - sum a)^-1 sum b, N one polynomial per input
+                gain = plant.dc_gain()
+                polys = [gain[:, [j]] * plant.poly[j][None, :] for j in range(plant.m)]
+                const = np.zeros(plant.p)
+            elif isinstance(plant, UModelPlant):
+                # y = (I - sum a)^-1 (c0 + sum_k C_k u^k): Eq. 5 at steady state
+                inv = recursion_steady_state(plant.a, np.eye(plant.p))
+                coef = np.einsum("ip,kpj->jik", inv, plant.coefficients)   # (m, p, M)
+                polys = [np.concatenate([np.zeros((plant.p, 1)), coef[j]], axis=1)
+                         for j in range(plant.m)]
+                const = inv @ plant.c0
+            else:
+                return None
+        except UModelError:
+            return None
+        lo, hi = const.copy(), const.copy()
+        for j, rows in enumerate(polys):
+            a, b = float(plant.u_min[j]), float(plant.u_max[j])
+            for i, c in enumerate(rows):
+                v = _poly_range(c, a, b)
+                lo[i] += v[0]
+                hi[i] += v[1]
+    return lo, hi
+
+
+def _poly_range(c: np.ndarray, a: float, b: float) -> tuple[float, float]:
+    """Least and greatest value of ``sum_k c[k] u^k`` over ``a <= u <= b``: at an end or
+    at a real root of the derivative inside (``numpy.polynomial``)."""
+    from numpy.polynomial import polynomial as P
+    points = [a, b]
+    d = np.trim_zeros(P.polyder(c), "b")
+    if d.size > 1 and np.all(np.isfinite(d)):
+        roots = P.polyroots(d)
+        points += [float(r.real) for r in roots
+                   if abs(r.imag) <= 1e-9 * (1 + abs(r.real)) and a < r.real < b]
+    values = P.polyval(np.array(points), c)
+    return float(np.min(values)), float(np.max(values))
+
+
+def _within_steady_state_range(t: Table, key, values, plant):
+    """A set point outside the plant's steady-state range (inputs on their limits) is held
+    by no input: the loop would sit on a limit for the whole run. A configuration
+    error, named for the level (``reference.levels[i]``, ``reference.low[j]``)."""
+    rng = steady_state_range(plant)
+    if rng is None:
+        return
+    lo, hi = rng
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ConfigError(_plant_scale_key(plant), "the plant's steady-state output "
+                                                   "overflows within its input limits")
+    values = np.asarray(values, float)
+    names = plant.output_names_or_default()
+    for index in np.ndindex(values.shape):
+        v, j = values[index], index[-1]
+        tol = 1e-9 * (1.0 + abs(hi[j] - lo[j]) + abs(v))
+        if v < lo[j] - tol or v > hi[j] + tol:
+            where = t.key(key) + "".join(f"[{k}]" for k in index)
+            if values.ndim == 2:     # a list of level vectors: name the level
+                where = f"{t.key(key)}[{index[0]}]"
+            raise ConfigError(where, f"{names[j]} = {v:g} is outside the plant's steady-"
+                                     f"state range [{lo[j]:.4g}, {hi[j]:.4g}] for inputs "
+                                     f"within u_min..u_max: no input holds it")
+
+
+def _plant_scale_key(plant) -> str:
+    """The key that sets the size of a plant's steady-state output (for messages)."""
+    return {"heat-exchanger": "plant.cubic", "hammerstein": "plant.poly",
+            "umodel": "plant.coefficients"}.get(plant.kind, "plant")
+
+
+def _reference_bound(reference: dict, rtype: str, plant) -> tuple[float, str] | None:
+    """Largest ``|r|`` a reference can take, and the key that sets it."""
+    if rtype == "steps":
+        return float(np.max(np.abs(reference["levels"]))), "reference.levels"
+    if rtype == "random-steps":
+        return (float(max(np.max(np.abs(reference["low"])),
+                          np.max(np.abs(reference["high"])))), "reference.high")
+    if rtype == "reachable-steps":
+        rng = steady_state_range(plant)
+        if rng is not None:
+            return float(max(np.max(np.abs(rng[0])), np.max(np.abs(rng[1])))), \
+                _plant_scale_key(plant)
+    return None
+
+
+def _check_noise_level(snr, reference: dict, plant, rtype: str):
+    """The noise of ``noise_snr_db`` (``sigma = rms(r) / 10^(S/20)``, docs/contract.md
+    section 1) must be a finite number, as must the reference it is scaled to."""
+    bound = _reference_bound(reference, rtype, plant)
+    if bound is None:
+        return
+    size, key = bound
+    if not math.isfinite(size):
+        raise ConfigError(key, "the reference's levels overflow within the plant's limits")
+    if snr is not None and not math.isfinite(size * 10.0 ** (-snr / 20.0)):
+        raise ConfigError("plant.noise_snr_db", f"noise of {snr:g} dB below a reference of "
+                                                f"size {size:.3g} overflows")
+
+
+def _check_recorded_size(steps: int, plant, controller):
+    """A run records its parameters at every sample (``steps x p x n`` values, ``n`` the
+    regressor length): bounded by :data:`MAX_RECORDED_VALUES`."""
+    if controller is not None and controller["type"] == "pid":
+        return
+    imc = controller["imc"] if controller is not None else default_imc(plant)
+    n = UModel(plant.p, plant.m, imc.degree, imc.a0).n_features
+    values = steps * plant.p * n
+    if values > MAX_RECORDED_VALUES:
+        raise ConfigError("steps", f"{steps} steps of a model with {plant.p} x {n} "
+                                   f"parameters record {values:.3g} values, more than the "
+                                   f"{MAX_RECORDED_VALUES:.0e} a run may hold: fewer steps, "
+                                   f"or a smaller model (degree, lags, rbf_neurons)")
+
+
 @register_reference("random-steps")
 def _random_steps(t: Table, plant):
     low = get_vector(t, "low", length=plant.p)
@@ -233,14 +430,16 @@ def _random_steps(t: Table, plant):
         raise ConfigError(t.key("low"), "low must be <= high")
     _within_output_range(t, "low", low, plant)
     _within_output_range(t, "high", high, plant)
-    hold = get_int(t, "hold", min_value=1)
+    _within_steady_state_range(t, "low", low, plant)
+    _within_steady_state_range(t, "high", high, plant)
+    hold = get_int(t, "hold", min_value=1, max_value=MAX_STEPS)
     t.finish({"type", "low", "high", "hold"})
     return {"low": low, "high": high, "hold": hold}
 
 
 @register_reference("reachable-steps")
 def _reachable(t: Table, plant):
-    hold = get_int(t, "hold", min_value=1)
+    hold = get_int(t, "hold", min_value=1, max_value=MAX_STEPS)
     margin = get_float(t, "margin", default=0.1, min_value=0.0, max_value=0.49)
     t.finish({"type", "hold", "margin"})
     try:
@@ -334,13 +533,17 @@ def _parse_controller(t: Table, plant) -> dict:
     a0 = A0Spec(
         kind=get_str(t, "a0", default=base.a0.kind, choices=["constant", "arx", "rbf",
                                                              "arx+rbf"]),
-        output_lags=get_int(t, "output_lags", default=base.a0.output_lags, min_value=0),
-        input_lags=get_int(t, "input_lags", default=base.a0.input_lags, min_value=0),
-        rbf_neurons=get_int(t, "rbf_neurons", default=base.a0.rbf_neurons, min_value=1),
+        output_lags=get_int(t, "output_lags", default=base.a0.output_lags, min_value=0,
+                            max_value=MAX_LAGS),
+        input_lags=get_int(t, "input_lags", default=base.a0.input_lags, min_value=0,
+                           max_value=MAX_LAGS),
+        rbf_neurons=get_int(t, "rbf_neurons", default=base.a0.rbf_neurons, min_value=1,
+                            max_value=MAX_RBF_NEURONS),
         rbf_width=get_float(t, "rbf_width", default=base.a0.rbf_width, min_value=0.0,
                             strict_min=True))
     newton = NewtonOptions(
-        max_iter=get_int(t, "newton_max_iter", default=base.newton.max_iter, min_value=1),
+        max_iter=get_int(t, "newton_max_iter", default=base.newton.max_iter, min_value=1,
+                         max_value=MAX_NEWTON_ITER),
         tol=get_float(t, "newton_tol", default=base.newton.tol, min_value=0.0,
                       strict_min=True),
         remedy=get_str(t, "singular_remedy", default=base.newton.remedy,
@@ -349,7 +552,8 @@ def _parse_controller(t: Table, plant) -> dict:
                            min_value=0.0, strict_min=True),
         restarts=get_bool(t, "newton_restarts", default=base.newton.restarts),
         restart_cooldown=get_int(t, "newton_restart_cooldown",
-                                 default=base.newton.restart_cooldown, min_value=0))
+                                 default=base.newton.restart_cooldown, min_value=0,
+                                 max_value=MAX_STEPS))
     cfg = IMCConfig(
         degree=get_int(t, "degree", default=base.degree, min_value=1, max_value=12),
         a0=a0, estimator=est, learning_rate=lr,
@@ -357,16 +561,17 @@ def _parse_controller(t: Table, plant) -> dict:
         inverse=get_str(t, "inverse", default=base.inverse, choices=["newton", "roots"]),
         newton=newton,
         excitation_steps=get_int(t, "excitation_steps", default=base.excitation_steps,
-                                 min_value=0),
+                                 min_value=0, max_value=MAX_STEPS),
         excitation_hold=get_int(t, "excitation_hold", default=base.excitation_hold,
-                                min_value=1),
+                                min_value=1, max_value=MAX_STEPS),
         excitation_band=get_float(t, "excitation_band", default=base.excitation_band,
                                   min_value=0.0, strict_min=True, max_value=1.0),
         feedback_filter=get_float(t, "feedback_filter", default=base.feedback_filter,
                                   min_value=0.0, strict_min=True, max_value=1.0),
         regressor_outputs=get_str(t, "regressor_outputs", default=base.regressor_outputs,
                                   choices=["filtered", "measured"]),
-        probe_after=get_int(t, "probe_after", default=base.probe_after, min_value=0),
+        probe_after=get_int(t, "probe_after", default=base.probe_after, min_value=0,
+                            max_value=MAX_STEPS),
         probe_amplitude=get_float(t, "probe_amplitude", default=base.probe_amplitude,
                                   min_value=0.0, max_value=0.5))
     if cfg.inverse == "roots" and (plant.p, plant.m) != (1, 1):

@@ -7,6 +7,7 @@ as ``plant.b[0]: expected a 2x2 matrix, got 2x3``.
 
 from __future__ import annotations
 
+import difflib
 import math
 from typing import Any, Iterable
 
@@ -15,9 +16,40 @@ import numpy as np
 from ..errors import ConfigError
 
 __all__ = ["Table", "join", "get_int", "get_float", "get_str", "get_bool",
-           "get_vector", "get_matrix", "get_matrix_list", "get_table", "describe"]
+           "get_vector", "get_matrix", "get_matrix_list", "get_table", "describe",
+           "check_depth", "did_you_mean", "MAX_MAGNITUDE", "MAX_DEPTH", "MAX_INT"]
 
 _MISSING = object()
+
+#: largest magnitude of any number in a configuration (docs/contract.md section 3): no
+#: quantity of a control loop is near it, and the squares and products of numbers below
+#: it (noise power, polynomial terms, energies) stay far from the float range (1.8e308)
+MAX_MAGNITUDE = 1e100
+
+#: deepest nesting of tables and lists a configuration may have (a run configuration
+#: needs 4: a list of matrices inside ``[plant]``; a sweep's ``[grid]`` adds a few)
+MAX_DEPTH = 16
+
+
+def did_you_mean(word: str, candidates: Iterable[str]) -> str:
+    """`` (did you mean 'steps'?)`` when a candidate is close to ``word``, else ``""``."""
+    close = difflib.get_close_matches(str(word), [str(c) for c in candidates], n=1,
+                                      cutoff=0.75)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def check_depth(data: Any, path: str = "", limit: int = MAX_DEPTH) -> None:
+    """Raise :class:`ConfigError` at the first value nested deeper than ``limit`` tables
+    and lists (iteratively: a deep value cannot exhaust the interpreter's stack)."""
+    stack = [(data, path, 0)]
+    while stack:
+        value, where, depth = stack.pop()
+        if isinstance(value, (dict, list)) and depth >= limit:
+            raise ConfigError(where, f"nested more than {limit} tables or lists deep")
+        if isinstance(value, dict):
+            stack.extend((v, join(where, str(k)), depth + 1) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((v, join(where, i), depth + 1) for i, v in enumerate(value))
 
 
 def join(path: str, key: str | int) -> str:
@@ -57,7 +89,10 @@ class Table:
         self._used.add(key)
         if key not in self.data:
             if default is _MISSING:
-                raise ConfigError(join(self.path, key), "missing required key")
+                # a typo'd key is what is usually there instead: name it
+                spare = [k for k in self.data if k not in self._used]
+                raise ConfigError(join(self.path, key), "missing required key"
+                                  + did_you_mean(key, spare))
             return default
         return self.data[key]
 
@@ -69,9 +104,10 @@ class Table:
         allowed = set(allowed) if allowed is not None else self._used
         extra = [k for k in self.data if k not in allowed]
         if extra:
-            raise ConfigError(join(self.path, extra[0]),
-                              "unknown key" + (f" (expected one of: {', '.join(sorted(allowed))})"
-                                               if allowed else ""))
+            hint = did_you_mean(extra[0], allowed)
+            if not hint and allowed:
+                hint = f" (expected one of: {', '.join(sorted(allowed))})"
+            raise ConfigError(join(self.path, extra[0]), "unknown key" + hint)
 
 
 def _number(value, path, integer=False):
@@ -83,20 +119,36 @@ def _number(value, path, integer=False):
         hint = (f" (write {int(value)}, without the decimal point)"
                 if isinstance(value, float) and value.is_integer() else "")
         raise ConfigError(path, f"expected an integer, got {describe(value)}{hint}")
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         raise ConfigError(path, f"expected a finite number, got {value!r}")
+    if not integer and abs(value) > MAX_MAGNITUDE:
+        # an integer literal past the float range (``1`` and 400 zeros) ends here too,
+        # before ``float()`` could overflow
+        raise ConfigError(path, f"expected a number of magnitude <= {MAX_MAGNITUDE:g}, "
+                                f"got {_short(value)}")
     return value
 
 
-def get_int(t: Table, key, default=_MISSING, min_value=None, max_value=None):
+def _short(value) -> str:
+    """A number for a message: a huge integer as its size, not its 400 digits."""
+    if isinstance(value, int) and abs(value) >= 10 ** 18:
+        return f"an integer of {len(str(abs(value)))} digits"
+    return f"{value!r}"
+
+
+#: largest integer any key takes unless it says less (the int64 range of compiled code)
+MAX_INT = 2 ** 63 - 1
+
+
+def get_int(t: Table, key, default=_MISSING, min_value=None, max_value=MAX_INT):
     v = t.raw(key, default)
     if v is default and default is not _MISSING:
         return v
     v = _number(v, t.key(key), integer=True)
     if min_value is not None and v < min_value:
-        raise ConfigError(t.key(key), f"expected an integer >= {min_value}, got {v}")
+        raise ConfigError(t.key(key), f"expected an integer >= {min_value}, got {_short(v)}")
     if max_value is not None and v > max_value:
-        raise ConfigError(t.key(key), f"expected an integer <= {max_value}, got {v}")
+        raise ConfigError(t.key(key), f"expected an integer <= {max_value}, got {_short(v)}")
     return int(v)
 
 

@@ -169,16 +169,28 @@ _NONNEG = ("m_elbow", "m_tip", "b1", "b2", "fc1", "fc2", "gravity", "string_k1",
            "string_d0", "pot_noise")
 
 
+#: largest value of any physical parameter (SI units): far past any bench arm, and small
+#: enough that inertias and energies (products of four parameters) stay finite
+MAX_PARAM = 1e6
+
+
 def check_params(p: ArmParams, path: str = "plant") -> None:
     """Raise :class:`ConfigError` naming the key of any non-physical parameter."""
     for name in _POSITIVE:
         v = getattr(p, name)
         if not (math.isfinite(v) and v > 0):
             raise ConfigError(f"{path}.{name}", f"expected a number > 0, got {v}")
+        if v > MAX_PARAM:
+            raise ConfigError(f"{path}.{name}", f"expected a number <= {MAX_PARAM:g}, got {v}")
     for name in _NONNEG:
         v = getattr(p, name)
         if not (math.isfinite(v) and v >= 0):
             raise ConfigError(f"{path}.{name}", f"expected a number >= 0, got {v}")
+        if v > MAX_PARAM:
+            raise ConfigError(f"{path}.{name}", f"expected a number <= {MAX_PARAM:g}, got {v}")
+    if not 0 <= p.sensor_seed < 2 ** 63:
+        raise ConfigError(f"{path}.sensor_seed", f"expected an integer 0 .. 2**63-1, got "
+                                                 f"{p.sensor_seed}")
     if not 0 < p.q1_limit <= math.pi:
         raise ConfigError(f"{path}.q1_limit_deg", "expected 0 < limit <= 180 deg")
     if not 0 < p.q2_limit <= math.pi:
@@ -374,10 +386,11 @@ class RobotArm(Plant):
         # RK4 is stable on the negative real axis up to h lambda = 2.78; keep a margin and
         # resolve oscillations (h omega <= 1) so that the sample is honestly integrated
         if h * lam > 1.0:
-            raise ConfigError("plant.dt", f"sample time {self.dt:g} s with {self.substeps} "
-                                          f"RK4 substeps gives h = {h:.3g} s, too long for the "
-                                          f"arm's fastest rate {lam:.3g} 1/s (need h <= "
-                                          f"{1.0 / lam:.3g} s: lower dt or raise substeps)")
+            key, why = self._too_fast_key(h)
+            raise ConfigError(key, f"sample time {self.dt:g} s with {self.substeps} "
+                                   f"RK4 substeps gives h = {h:.3g} s, too long for the "
+                                   f"arm's fastest rate {lam:.3g} 1/s{why} (need h <= "
+                                   f"{1.0 / lam:.3g} s: lower dt or raise substeps)")
         bits = eff.adc_bits
         lsb = np.array([eff.pot_range1, eff.pot_range2]) / (2 ** bits - 1)
         object.__setattr__(self, "_lsb", lsb)
@@ -385,6 +398,20 @@ class RobotArm(Plant):
         object.__setattr__(self, "_adc_max", float(2 ** bits - 1))
         rng = np.random.default_rng(eff.sensor_seed)
         object.__setattr__(self, "_noise", eff.pot_noise * rng.standard_normal((1 << 16, 2)))
+
+    def _too_fast_key(self, h: float) -> tuple[str, str]:
+        """The key to name when the sample is too long for the fastest rate: the strings'
+        stiffness when the arm without strings would be fine at ``h``, else ``dt``."""
+        if self.load != "strings":
+            return "plant.dt", ""
+        bare = _consts(self._eff, False, motors=not self.motor_torque_off)
+        if h * self._fastest_rate(bare) > 1.0:
+            return "plant.dt", ""
+        given = [k for k in ("string_k1", "string_k2", "string_r1", "string_r2")
+                 if getattr(self.params, k) != getattr(ARM_DEFAULTS, k)]
+        key = ("plant.string_stiffness_scale" if self.string_stiffness_scale != 1.0
+               or not given else f"plant.{given[0]}")
+        return key, " set by the strings' stiffness"
 
     # ---------------------------------------------------------------- facts
     @property
@@ -398,7 +425,10 @@ class RobotArm(Plant):
 
     def fastest_rate(self) -> float:
         """Upper estimate of the fastest rate (1/s) of the linearised dynamics."""
-        c = self._c
+        return self._fastest_rate(self._c)
+
+    @staticmethod
+    def _fastest_rate(c: dict) -> float:
         # smallest diagonal inertia over q2 (cos q2 = -1 for joint 1)
         j1 = c["a11"] - c["a11c"] - (c["a12"] - c["a12c"]) ** 2 / c["a22"]
         j1 = max(j1, 1e-9)
