@@ -24,9 +24,10 @@ def add_parser(sub):
 
 def main(args) -> int:
     cfg = load_with_overrides(args)
-    b = build(cfg)
-    if b.model is None:
+    # checked before build(): building a PID without gains tunes it first
+    if cfg.controller is not None and cfg.controller["type"] == "pid":
         raise ConfigError("controller.type", "analyze needs a U-model controller, got pid")
+    b = build(cfg)
     res = simulate(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup)
     out = energy_analysis(res, b.true_theta)
     out.pop("per_step", None)

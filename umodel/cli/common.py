@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ConfigError
 
-__all__ = ["to_jsonable", "print_json", "write_log", "LOG_FORMATS"]
+__all__ = ["to_jsonable", "print_json", "write_log", "LOG_FORMATS", "check_output_path",
+           "replaced_atomically"]
 
 LOG_FORMATS = (".csv", ".parquet", ".npz", ".json")
 
@@ -41,8 +44,16 @@ def print_json(obj, stream=None):
 
 
 def check_output_path(path: str, option: str, suffixes=None):
-    """Refuse an output path whose folder does not exist or whose format is unknown."""
+    """Refuse an output path whose folder does not exist, whose format is unknown, or
+    that cannot be written; nothing at ``path`` or beside it is changed.
+
+    Output files are written to a temporary file of their own in the same folder and
+    renamed over ``path`` when complete (:func:`replaced_atomically`): an existing file
+    is either left as it was or replaced whole.
+    """
     p = Path(path)
+    if not str(path):
+        raise ConfigError(option, "expected a file name, got ''")
     if not p.parent.exists():
         raise ConfigError(option, f"folder {str(p.parent)!r} does not exist")
     if suffixes and p.suffix.lower() not in suffixes:
@@ -50,15 +61,34 @@ def check_output_path(path: str, option: str, suffixes=None):
                                   f"got {p.name!r}")
     if p.is_dir():
         raise ConfigError(option, f"{str(p)!r} is a folder")
+    if p.exists() and not p.is_file():
+        raise ConfigError(option, f"{str(p)!r} exists and is not a regular file")
     if p.exists() and not os.access(p, os.W_OK):
         raise ConfigError(option, f"cannot write {str(p)!r} (permission denied)")
-    probe = p.with_name(p.name + ".part")    # outputs are written there, then renamed
-    try:
-        probe.open("w").close()
-        probe.unlink()
+    try:     # a probe of this process's own, never a name a user's file could have
+        fd, probe = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".probe", dir=p.parent)
+        os.close(fd)
+        os.unlink(probe)
     except OSError as exc:
         raise ConfigError(option, f"cannot write in {str(p.parent)!r}: {exc.strerror or exc}")
     return p
+
+
+@contextlib.contextmanager
+def replaced_atomically(path: str | Path):
+    """Yield a temporary path in ``path``'s folder (same file ending) to write to; when
+    the block ends normally it is renamed over ``path``, else removed. So an existing
+    ``path`` is replaced whole or not at all, and no other file is touched."""
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=p.suffix, dir=p.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, p)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def enter_realtime(command: str, rt_priority: int | None):
@@ -87,25 +117,25 @@ def raise_keyboard_interrupt(signum, frame):
 
 
 def write_log(result, path: str | Path):
-    """Write the sampled signals of a run; the format follows the file ending."""
+    """Write the sampled signals of a run; the format follows the file ending. An
+    existing file is replaced atomically (:func:`replaced_atomically`)."""
     p = Path(path)
     cols = result.columns()
     suffix = p.suffix.lower()
-    tmp = p.with_name(p.name + ".part")
-    if suffix == ".csv":
-        names = list(cols)
-        data = np.column_stack([np.asarray(cols[n], float) for n in names])
-        np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="",
-                   fmt="%.10g")
-    elif suffix == ".parquet":
-        import pandas as pd
-        pd.DataFrame(cols).to_parquet(tmp, index=False)
-    elif suffix == ".npz":
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **cols)
-    elif suffix == ".json":
-        tmp.write_text(json.dumps(to_jsonable(cols), allow_nan=False))
-    else:
+    if suffix not in LOG_FORMATS:
         raise ConfigError("--log", f"unknown log format {suffix!r} (use one of "
                                    f"{', '.join(LOG_FORMATS)})")
-    tmp.replace(p)
+    with replaced_atomically(p) as tmp:
+        if suffix == ".csv":
+            names = list(cols)
+            data = np.column_stack([np.asarray(cols[n], float) for n in names])
+            np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="",
+                       fmt="%.10g")
+        elif suffix == ".parquet":
+            import pandas as pd
+            pd.DataFrame(cols).to_parquet(tmp, index=False)
+        elif suffix == ".npz":
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **cols)
+        else:
+            tmp.write_text(json.dumps(to_jsonable(cols), allow_nan=False))

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
-from .common import check_output_path
+from .common import check_output_path, replaced_atomically
 
 __all__ = ["add_parser", "main"]
 
@@ -28,8 +28,13 @@ def add_parser(sub):
 
 def main(args: argparse.Namespace) -> int:
     src = Path(args.table)
-    if not src.is_file():
+    if src.is_dir():
+        raise ConfigError(str(src), "is a folder; expected the result table (a .parquet "
+                                    "file) written by umodel sweep --out")
+    if not src.exists():
         raise ConfigError(str(src), "cannot read file: no such file")
+    if not src.is_file():
+        raise ConfigError(str(src), "cannot read file: not a regular file")
     out = Path(args.out) if args.out else src.with_suffix(".png")
     check_output_path(str(out), "--out", (".png", ".pdf", ".svg"))
     # the sweep extra; a missing one is reported by umodel.cli.main (pyarrow checked here:
@@ -42,6 +47,7 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(str(src), f"not a readable parquet table: "
                                     f"{str(exc).splitlines()[0] if str(exc) else exc}")
     from ..sweep.plot import stability_map
-    stability_map(df, out, title=args.title, source=str(src))
+    with replaced_atomically(out) as tmp:
+        stability_map(df, tmp, title=args.title, source=str(src))
     print(f"wrote {out}", file=sys.stderr)
     return 0

@@ -4,6 +4,8 @@ tables and summary (see :mod:`umodel.experiments.section6`)."""
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
 from pathlib import Path
 
 from ..errors import ConfigError
@@ -24,13 +26,30 @@ def add_parser(sub):
     return p
 
 
-def main(args: argparse.Namespace) -> int:
-    from ..experiments import reproduce
-    out = Path(args.out)
+def _output_folder(path: str) -> Path:
+    """The output folder, made and checked writable before any experiment runs: a folder
+    that cannot be (``/proc/x``, a read-only place) is an option error, one line."""
+    out = Path(path)
+    if not str(path):
+        raise ConfigError("--out", "expected a folder name, got ''")
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", f"{str(out)!r} exists and is not a folder")
     if not out.parent.exists():
         raise ConfigError("--out", f"folder {str(out.parent)!r} does not exist")
+    try:
+        out.mkdir(exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".probe-", dir=out)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError("--out", f"cannot write in {str(out)!r}: "
+                                   f"{exc.strerror or exc}") from None
+    return out
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..experiments import reproduce
+    out = _output_folder(args.out)
     summary = reproduce(out, quick=args.quick, progress=not args.no_progress)
     print(f"wrote {out}/fig5.png ... fig10.png, default_*.png, pid_retuned_strings.png, "
           f"workspace.png, metrics.csv, metrics.md, summary.json "

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import argparse
 
+import sys
+
 from ..config import load_config, run
-from .common import LOG_FORMATS, check_output_path, print_json, write_log
+from ..config.run import MAX_STEPS
+from .common import (LOG_FORMATS, check_output_path, print_json, replaced_atomically,
+                     write_log)
 
 __all__ = ["add_parser", "main", "describe_controller"]
 
@@ -41,8 +45,11 @@ def load_with_overrides(args):
     cfg = load_config(args.config)
     if args.seed is not None and args.seed < 0:
         raise ConfigError("--seed", f"expected an integer >= 0, got {args.seed}")
-    if args.steps is not None and args.steps < 1:
-        raise ConfigError("--steps", f"expected an integer >= 1, got {args.steps}")
+    if args.steps is not None and not 1 <= args.steps <= MAX_STEPS:
+        raise ConfigError("--steps", f"expected an integer 1 .. {MAX_STEPS}, got "
+                                     f"{args.steps if args.steps < 10 ** 18 else 'more'}")
+    if args.seed is not None and args.seed >= 2 ** 63:
+        raise ConfigError("--seed", "expected an integer < 2**63")
     if args.seed is not None or args.steps is not None:
         cfg = cfg.with_overrides(seed=args.seed, steps=args.steps)
     return cfg
@@ -50,25 +57,43 @@ def load_with_overrides(args):
 
 def main(args: argparse.Namespace) -> int:
     cfg = load_with_overrides(args)
-    if args.log:
+    if args.log is not None:
         check_output_path(args.log, "--log", LOG_FORMATS)
-    if args.plot:
+    if args.plot is not None:
         check_output_path(args.plot, "--plot", (".png", ".pdf", ".svg"))
     result = run(cfg)
-    if args.log:
+    if args.log is not None:
         write_log(result, args.log)
-    if args.plot:
+    if args.plot is not None:
         from ..analysis.figures import tracking_figure
         from ..config.run import metrics_warmup
-        tracking_figure(result, args.plot,
-                        title=f"{cfg.plant.kind}: {describe_controller(cfg)}, seed {cfg.seed}",
-                        warmup=metrics_warmup(cfg))
+        with replaced_atomically(args.plot) as tmp:
+            tracking_figure(result, tmp, title=f"{cfg.plant.kind}: "
+                                               f"{describe_controller(cfg)}, seed {cfg.seed}",
+                            warmup=metrics_warmup(cfg))
     summary = result.summary()
     if args.json:
         print_json(summary)
     else:
         print_summary(summary, cfg)
+    if summary.get("invalid"):
+        # the results are written all the same, but the run is no result: exit status 1
+        print(f"umodel simulate: failed: the run's results are invalid "
+              f"({invalid_reason(summary)})", file=sys.stderr)
+        return 1
     return 0
+
+
+def invalid_reason(s: dict) -> str:
+    """Why a summary is ``invalid`` (docs/contract.md section 2), in words."""
+    why = []
+    if s.get("rejected_samples"):
+        why.append(f"{s['rejected_samples']} of {s['steps_run']} measurements were not "
+                   f"finite and were rejected")
+    if any(v is None for k in ("rmse", "iae", "ise", "max_abs_error")
+           for v in s.get(k) or [None]) or s.get("u_saturated_fraction") is None:
+        why.append("some metrics are not finite numbers")
+    return "; ".join(why) or "see the summary"
 
 
 def _fmt(v):

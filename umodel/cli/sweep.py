@@ -3,9 +3,10 @@
 
 Every run's configuration is checked before anything runs (a bad grid value ends with
 exit status 2 naming it, e.g. ``grid."controller.learning_rate"[2]``). Runs already in the
-part files of an interrupted attempt, or in an existing RESULTS.parquet, are skipped
-(``--fresh`` runs everything). Exit status 1 when some runs raised
-(their rows, with the reason in column ``error``, are written all the same).
+part files of an interrupted attempt, or in an existing RESULTS.parquet of the same sweep
+(its identity is in the file's metadata), are skipped (``--fresh`` runs everything); any
+other existing RESULTS.parquet is refused unless ``--force``. Exit status 1 when some runs
+raised (their rows, with the reason in column ``error``, are written all the same).
 """
 
 from __future__ import annotations
@@ -15,7 +16,12 @@ import re
 import sys
 
 from ..errors import ConfigError
+from ..sweep.grid import MAX_RUNS, MAX_RUNS_LIMIT
 from .common import check_output_path
+
+#: the dashboard's default address (as umodel.sweep.runner.DASHBOARD_ADDRESS, which
+#: needs the sweep extra to import)
+DASHBOARD_ADDRESS = "127.0.0.1:0"
 
 __all__ = ["add_parser", "main"]
 
@@ -45,8 +51,24 @@ def add_parser(sub):
     p.add_argument("--fresh", action="store_true",
                    help="simulate every run again: ignore the part files of an interrupted "
                         "attempt and the rows of an existing RESULTS.parquet")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing RESULTS.parquet (or part files) that is not "
+                        "this sweep's; without it such a file is refused")
+    p.add_argument("--max-runs", type=int, metavar="N",
+                   help=f"allow a grid of up to N runs (default {MAX_RUNS}; at most "
+                        f"{MAX_RUNS_LIMIT})")
+    p.add_argument("--dashboard-address", metavar="HOST:PORT", default=DASHBOARD_ADDRESS,
+                   help="where the local cluster's Dask dashboard listens (default "
+                        f"{DASHBOARD_ADDRESS}: this machine only, a free port; it has no "
+                        "authentication)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
+
+
+#: local worker processes per core ``--workers`` may ask for
+WORKERS_PER_CORE = 4
+#: the largest ``--batch-size``
+MAX_BATCH_SIZE = 10_000
 
 
 #: a scheduler's address as dask.distributed takes it: ``[tcp|tls|ucx|ws|wss://]HOST:PORT``
@@ -65,24 +87,65 @@ def _check_scheduler_address(address: str):
                                          f"and a port 1-65535), got {address!r}")
 
 
-def main(args: argparse.Namespace) -> int:
-    from ..sweep import expand, load_sweep
-    spec = load_sweep(args.sweep)
-    runs = expand(spec)
-    out = check_output_path(args.out, "--out", (".parquet",))
-    if args.workers is not None and args.workers < 0:
-        raise ConfigError("--workers", f"expected an integer >= 0, got {args.workers}")
-    if args.batch_size is not None and args.batch_size < 1:
-        raise ConfigError("--batch-size", f"expected an integer >= 1, got {args.batch_size}")
+def _check_options(args):
+    """Every option checked before the sweep file is expanded or anything runs."""
+    from ..sweep.runner import default_workers
+    cores = default_workers()
+    if args.workers is not None and not 0 <= args.workers <= WORKERS_PER_CORE * cores:
+        raise ConfigError("--workers", f"expected an integer 0 .. {WORKERS_PER_CORE * cores} "
+                                       f"({WORKERS_PER_CORE} per core available), got "
+                                       f"{args.workers}")
+    if args.batch_size is not None and not 1 <= args.batch_size <= MAX_BATCH_SIZE:
+        raise ConfigError("--batch-size", f"expected an integer 1 .. {MAX_BATCH_SIZE}, got "
+                                          f"{args.batch_size}")
+    if args.max_runs is not None and not 1 <= args.max_runs <= MAX_RUNS_LIMIT:
+        raise ConfigError("--max-runs", f"expected an integer 1 .. {MAX_RUNS_LIMIT}, got "
+                                        f"{args.max_runs}")
     if args.scheduler is not None:
         _check_scheduler_address(args.scheduler)
+    m = _ADDRESS.match(args.dashboard_address)
+    if m is None or m.group(1) is not None or not 0 <= int(m.group(3)) < 65536:
+        raise ConfigError("--dashboard-address", f"expected HOST:PORT (port 0 = any free "
+                                                 f"one), got {args.dashboard_address!r}")
+
+
+def _claim(out, identity: str, force: bool):
+    """Refuse files in the sweep's way that are not its own, unless ``force``: then the
+    part files of another sweep are removed (the table is replaced at the end)."""
+    from ..sweep.table import foreign_outputs, parts_dir
+    found = foreign_outputs(out, identity)
+    if not found:
+        return
+    folder = parts_dir(out)
+    if not force or (folder.exists() and not folder.is_dir()):
+        what = ("exists and is not this sweep's result table (another sweep's, or not a "
+                "sweep table)" if found[0] == str(out) else
+                f"has part files of another sweep in {str(folder)!r}" if folder.is_dir()
+                else f"needs the folder {str(folder)!r}, which is a file")
+        raise ConfigError("--out", f"{str(out)!r} {what}: refused, to keep it"
+                                   + ("" if folder.exists() and not folder.is_dir()
+                                      else "; --force replaces it"))
+    from pathlib import Path
+    for f in found:
+        if Path(f).parent == folder:
+            Path(f).unlink(missing_ok=True)
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..sweep import expand, load_sweep
+    _check_options(args)
+    out = check_output_path(args.out, "--out", (".parquet",))
+    spec = load_sweep(args.sweep)
+    runs = expand(spec, max_runs=args.max_runs or MAX_RUNS)
+    _claim(out, spec.identity, args.force)
     from ..sweep.runner import run_sweep
     report = run_sweep(runs, out, workers=args.workers, scheduler=args.scheduler,
                        batch_size=args.batch_size, engine=args.engine,
-                       progress=not args.no_progress, fresh=args.fresh)
+                       progress=not args.no_progress, fresh=args.fresh,
+                       identity=spec.identity, dashboard_address=args.dashboard_address)
     print(f"{report.total} runs ({report.ran} run now, {report.skipped} from an earlier "
           f"attempt) in {report.seconds:.1f} s; {report.diverged} diverged; "
-          f"wrote {out}", file=sys.stderr)
+          f"{report.invalid} invalid; wrote {out}", file=sys.stderr)
     if report.failed:
         print(f"umodel sweep: failed: {report.failed} of {report.total} runs raised; "
               f"their rows carry the reason in column 'error'", file=sys.stderr)

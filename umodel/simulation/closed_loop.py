@@ -81,6 +81,11 @@ class SimulationResult:
         out["singular_jacobian_steps"] = int(np.sum(self.flags.get("singular", 0)))
         out["unreachable_steps"] = int(np.sum(self.flags.get("unreachable", 0)))
         out["rejected_samples"] = int(np.sum(self.flags.get("rejected", 0)))
+        # docs/contract.md section 2: a result with rejected measurements or a metric that
+        # is not a finite number is no result, diverged or not
+        out["invalid"] = bool(out["rejected_samples"] > 0 or any(
+            v is None for k in ("rmse", "iae", "ise", "max_abs_error")
+            for v in (out.get(k) or [None])) or out.get("u_saturated_fraction") is None)
         out["seconds"] = float(self.seconds)
         out.update(self.info)
         return out

@@ -35,7 +35,12 @@ from ..config.schema import describe
 from ..errors import ConfigError
 
 __all__ = ["SweepSpec", "PlannedRun", "load_sweep", "parse_sweep", "expand", "run_hash",
-           "grid_key", "set_path"]
+           "grid_key", "set_path", "MAX_RUNS", "MAX_RUNS_LIMIT"]
+
+#: runs a sweep may have unless ``--max-runs`` allows more (docs/sweeps.md)
+MAX_RUNS = 100_000
+#: the most ``--max-runs`` may allow (each planned run holds its configuration in memory)
+MAX_RUNS_LIMIT = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -46,6 +51,15 @@ class SweepSpec:
     """The base run configuration (raw TOML data, checked by ``parse_config``)."""
     axes: tuple
     """``((path, (v0, v1, ...)), ...)``: grid paths in file order and their values."""
+
+    @property
+    def identity(self) -> str:
+        """A 16-hex-digit hash of the base configuration and the grid's paths (not their
+        values): what a result table records so that only the same sweep, perhaps with
+        more values on its axes, resumes from it."""
+        text = json.dumps({"base": self.base, "paths": sorted(p for p, _ in self.axes)},
+                          sort_keys=True, separators=(",", ":"), default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     @property
     def size(self) -> int:
@@ -121,6 +135,8 @@ def parse_sweep(data: dict) -> SweepSpec:
     tables (``[grid.plant]`` / unquoted ``plant.noise_snr_db = [...]``); both give the
     same path. Every value must be a non-empty list without repeated values.
     """
+    from ..config.schema import check_depth
+    check_depth(data)
     extra = [k for k in data if k not in ("base", "grid")]
     if extra:
         raise ConfigError(extra[0], "unknown key (a sweep file holds [base] and [grid])")
@@ -149,6 +165,9 @@ def parse_sweep(data: dict) -> SweepSpec:
         if not isinstance(values, list) or not values:
             raise ConfigError(key, f"expected a non-empty list of values, got "
                                    f"{describe(values)}")
+        if len(values) > MAX_RUNS_LIMIT:
+            raise ConfigError(key, f"expected at most {MAX_RUNS_LIMIT} values, got "
+                                   f"{len(values)}")
         seen = {}
         for i, v in enumerate(values):
             canon = json.dumps(v, sort_keys=True, default=str)
@@ -169,16 +188,25 @@ def _flatten(table: dict, prefix: str = ""):
 
 
 # --------------------------------------------------------------- expansion
-def expand(spec: SweepSpec, validate: bool = True) -> list[PlannedRun]:
+def expand(spec: SweepSpec, validate: bool = True,
+           max_runs: int = MAX_RUNS) -> list[PlannedRun]:
     """The runs of a sweep, each configuration checked (``validate``) before any runs.
 
     Raises
     ------
     ConfigError
-        For the first bad run, named for the grid value that made it bad, e.g.
-        ``grid."controller.learning_rate"[2]: expected a number > 0, got -1.0``; an error
-        at a key the grid does not set names the run's grid values.
+        ``grid`` when the sweep has more than ``max_runs`` runs (checked before any
+        run is made); for the first bad run, named for the grid value that made it
+        bad, e.g. ``grid."controller.learning_rate"[2]: expected a number > 0, got
+        -1.0``; an error at a key the grid does not set names the run's grid values.
     """
+    if spec.size > max_runs:
+        shape = " x ".join(str(len(v)) for _, v in spec.axes)
+        raise ConfigError("grid", f"{shape} = {spec.size} runs, more than {max_runs}: "
+                                  f"give --max-runs {spec.size} to run them all"
+                          if spec.size <= MAX_RUNS_LIMIT else
+                          f"{shape} = {spec.size} runs, more than the {MAX_RUNS_LIMIT} a "
+                          f"sweep may have: split it")
     paths = [p for p, _ in spec.axes]
     value_lists = [v for _, v in spec.axes]
     runs, ids = [], {}

@@ -20,7 +20,6 @@ import contextlib
 import logging
 import math
 import os
-import shutil
 import signal
 import sys
 import threading
@@ -30,8 +29,8 @@ from pathlib import Path
 from typing import Callable
 
 from ..errors import UModelError
-from .table import (consolidate, done_ids, failed_row, import_table, parts_dir, result_row,
-                    write_part)
+from .table import (consolidate, done_ids, failed_row, import_table, parts_dir,
+                    remove_parts, result_row, write_part)
 
 __all__ = ["run_sweep", "run_batch", "resolve_engine", "SweepReport", "ENGINES",
            "default_workers", "WORKER_WAIT_S"]
@@ -50,6 +49,10 @@ _ONE_THREAD = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
 
 #: cap on runs per Dask task (a bound on the work lost when a sweep is interrupted)
 MAX_BATCH = 200
+
+#: where the local cluster's dashboard listens unless asked otherwise: this machine only
+#: (it has no authentication), on a free port
+DASHBOARD_ADDRESS = "127.0.0.1:0"
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,8 @@ class SweepReport:
     """Dask tasks submitted."""
     seconds: float
     """Wall time of the simulation phase (cluster start-up included)."""
+    invalid: int = 0
+    """Rows with ``invalid`` true (rejected measurements or non-finite metrics)."""
 
 
 def _python_run(cfg):
@@ -180,7 +185,8 @@ def _import_dask():
 def run_sweep(runs, out: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, batch_size: int | None = None,
               engine: str = "auto", progress: bool = True, fresh: bool = False,
-              consolidate_table: bool = True) -> SweepReport:
+              consolidate_table: bool = True, identity: str | None = None,
+              dashboard_address: str = DASHBOARD_ADDRESS) -> SweepReport:
     """Run the sweep ``runs`` and write the table ``out`` (parquet).
 
     Parameters
@@ -206,6 +212,12 @@ def run_sweep(runs, out: str | Path, *, workers: int | None = None,
         rows of an existing ``out``, instead of reusing them.
     consolidate_table : bool
         Write ``out`` at the end (False leaves only the part files; for tests of resume).
+    identity : str, optional
+        The sweep's :attr:`~umodel.sweep.grid.SweepSpec.identity`, written into the
+        table's and the parts' metadata; an existing ``out`` is then resumed from only
+        if it carries the same (``umodel sweep`` refuses any other file beforehand).
+    dashboard_address : str
+        ``HOST:PORT`` of the local cluster's dashboard (default: loopback, a free port).
     """
     import time
 
@@ -213,11 +225,11 @@ def run_sweep(runs, out: str | Path, *, workers: int | None = None,
 
     out = Path(out)
     folder = parts_dir(out)
-    if fresh and folder.exists():
-        shutil.rmtree(folder)
+    if fresh:
+        remove_parts(folder)
     resolve_engine(engine)  # fail here, not on every worker, if "fast" is missing
     if not fresh:
-        import_table(out)
+        import_table(out, identity)
     done = done_ids(folder)
     todo = [r for r in runs if r.run_id not in done]
     skipped = len(runs) - len(todo)
@@ -233,24 +245,27 @@ def run_sweep(runs, out: str | Path, *, workers: int | None = None,
                 for batch in _batches(items, size):
                     n_batches += 1
                     rows = run_batch(batch, engine)
-                    write_part(folder, rows)
+                    write_part(folder, rows, identity)
                     bar.update(len(rows))
             else:
                 n_batches = _run_on_dask(items, folder, bar, workers, scheduler, batch_size,
-                                         engine)
+                                         engine, identity, dashboard_address)
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
-    failed = diverged = 0
+    failed = diverged = invalid = 0
     if consolidate_table:
-        table = consolidate(runs, out)
+        table = consolidate(runs, out, identity=identity)
         cols = table.column_names
         if "error" in cols:
             failed = sum(e is not None for e in table.column("error").to_pylist())
         if "diverged" in cols:
             diverged = sum(bool(d) for d in table.column("diverged").to_pylist())
+        if "invalid" in cols:
+            invalid = sum(bool(d) for d in table.column("invalid").to_pylist())
     return SweepReport(total=len(runs), ran=len(todo), skipped=skipped, failed=failed,
-                       diverged=diverged, batches=n_batches, seconds=seconds)
+                       diverged=diverged, batches=n_batches, seconds=seconds,
+                       invalid=invalid)
 
 
 @contextlib.contextmanager
@@ -267,7 +282,8 @@ def _sigint_ignored():
         signal.signal(signal.SIGINT, old)
 
 
-def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine) -> int:
+def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine, identity=None,
+                 dashboard_address=DASHBOARD_ADDRESS) -> int:
     distributed = _import_dask()
     cluster = client = None
     try:
@@ -293,8 +309,8 @@ def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine) -> 
             # this process through its future and is reported below
             with _sigint_ignored():
                 cluster = distributed.LocalCluster(
-                    n_workers=n, threads_per_worker=1, processes=True,
-                    dashboard_address=":0", silence_logs=logging.CRITICAL,
+                    n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                    dashboard_address=dashboard_address, silence_logs=logging.CRITICAL,
                     env=dict(_ONE_THREAD))
             client = distributed.Client(cluster)
         threads = max(1, sum(client.nthreads().values()))
@@ -310,7 +326,7 @@ def _run_on_dask(items, folder, bar, workers, scheduler, batch_size, engine) -> 
                 raise UModelError(f"a Dask task failed: {type(exc).__name__}: "
                                   f"{str(exc).splitlines()[0] if str(exc) else ''}{hint}; "
                                   f"finished runs are kept for a restart") from exc
-            write_part(folder, rows)
+            write_part(folder, rows, identity)
             bar.update(len(rows))
         return len(batches)
     finally:

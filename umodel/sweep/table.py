@@ -32,6 +32,11 @@ interrupted sweep resumes from; :func:`consolidate` writes ``RESULTS.parquet`` a
 the parts. The table's metadata (``umodel.sweep.params``) lists its grid columns, so that
 :func:`import_table` can hand the rows of a finished table to a later sweep: running a
 sweep again, or with a larger grid, simulates only the runs not yet in the table.
+
+The table and every part carry the sweep's identity in their metadata
+(``umodel.sweep.identity``, :attr:`~umodel.sweep.grid.SweepSpec.identity`): a sweep
+resumes only from its own files, and :func:`foreign_outputs` lists any other file in
+its way (``umodel sweep`` refuses it unless ``--force``).
 """
 
 from __future__ import annotations
@@ -39,7 +44,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import uuid
 from pathlib import Path
 
@@ -47,12 +51,16 @@ import numpy as np
 
 __all__ = ["result_row", "failed_row", "flatten_summary", "rate_columns", "parts_dir",
            "write_part", "read_parts", "done_ids", "consolidate", "import_table",
-           "LMS_FAMILY", "PARAMS_KEY"]
+           "file_identity", "foreign_outputs", "remove_parts", "LMS_FAMILY", "PARAMS_KEY",
+           "IDENTITY_KEY"]
 
 LMS_FAMILY = ("lms", "nlms", "eq38", "eq36")
 
 #: parquet metadata key listing the grid-parameter columns of a table
 PARAMS_KEY = "umodel.sweep.params"
+
+#: parquet metadata key holding the identity of the sweep that wrote a table or part
+IDENTITY_KEY = "umodel.sweep.identity"
 
 #: types of columns that may be null in every row (anything else all-null is a float)
 _NULL_TYPES = {"error": "string", "engine": "string", "estimator": "string",
@@ -143,6 +151,55 @@ def parts_dir(out: str | Path) -> Path:
     return out.with_name(out.name + ".parts")
 
 
+def _with_identity(table, identity: str | None):
+    if identity is None:
+        return table
+    return table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                          IDENTITY_KEY: identity})
+
+
+def file_identity(path: str | Path) -> str | None:
+    """The sweep identity in a parquet file's metadata; ``None`` when the file is not a
+    readable parquet file or has none (not a table of this version's sweeps)."""
+    import pyarrow.parquet as pq
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except Exception:  # noqa: BLE001 - not parquet, unreadable: not a sweep's file
+        return None
+    value = meta.get(IDENTITY_KEY.encode())
+    return value.decode() if value is not None else None
+
+
+def foreign_outputs(out: str | Path, identity: str) -> list[str]:
+    """Files in a sweep's way that are not its own: ``out`` if it exists with another
+    identity (or none), and the part files of another sweep in its parts folder, or a
+    parts "folder" that is not one. Empty when the sweep may go on."""
+    out = Path(out)
+    found = []
+    if out.exists() and file_identity(out) != identity:
+        found.append(str(out))
+    folder = parts_dir(out)
+    if folder.exists() and not folder.is_dir():
+        found.append(str(folder))
+    elif folder.is_dir():
+        found.extend(str(f) for f in sorted(folder.glob("part-*.parquet"))
+                     if file_identity(f) != identity)
+    return found
+
+
+def _remove_parts(folder: Path) -> None:
+    """Remove the part files (and their temporary files) from ``folder``, and the folder
+    if nothing else is in it: a file a user put there is left alone."""
+    if not folder.is_dir():
+        return
+    for f in list(folder.glob("part-*.parquet")) + list(folder.glob(".part-*.tmp")):
+        f.unlink(missing_ok=True)
+    try:
+        folder.rmdir()
+    except OSError:
+        pass
+
+
 def _to_arrow(rows: list[dict], columns: list[str] | None = None):
     import pyarrow as pa
     if columns is None:
@@ -174,11 +231,12 @@ def _write_atomic(table, path: Path):
             tmp.unlink()
 
 
-def write_part(folder: Path, rows: list[dict]) -> Path:
-    """Write one batch of rows as a new part file (atomically)."""
+def write_part(folder: Path, rows: list[dict], identity: str | None = None) -> Path:
+    """Write one batch of rows as a new part file (atomically), with the sweep's
+    ``identity`` in its metadata."""
     folder.mkdir(exist_ok=True)
     path = folder / f"part-{uuid.uuid4().hex[:12]}.parquet"
-    _write_atomic(_to_arrow(rows), path)
+    _write_atomic(_with_identity(_to_arrow(rows), identity), path)
     return path
 
 
@@ -214,13 +272,15 @@ def done_ids(folder: Path) -> set[str]:
     return ids
 
 
-def import_table(out: str | Path) -> int:
+def import_table(out: str | Path, identity: str | None = None) -> int:
     """Turn the rows of an existing table ``out`` into a part file, so that a sweep run
     again (perhaps with a larger grid) reuses them. Returns the number of rows (0 when
-    ``out`` is missing or not a sweep table)."""
+    ``out`` is missing or not a sweep table, or, with ``identity``, another sweep's)."""
     import pyarrow.parquet as pq
     out = Path(out)
     if not out.is_file():
+        return 0
+    if identity is not None and file_identity(out) != identity:
         return 0
     try:
         table = pq.read_table(out)
@@ -233,11 +293,12 @@ def import_table(out: str | Path) -> int:
         return 0
     rows = table.select(keep).to_pylist()
     if rows:
-        write_part(parts_dir(out), rows)
+        write_part(parts_dir(out), rows, identity)
     return len(rows)
 
 
-def consolidate(runs, out: str | Path, remove_parts: bool = True):
+def consolidate(runs, out: str | Path, remove_parts: bool = True,
+                identity: str | None = None):
     """Write ``out`` from the part files: one row per planned run, in grid order.
 
     Rows of runs that are not in ``runs`` (left from an earlier, different sweep) are
@@ -283,7 +344,11 @@ def consolidate(runs, out: str | Path, remove_parts: bool = True):
              and c not in metric_names]
     table = table.replace_schema_metadata({**(table.schema.metadata or {}),
                                            PARAMS_KEY: json.dumps(names)})
-    _write_atomic(table, out)
-    if remove_parts and folder.is_dir():
-        shutil.rmtree(folder)
+    _write_atomic(_with_identity(table, identity), out)
+    if remove_parts:
+        _remove_parts(folder)
     return table
+
+
+#: public name of :func:`_remove_parts` (``consolidate`` has an argument of that name)
+remove_parts = _remove_parts
