@@ -359,6 +359,9 @@ def test_a_heat_exchanger_level_outside_its_steady_state_range(run_cli, tmp_path
     data["reference"] = {"type": "random-steps", "low": [0.0, 0.0], "high": [10.0, 500.0],
                          "hold": 50}
     _refused(data, "reference.high[1]", run_cli, tmp_path)
+    # asked for on purpose, the impossible levels run
+    data["reference"]["allow_unreachable"] = True
+    parse_config(data)
 
 
 @pytest.mark.parametrize("base", [HEAT, HAMMERSTEIN, UMODEL])

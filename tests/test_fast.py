@@ -354,11 +354,11 @@ UNREACHABLE = copy.deepcopy(HAMMERSTEIN)
 # x(u) = u + 0.5 u^2 - 0.3 u^3 on [-1, 1] spans about [-0.36, 1.2] and the static gain
 # b / (1 - a) is 1: the levels 1.5 and -0.8 are out of reach
 UNREACHABLE["reference"] = {"type": "steps", "levels": [[0.5], [1.5], [-0.8], [0.3]],
-                            "hold": 100}
+                            "hold": 100, "allow_unreachable": True}
 # 2x2: |F(U)| <= 0.1 + 1.35 + 0.15 on the first output, so 3 is out of reach; the second
 # input gets its own probing period
 UNREACHABLE_2X2 = copy.deepcopy(UMODEL_PLANT)
-UNREACHABLE_2X2["reference"] = {"type": "steps", "hold": 100,
+UNREACHABLE_2X2["reference"] = {"type": "steps", "hold": 100, "allow_unreachable": True,
                                 "levels": [[0.5, 0.2], [3.0, -0.5], [-0.4, 3.0], [0.2, 0.1]]}
 # past the second level the probed loop is sensitive in itself: scaling y by 1 +- 1e-15
 # in the reference alone moves its inputs by up to 0.06 from sample 224 on

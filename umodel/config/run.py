@@ -273,9 +273,10 @@ def _umodel(t: Table):
 def _steps(t: Table, plant):
     levels = get_matrix(t, "levels", shape=(None, plant.p))
     _within_output_range(t, "levels", levels, plant)
-    _within_steady_state_range(t, "levels", levels, plant)
+    if not get_bool(t, "allow_unreachable", default=False):
+        _within_steady_state_range(t, "levels", levels, plant)
     hold = get_int(t, "hold", min_value=1, max_value=MAX_STEPS)
-    t.finish({"type", "levels", "hold"})
+    t.finish({"type", "levels", "hold", "allow_unreachable"})
     return {"levels": levels, "hold": hold}
 
 
@@ -350,7 +351,9 @@ def _poly_range(c: np.ndarray, a: float, b: float) -> tuple[float, float]:
 def _within_steady_state_range(t: Table, key, values, plant):
     """A set point outside the plant's steady-state range (inputs on their limits) is held
     by no input: the loop would sit on a limit for the whole run. A configuration
-    error, named for the level (``reference.levels[i]``, ``reference.low[j]``)."""
+    error, named for the level (``reference.levels[i]``, ``reference.low[j]``), unless
+    the reference says ``allow_unreachable = true`` (a study of the loop asked for the
+    impossible)."""
     rng = steady_state_range(plant)
     if rng is None:
         return
@@ -430,10 +433,11 @@ def _random_steps(t: Table, plant):
         raise ConfigError(t.key("low"), "low must be <= high")
     _within_output_range(t, "low", low, plant)
     _within_output_range(t, "high", high, plant)
-    _within_steady_state_range(t, "low", low, plant)
-    _within_steady_state_range(t, "high", high, plant)
+    if not get_bool(t, "allow_unreachable", default=False):
+        _within_steady_state_range(t, "low", low, plant)
+        _within_steady_state_range(t, "high", high, plant)
     hold = get_int(t, "hold", min_value=1, max_value=MAX_STEPS)
-    t.finish({"type", "low", "high", "hold"})
+    t.finish({"type", "low", "high", "hold", "allow_unreachable"})
     return {"low": low, "high": high, "hold": hold}
 
 
