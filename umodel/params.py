@@ -22,7 +22,18 @@ from typing import Any
 
 from .errors import ParameterError
 
-__all__ = ["param", "ParamSpec", "spec_of", "check_fields", "check_value"]
+__all__ = ["param", "ParamSpec", "spec_of", "check_fields", "check_value", "MAX_STEPS",
+           "MAX_LAGS", "MAX_RBF_NEURONS", "MAX_NEWTON_ITER"]
+
+#: upper bounds that keep a run's memory and time sane (docs/contract.md, bounds):
+#: samples of one run (steps, every hold, start-up and probing counts) ...
+MAX_STEPS = 1_000_000
+#: ... past outputs / inputs in the ``A_0`` regressor ...
+MAX_LAGS = 100
+#: ... RBF neurons of ``A_0`` ...
+MAX_RBF_NEURONS = 1000
+#: ... and Newton iterations per sample
+MAX_NEWTON_ITER = 1000
 
 
 @dataclass(frozen=True)

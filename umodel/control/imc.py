@@ -41,7 +41,7 @@ from ..errors import DimensionError, ParameterError
 from ..estimation import (LMSState, RLSState, eta_of, lms_update, make_rate, rls_update)
 from ..inversion import NewtonOptions, NewtonSolver, roots_inverse
 from ..model import A0Spec, Normalisation, UModel
-from ..params import check_fields, param
+from ..params import MAX_STEPS, check_fields, param
 
 __all__ = ["IMCConfig", "UModelIMC", "StepInfo"]
 
@@ -82,8 +82,9 @@ class IMCConfig:
     excitation_steps: int | None = param(
         None, kind=int, optional=True, min=0,
         doc="open-loop start-up samples; default `clip(3 n, 30, 300)` (`n` parameters per "
-            "output), kept within the first hold of a step reference")
-    excitation_hold: int = param(4, doc="samples each start-up level is held", min=1)
+            "output), kept within the first hold of a step reference", max=MAX_STEPS)
+    excitation_hold: int = param(4, doc="samples each start-up level is held", min=1,
+                                 max=MAX_STEPS)
     excitation_band: float = param(0.8, doc="start-up levels are uniform in this central "
                                    "fraction of each input's range", min=0.0,
                                    strict_min=True, max=1.0)
@@ -94,7 +95,8 @@ class IMCConfig:
                                    "(`y_m + d_f`) or `measured` (the paper)",
                                    choices=("filtered", "measured"))
     probe_after: int = param(0, doc="samples in a row with the target out of reach after "
-                             "which the input is probed by a square wave (0: never)", min=0)
+                             "which the input is probed by a square wave (0: never)", min=0,
+                             max=MAX_STEPS)
     probe_amplitude: float = param(0.02, doc="probing amplitude, as a fraction of each "
                                    "input's range", min=0.0, max=0.5)
 

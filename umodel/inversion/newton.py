@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..params import check_fields, param
+from ..params import MAX_NEWTON_ITER, MAX_STEPS, check_fields, param
 from ..model.umodel import UModel
 
 __all__ = ["NewtonOptions", "NewtonResult", "NewtonSolver", "REMEDIES", "grid_size",
@@ -131,7 +131,8 @@ def grid_search(c, A, target, u_min, u_max, u_away=None, count=1):
 class NewtonOptions:
     """Settings of the Newton-Raphson inverse."""
 
-    max_iter: int = param(20, doc="Newton iterations per sample", min=1, max=1000)
+    max_iter: int = param(20, doc="Newton iterations per sample", min=1,
+                          max=MAX_NEWTON_ITER)
     tol: float = param(1e-9, doc="stop when `||F(U) - E||_2 <= tol (1 + ||E||_inf)`",
                        min=0.0, strict_min=True)
     remedy: str = param("regularize", doc="singular-Jacobian remedy: pseudoinverse, the "
@@ -147,7 +148,7 @@ class NewtonOptions:
                            "the best points of a grid over the limits (the right branch "
                            "of a non-monotone polynomial)")
     restart_cooldown: int = param(0, doc="samples without a restart search after one that "
-                                  "found nothing better", min=0)
+                                  "found nothing better", min=0, max=MAX_STEPS)
 
     # restarts: evaluate the residual on a grid over the limits (:func:`grid_size` points
     # per input, limits included), restart from the best grid points away from the warm

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DimensionError
-from ..params import check_fields, param
+from ..params import MAX_LAGS, MAX_RBF_NEURONS, check_fields, param
 
 __all__ = ["A0Spec", "Normalisation", "UModel"]
 
@@ -64,11 +64,13 @@ class A0Spec:
     kind: str = param("arx", doc="features of `A_0`: a constant, an ARX regressor (past "
                       "outputs and powers of past inputs), the paper's RBF network, or both",
                       choices=_KINDS)
-    output_lags: int = param(2, doc="ARX: past outputs `y(t-1) ... y(t-na)`", min=0, max=50)
+    output_lags: int = param(2, doc="ARX: past outputs `y(t-1) ... y(t-na)`", min=0,
+                             max=MAX_LAGS)
     input_lags: int = param(1, doc="ARX: past inputs `U(t-2) ... U(t-1-nb)`, each with "
-                            "powers 1..M", min=0, max=50)
+                            "powers 1..M", min=0, max=MAX_LAGS)
     rbf_neurons: int = param(2, doc="RBF: Gaussian neurons (centres on the diagonal of the "
-                             "normalised output box)", min=1, max=200)
+                             "normalised output box)", min=1,
+                             max=MAX_RBF_NEURONS)
     rbf_width: float = param(1.0, doc="RBF: width of every Gaussian, in normalised output "
                              "units", min=0.0, strict_min=True)
 
