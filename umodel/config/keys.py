@@ -13,7 +13,6 @@ docs/configuration.md (:func:`markdown_table`, checked by the test suite) all co
 from __future__ import annotations
 
 import dataclasses
-import difflib
 
 from ..control.imc import DEFAULT_RATES, IMCConfig
 from ..errors import ConfigError, ParameterError
@@ -22,7 +21,7 @@ from ..model import A0Spec
 from ..params import ParamSpec
 from .schema import Table, get_bool, get_float, get_int, get_str
 
-__all__ = ["IMC_KEYS", "PID_KEYS", "read_imc", "key_of", "markdown_table", "suggest"]
+__all__ = ["IMC_KEYS", "PID_KEYS", "read_imc", "key_of", "markdown_table"]
 
 #: ``[controller]`` key of ``type = "umodel-imc"`` -> the parameter it sets (a path of
 #: dataclass fields from :class:`~umodel.control.imc.IMCConfig`)
@@ -93,12 +92,6 @@ def key_of(name: str, table: str = "controller") -> str:
             if p == full:
                 return f"{table}.{key}"
     return f"{table}.{fname or owner}"
-
-
-def suggest(word: str, options) -> str:
-    """``" (did you mean 'steps'?)"`` for a near miss among ``options``, else ``""``."""
-    close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.75)
-    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def _read(t: Table, key: str, spec: ParamSpec, default):
