@@ -17,17 +17,17 @@ import numba
 
 from umodel.cli.bench import _cfg, run_bench
 from umodel.cli.common import to_jsonable
-from umodel.fast import run_configs_fast
+from umodel.engine import run_many
 
 
 def batch_scaling(threads, size=16, steps=1500):
     cfgs = [_cfg(steps, seed) for seed in range(size)]
-    run_configs_fast(cfgs[:2])  # compiled / cache loaded
+    run_many(cfgs[:2], "fast")  # compiled / cache loaded
     rows = []
     for n in threads:
         numba.set_num_threads(n)
         t0 = time.perf_counter()
-        res = run_configs_fast(cfgs)
+        res = run_many(cfgs, "fast")
         sec = time.perf_counter() - t0
         rows.append({"threads": n, "batch_size": size, "steps": steps,
                      "steps_per_s": size * steps / sec, "kernel_s": res[0].seconds})

@@ -26,7 +26,8 @@ import pytest
 from umodel.config import build, parse_config, run
 from umodel.control.imc import IMCConfig
 from umodel.errors import DimensionError
-from umodel.fast import FastIMC, run_config_fast, run_configs_fast, simulate_fast
+from umodel import engine
+from umodel.fast import FastIMC, simulate_fast
 from umodel.fast import kernels as K
 from umodel.fast.layout import pack_controller
 from umodel.inversion import NewtonOptions, NewtonSolver
@@ -342,7 +343,7 @@ def test_pickled_controller_steps_on_its_own_state():
 def test_closed_loop_matches_reference(base, controller):
     cfg = _cfg(base, **controller)
     ref = run(cfg, record_parameters=True)
-    fast = run_config_fast(cfg, record_parameters=True)
+    fast = engine.run(cfg, "fast", record_parameters=True)
     _compare_results(ref, fast)
     _close(ref.parameters, fast.parameters)
     _close(ref.regressors, fast.regressors)
@@ -376,7 +377,7 @@ def test_cooldown_and_probing_match_reference(base, controller):
     the compiled loop, and FastIMC step by step, against the reference."""
     cfg = _cfg(base, **controller)
     ref = run(cfg, record_parameters=True)
-    fast = run_config_fast(cfg, record_parameters=True)
+    fast = engine.run(cfg, "fast", record_parameters=True)
     _compare_results(ref, fast)
     _close(ref.parameters, fast.parameters)
     assert ref.flags["unreachable"].sum() > 50
@@ -406,7 +407,7 @@ def test_cooldown_and_probing_match_reference(base, controller):
 def test_heat_exchanger_excitation_bitwise_and_whole_run_close():
     cfg = _cfg(HEAT_EXCHANGER)
     ref = run(cfg)
-    fast = run_config_fast(cfg)
+    fast = engine.run(cfg, "fast", record_parameters=False)
     n_exc = int(np.sum(ref.flags["exciting"]))
     assert n_exc > 0 and np.array_equal(ref.flags["exciting"], fast.flags["exciting"])
     # the staircase is the same draw of the same generator: bit for bit
@@ -497,32 +498,36 @@ def test_batch_equals_single_runs():
     cfgs = [_cfg(UMODEL_PLANT, estimator="nlms", learning_rate=lr).with_overrides(seed=s)
             for s, lr in [(0, 0.5), (1, 0.3), (2, 0.8)]]
     cfgs.append(_cfg(HAMMERSTEIN))
-    batch = run_configs_fast(cfgs)
+    batch = engine.run_many(cfgs, "fast")
     for cfg, res in zip(cfgs, batch):
-        one = run_config_fast(cfg)
+        one = engine.run(cfg, "fast", record_parameters=False)
         assert np.array_equal(one.output, res.output)
         assert np.array_equal(one.inputs, res.inputs)
         assert one.metrics == res.metrics
 
 
 def test_fallback_for_what_is_not_compiled():
-    """PID and the SISO roots inverse go through the reference path unchanged."""
-    pid = _cfg(HAMMERSTEIN, type="pid", kp=0.5, ki=0.2, kd=0.0)
+    """The SISO roots inverse goes through the reference path unchanged, alone and in a
+    batch, with one line saying why."""
     roots = _cfg(HAMMERSTEIN, inverse="roots")
-    for cfg in (pid, roots):
-        assert run_config_fast(cfg).metrics == run(cfg, record_parameters=False).metrics
-    assert [r.metrics for r in run_configs_fast([pid, roots])] == [
-        run(pid).metrics, run(roots).metrics]
+    said = []
+    assert (engine.run(roots, "auto", False, notify=said.append).metrics
+            == run(roots, record_parameters=False).metrics)
+    assert len(said) == 1 and "Python reference" in said[0], said
+    pid = _cfg(HAMMERSTEIN, type="pid", kp=0.5, ki=0.2, kd=0.0)
+    many = engine.run_many([pid, roots], "auto")
+    assert many[1].metrics == run(roots).metrics
+    _close(run(pid).output, many[0].output, 1e-12)
 
 
 # -------------------------------------------------------- plain Python kernels
 _SCRIPT = """
 import json, numpy as np, copy
 from umodel.config import parse_config, run
-from umodel.fast import run_config_fast
+from umodel import engine
 import umodel.fast.kernels as K
 cfg = parse_config(json.loads({cfg!r}))
-ref, fast = run(cfg), run_config_fast(cfg)
+ref, fast = run(cfg), engine.run(cfg, "fast")
 print(json.dumps({{"jit": hasattr(K.imc_step, "signatures"),
                   "dy": float(np.max(np.abs(ref.output - fast.output))),
                   "du": float(np.max(np.abs(ref.inputs - fast.inputs)))}}))

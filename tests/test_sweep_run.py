@@ -139,11 +139,12 @@ def test_external_scheduler_gives_the_same_table(local_table, sweep_file, tmp_pa
 
 
 def test_fast_engine_rows_are_what_the_fast_path_returns(local_table, sweep_file, tmp_path):
-    """With ``umodel.fast`` present, a row holds the summary of ``run_config_fast``.
+    """With ``umodel.fast`` present, a row holds the summary of ``umodel.engine.run``.
 
     (How closely the fast path agrees with the reference is tested with it, in
     ``tests/test_fast.py``; here only that the sweep hands over its results unchanged.)"""
-    fast = pytest.importorskip("umodel.fast")
+    pytest.importorskip("umodel.fast")
+    from umodel import engine
     out = tmp_path / "fast.parquet"
     assert cli(["sweep", str(sweep_file), "--out", str(out), "--workers", "0",
                 "--engine", "fast", "--batch-size", "1", "--no-progress"]) == 0
@@ -151,7 +152,7 @@ def test_fast_engine_rows_are_what_the_fast_path_returns(local_table, sweep_file
     assert set(table["engine"]) == {"fast"}
     assert list(table["run_id"]) == list(local_table["run_id"])
     for _, row in table.iterrows():
-        single = fast.run_config_fast(parse_config(json.loads(row["config"]))).summary()
+        single = engine.run(parse_config(json.loads(row["config"])), "auto").summary()
         for key, value in single.items():
             if key in VOLATILE:
                 continue

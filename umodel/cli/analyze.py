@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 from ..analysis import energy_analysis
-from ..config import build
 from ..errors import ConfigError
-from ..simulation import simulate
 from .common import print_json
-from .simulate import load_with_overrides
+from .simulate import add_engine_option, load_with_overrides, notifier
 
 __all__ = ["add_parser", "main"]
 
@@ -19,15 +17,20 @@ def add_parser(sub):
     p.add_argument("--seed", type=int)
     p.add_argument("--steps", type=int)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    add_engine_option(p)
     return p
 
 
 def main(args) -> int:
+    from ..engine import build, simulate
     cfg = load_with_overrides(args)
-    b = build(cfg)
-    if b.model is None:
+    if cfg.controller is not None and cfg.controller["type"] == "pid":
+        # (checked before the build: a tuned PID would be tuned first)
         raise ConfigError("controller.type", "analyze needs a U-model controller, got pid")
-    res = simulate(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup)
+    notify = notifier("analyze")
+    b = build(cfg, args.engine, notify)
+    res = simulate(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup,
+                   engine=args.engine, notify=notify)
     out = energy_analysis(res, b.true_theta)
     out.pop("per_step", None)
     out["estimator"] = b.controller.config.estimator

@@ -114,14 +114,15 @@ _STARTUP = """
 import json, time
 t0 = time.perf_counter()
 from umodel.config import parse_config
-from umodel.fast import FastIMC, run_config_fast, run_configs_fast
+from umodel import engine
+import umodel.fast
 import numpy as np
 t1 = time.perf_counter()
 d = json.loads({cfg!r})
 cfg = parse_config(d)
-run_config_fast(cfg)
+engine.run(cfg, "fast")
 t2 = time.perf_counter()
-run_configs_fast([cfg, cfg.with_overrides(seed=1)])
+engine.run_many([cfg, cfg.with_overrides(seed=1)], "fast")
 t3 = time.perf_counter()
 print(json.dumps({{"import_s": t1 - t0, "single_s": t2 - t1, "batch_s": t3 - t2,
                   "total_s": t3 - t0}}))
@@ -135,7 +136,8 @@ def _startup_costs() -> dict:
     script = _STARTUP.format(cfg=json.dumps(d))
     out = {}
     with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+        env["UMODEL_CACHE_DIR"] = cache
         for name in ("compile", "cached"):
             r = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
                                text=True, timeout=600)
@@ -228,11 +230,11 @@ def _step_rounds(steps, n_features, rounds):
 
 
 def _batch(steps, size):
-    from ..fast import run_configs_fast
+    from ..engine import run_many
     cfgs = [_cfg(steps, seed) for seed in range(size)]
-    run_configs_fast(cfgs[:2])                  # warm
+    run_many(cfgs[:2], "fast")                  # warm
     t0 = time.perf_counter()
-    res = run_configs_fast(cfgs)
+    res = run_many(cfgs, "fast")
     total = time.perf_counter() - t0
     kernel = res[0].seconds
     n = sum(r.steps for r in res)

@@ -21,6 +21,8 @@ def add_parser(sub):
     p.add_argument("--quick", action="store_true",
                    help="shorter runs (for tests and a first look)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from .simulate import add_engine_option
+    add_engine_option(p)
     return p
 
 
@@ -31,7 +33,9 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError("--out", f"{str(out)!r} exists and is not a folder")
     if not out.parent.exists():
         raise ConfigError("--out", f"folder {str(out.parent)!r} does not exist")
-    summary = reproduce(out, quick=args.quick, progress=not args.no_progress)
+    from .simulate import notifier
+    summary = reproduce(out, quick=args.quick, progress=not args.no_progress,
+                        engine=args.engine, notify=notifier("reproduce"))
     print(f"wrote {out}/fig5.png ... fig10.png, default_*.png, pid_retuned_strings.png, "
           f"workspace.png, metrics.csv, metrics.md, summary.json "
           f"({summary['meta']['seconds']:.1f} s)")

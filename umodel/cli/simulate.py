@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import argparse
 
-from ..config import load_config, run
+from ..config import load_config
 from .common import LOG_FORMATS, check_output_path, print_json, write_log
 
-__all__ = ["add_parser", "main", "describe_controller"]
+__all__ = ["add_parser", "main", "describe_controller", "add_engine_option", "notifier"]
 
 
 def add_parser(sub):
@@ -21,7 +21,25 @@ def add_parser(sub):
     p.add_argument("--log", metavar="FILE",
                    help=f"write the sampled signals ({', '.join(LOG_FORMATS)})")
     p.add_argument("--plot", metavar="FILE", help="write a tracking figure (.png, .pdf, .svg)")
+    add_engine_option(p)
     return p
+
+
+def add_engine_option(p):
+    """``--engine {auto,fast,python}`` (:mod:`umodel.engine`)."""
+    p.add_argument("--engine", choices=("auto", "fast", "python"), default="auto",
+                   help="compiled kernels (fast), the readable reference (python), or "
+                        "the compiled kernels where they cover the run (auto, default; "
+                        "one line on stderr when they do not)")
+
+
+def notifier(command: str):
+    """One-line messages of :mod:`umodel.engine` on stderr, named by the command."""
+    import sys
+
+    def notify(message: str):
+        print(f"umodel {command}: {message}", file=sys.stderr, flush=True)
+    return notify
 
 
 def describe_controller(cfg) -> str:
@@ -54,7 +72,8 @@ def main(args: argparse.Namespace) -> int:
         check_output_path(args.log, "--log", LOG_FORMATS)
     if args.plot:
         check_output_path(args.plot, "--plot", (".png", ".pdf", ".svg"))
-    result = run(cfg)
+    from ..engine import run
+    result = run(cfg, args.engine, notify=notifier("simulate"))
     if args.log:
         write_log(result, args.log)
     if args.plot:

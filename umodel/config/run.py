@@ -439,24 +439,31 @@ def start_up_length(model: UModel, hold: int) -> int:
 
 
 def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDController:
-    """A PID from explicit gains, or tuned by :func:`tune_pid` (or the plant's own tuner)."""
+    """A PID from explicit gains, or tuned by :func:`tune_pid` (or the plant's own tuner).
+
+    ``spec["tuner"]``, if given, replaces :func:`tune_pid` (same arguments; the compiled
+    engine's :func:`umodel.fast.tune_pid_fast` through :func:`umodel.engine.pid_tuner`).
+    """
     if "kp" in spec:
         gains = PIDGains(spec["kp"], spec["ki"], spec["kd"], spec["derivative_filter"])
         if spec.get("decouple", True):
             u0 = 0.5 * (plant.u_min + plant.u_max)
             gains = replace(gains, decoupler=static_decoupler(plant, u0), u0=u0)
     else:
-        gains = tuned_pid(plant, reference, warmup, spec.get("decouple", True))
+        gains = tuned_pid(plant, reference, warmup, spec.get("decouple", True),
+                          tune=spec.get("tuner"))
         gains = replace(gains, derivative_filter=spec.get("derivative_filter", 10.0))
     return PIDController(gains, plant.u_min, plant.u_max)
 
 
-def tuned_pid(plant, reference, warmup, decouple=True) -> PIDGains:
+def tuned_pid(plant, reference, warmup, decouple=True, tune=None) -> PIDGains:
     """The project's tuned baseline: the plant's own tuner if it has one, else ITAE.
 
     The ITAE is taken over :func:`pid_tuning_reference` when the plant has a steady-state
-    map, else over the first samples of the run's own reference.
+    map, else over the first samples of the run's own reference; ``tune`` (default
+    :func:`tune_pid`) does the tuning.
     """
+    tune = tune_pid if tune is None else tune
     hook = getattr(plant, "tuned_pid", None)
     if hook is not None:
         return hook()
@@ -466,7 +473,7 @@ def tuned_pid(plant, reference, warmup, decouple=True) -> PIDGains:
     except UModelError:
         n = min(len(reference) - 1, 1600)
         tuning, w = reference[:n + 1], min(warmup, n // 2)
-    return tune_pid(plant, tuning, warmup=w, decouple=decouple)
+    return tune(plant, tuning, warmup=w, decouple=decouple)
 
 
 def pid_tuning_reference(plant, hold: int) -> np.ndarray:

@@ -45,7 +45,10 @@ __all__ = ["IMCConfig", "UModelIMC", "StepInfo"]
 
 ESTIMATORS = ("lms", "nlms", "eq38", "eq36", "rls")
 
-#: the controller declares divergence when ``|y_m| > DIVERGENCE_FACTOR (1 + max |y|)``
+#: the one divergence factor of umodel: the controller declares divergence when
+#: ``|y_m| > DIVERGENCE_FACTOR (1 + max |y|)``, and a simulated run stops when the plant's
+#: ``|y°| > DIVERGENCE_FACTOR (1 + max |r|)`` (:func:`umodel.simulation.simulate`, and the
+#: compiled kernels, which read it from the packed state)
 DIVERGENCE_FACTOR = 1e6
 
 

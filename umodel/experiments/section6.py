@@ -135,14 +135,24 @@ def experiments(quick: bool = False) -> list[Experiment]:
 EXPERIMENTS_FULL = experiments(False)
 
 
-def run_experiment(exp: Experiment, simulate_fn=None):
-    """Run one experiment; returns ``(result, built)``."""
-    simulate_fn = simulate_fn or SIMULATE
+def run_experiment(exp: Experiment, simulate_fn=None, engine: str | None = None,
+                   notify=None):
+    """Run one experiment; returns ``(result, built)``.
+
+    ``engine`` (``"auto"``, ``"fast"``, ``"python"``; :mod:`umodel.engine`) runs it, and
+    tunes a PID, on that engine; else ``simulate_fn`` (default :data:`SIMULATE`) runs
+    it."""
     data = copy.deepcopy(exp.config)
     if data.get("controller") == "retuned-pid":
         data["controller"] = retuned_pid_config(data)
     cfg = parse_config(data)
-    b = build(cfg)
+    if engine is not None:
+        from .. import engine as engines
+        b = engines.build(cfg, engine, notify)
+        simulate_fn = simulate_fn or engines.simulator(engine, notify)
+    else:
+        b = build(cfg)
+    simulate_fn = simulate_fn or SIMULATE
     res = simulate_fn(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup,
                       record_parameters=False)
     return res, b
@@ -288,8 +298,9 @@ def _write_tables(out: Path, summary: dict, order: list[str]):
 
 
 def reproduce(out: str | Path = "reproduce-out", quick: bool = False, progress: bool = True,
-              simulate_fn=None) -> dict:
-    """Run every experiment and write figures, tables and ``summary.json`` into ``out``."""
+              simulate_fn=None, engine: str | None = None, notify=None) -> dict:
+    """Run every experiment and write figures, tables and ``summary.json`` into ``out``
+    (on ``engine`` if given, see :func:`run_experiment`)."""
     from tqdm import tqdm
 
     from .figures import tracking_plot, workspace_figure
@@ -301,7 +312,7 @@ def reproduce(out: str | Path = "reproduce-out", quick: bool = False, progress: 
     bar = tqdm(exps, desc="reproduce", unit="run", disable=not progress, leave=True)
     for exp in bar:
         bar.set_postfix_str(exp.key)
-        res, b = run_experiment(exp, simulate_fn)
+        res, b = run_experiment(exp, simulate_fn, engine, notify)
         summary[exp.key] = _summary(exp, res, b)
         tracking_plot(res, exp.title, out / f"{exp.key}.png", warmup=b.warmup)
         if exp.plant == "robot-arm":

@@ -10,11 +10,14 @@ package runs the same algorithm compiled, in three shapes:
 :func:`simulate_fast`
     a whole closed loop with a Hammerstein plant (incl. the heat exchanger) or a U-model
     plant, returning the same :class:`~umodel.simulation.SimulationResult`;
-:func:`simulate_batch`, :func:`run_configs_fast`
+:func:`simulate_batch`
     many independent closed loops in one compiled call, parallel over runs;
-:func:`run_config_fast`
-    :func:`umodel.config.run` through the compiled path, falling back to the reference
-    for what it does not cover (PID, other plants, the SISO ``roots`` inverse).
+:func:`simulate_pid_fast`, :func:`tune_pid_fast`
+    the PID baseline on the compiled loop, and its ITAE tuning (cached).
+
+Which engine a command runs, and the fallback to the reference for what the kernels do
+not cover, is decided by :mod:`umodel.engine`; :func:`prepare` compiles (or loads from
+the disk cache) only the entry points a run needs, with one line while it compiles.
 
 Agreement with the reference
 ----------------------------
@@ -36,8 +39,9 @@ with ``NUMBA_DISABLE_JIT=1``; they are compiled on first use and cached on disk
 from .._jitcache import numba_cache
 
 with numba_cache():     # the compiled code goes to the user cache, not beside the sources
-    from .api import (FLAG_NAMES, FastIMC, run_config_fast, run_configs_fast, simulate_batch,
-                      simulate_fast, supports)
+    from .api import FLAG_NAMES, FastIMC, batch_key, simulate_batch, simulate_fast, supports
+    from .pid import pid_supported, simulate_pid_fast, tune_pid_fast
+    from .prepare import prepare
 
-__all__ = ["FastIMC", "simulate_fast", "simulate_batch", "run_config_fast",
-           "run_configs_fast", "supports", "FLAG_NAMES"]
+__all__ = ["FastIMC", "simulate_fast", "simulate_batch", "batch_key", "supports",
+           "FLAG_NAMES", "simulate_pid_fast", "tune_pid_fast", "pid_supported", "prepare"]

@@ -6,15 +6,15 @@ import time
 
 import numpy as np
 
-from ..control.imc import StepInfo, UModelIMC
+from ..control.imc import DIVERGENCE_FACTOR, StepInfo, UModelIMC
 from ..errors import ConfigError, DimensionError
-from ..simulation.closed_loop import DIVERGENCE_FACTOR, SimulationResult
+from ..simulation.closed_loop import SimulationResult
 from ..simulation.metrics import tracking_metrics
 from . import kernels as K
 from .layout import pack_controller, pack_plant, supports_controller, supports_plant
 
-__all__ = ["FastIMC", "simulate_fast", "simulate_batch", "run_config_fast",
-           "run_configs_fast", "supports", "FLAG_NAMES"]
+__all__ = ["FastIMC", "simulate_fast", "simulate_batch", "batch_key", "supports",
+           "FLAG_NAMES"]
 
 #: order of the flag columns written by :func:`umodel.fast.kernels.closed_loop`
 FLAG_NAMES = ("exciting", "singular", "unreachable", "at_limit", "rejected", "updated")
@@ -369,56 +369,8 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
                     seconds, tuple(x[k] for x in rec), None, None) for k in range(R)]
 
 
-def _imc_spec(cfg):
-    from ..config.run import default_imc
-    spec = cfg.controller or {"type": "umodel-imc", "imc": default_imc(cfg.plant)}
-    return spec
-
-
-def _covered(cfg) -> bool:
-    spec = _imc_spec(cfg)
-    return (spec["type"] == "umodel-imc" and supports_plant(cfg.plant)
-            and supports_controller(spec["imc"]))
-
-
-def run_config_fast(cfg, record_parameters: bool = False) -> SimulationResult:
-    """:func:`umodel.config.run` through the compiled path when it covers the run.
-
-    Plants other than the Hammerstein / heat-exchanger / U-model classes, PID
-    controllers and the SISO ``roots`` inverse fall back to :func:`umodel.config.run`.
-    The metrics agree with the reference path within the tolerance of
-    :mod:`umodel.fast`.
-    """
-    from ..config.run import build, run
-    if not _covered(cfg):
-        return run(cfg, record_parameters=record_parameters)
-    b = build(cfg)
-    return simulate_fast(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup,
-                         record_parameters=record_parameters)
-
-
-def run_configs_fast(cfgs) -> list:
-    """Many run configurations: the covered ones in compiled batches (grouped by
-    structure and length), the others one by one through :func:`umodel.config.run`.
-    Results come back in the order of ``cfgs``; no parameter records."""
-    from ..config.run import build, run
-    out = [None] * len(cfgs)
-    groups = {}
-    for k, cfg in enumerate(cfgs):
-        if not _covered(cfg):
-            out[k] = run(cfg, record_parameters=False)
-            continue
-        b = build(cfg)
-        ctrl = FastIMC.from_reference(b.controller, info=False)
-        PS, _ = pack_plant(b.plant)
-        key = (type(b.plant).__name__, b.plant.p, b.plant.m, ctrl._S.size, PS.size,
-               cfg.steps)
-        groups.setdefault(key, []).append((k, b, ctrl))
-    for members in groups.values():
-        res = simulate_batch([b.plant for _, b, _ in members], [c for _, _, c in members],
-                             [b.reference for _, b, _ in members],
-                             [b.noise for _, b, _ in members], members[0][1].config.steps,
-                             [b.warmup for _, b, _ in members])
-        for (k, _, _), r in zip(members, res):
-            out[k] = r
-    return out
+def batch_key(plant, controller: "FastIMC") -> tuple:
+    """Runs with equal keys can share one :func:`simulate_batch` call (plant class and
+    sizes, controller state layout)."""
+    PS, _ = pack_plant(plant)
+    return (type(plant).__name__, plant.p, plant.m, controller._S.size, PS.size)

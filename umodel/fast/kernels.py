@@ -72,10 +72,8 @@ F_LR, F_TRACE_CAP, F_TOL, F_REG, F_SCOND, F_MAXSTEP, F_ALPHA, F_RBFW, F_BAND = r
 F_OUT_ETA = 9
 F_PROBE_AMP = 10
 F_YSCALE = 11          # state: max |y| measured so far (UModelIMC._y_scale)
-F_SIZE = 12
-
-#: umodel.control.imc.DIVERGENCE_FACTOR
-_DIVERGENCE_FACTOR = 1e6
+F_DIVF = 12            # umodel.control.imc.DIVERGENCE_FACTOR (set by the packing)
+F_SIZE = 13
 
 _YPRIME_FLOOR = 1e-6  # umodel.estimation.rates._YPRIME_FLOOR
 
@@ -1253,7 +1251,7 @@ def imc_step(S, I, y, r_next):
     for r in range(p):
         ysc = max(ysc, abs(y[r]))
     S[F_YSCALE] = ysc
-    bound = _DIVERGENCE_FACTOR * (1.0 + ysc)
+    bound = S[F_DIVF] * (1.0 + ysc)
     for r in range(p):
         if not abs(S[oymn + r]) <= bound:
             I[I_DIVERGED] = 1

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..control.imc import IMCConfig, default_excitation_steps
+from ..control.imc import DIVERGENCE_FACTOR, IMCConfig, default_excitation_steps
 from ..errors import ConfigError
 from ..model import UModel
 from ..plants import HammersteinPlant, UModelPlant
@@ -95,6 +95,7 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
     S[K.F_RBFW] = model.a0.rbf_width
     S[K.F_BAND] = config.excitation_band
     S[K.F_PROBE_AMP] = config.probe_amplitude
+    S[K.F_DIVF] = DIVERGENCE_FACTOR
     u_prev = (0.5 * (u_min + u_max) if u_rest is None
               else np.clip(np.asarray(u_rest, float), u_min, u_max))
     put("uprev", u_prev)

@@ -56,8 +56,12 @@ __all__ = ["LoopOptions", "RealtimeResult", "RateError", "run_loop", "log_column
 
 #: the largest rate the loop accepts at all (a period of 50 us)
 MAX_RATE = 20000.0
-#: outputs larger than this multiple of (1 + max|r|) count as divergence
-DIVERGENCE_FACTOR = 1e3
+#: the real-time loop stops when an output exceeds this multiple of (1 + max|r|): tighter
+#: than the simulator's DIVERGENCE_FACTOR (umodel.control.imc, 1e6) on purpose, since a
+#: real rig whose output has left its range a thousandfold is outside anything it was
+#: built for, and the actuators must go to the safe state long before a simulated
+#: plant's numbers would overflow
+REALTIME_TRIP_FACTOR = 1e3
 
 
 class RateError(UModelError, RuntimeError):
@@ -211,7 +215,7 @@ def run_loop(hw: HardwareInterface, controller, reference: np.ndarray,
     reference = np.asarray(reference, float)
     if len(reference) < n + 1:
         reference = np.vstack([reference, np.repeat(reference[-1:], n + 1 - len(reference), 0)])
-    bound = DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(reference))))
+    bound = REALTIME_TRIP_FACTOR * (1.0 + float(np.max(np.abs(reference))))
     nan_y = np.full(p, np.nan)
 
     jitter = np.empty(n)

@@ -12,12 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..control.imc import DIVERGENCE_FACTOR
 from .metrics import tracking_metrics
 
 __all__ = ["SimulationResult", "simulate", "DIVERGENCE_FACTOR"]
 
-#: a run is declared diverged when ``|y°| > DIVERGENCE_FACTOR * (1 + max |r|)``
-DIVERGENCE_FACTOR = 1e6
+# DIVERGENCE_FACTOR (umodel.control.imc): a run is declared diverged when
+# ``|y°| > DIVERGENCE_FACTOR * (1 + max |r|)``
 
 _FLAGS = ("exciting", "singular", "unreachable", "at_limit", "rejected", "updated")
 

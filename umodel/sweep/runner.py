@@ -6,10 +6,10 @@ resumes where it stopped), sends the rest to a ``dask.distributed`` cluster in b
 (:func:`run_batch`, many runs per task so that scheduling costs little), writes each
 finished batch as a part file, and consolidates the table at the end.
 
-The per-run simulator is pluggable (:func:`resolve_engine`): ``umodel.fast.run_config_fast``
+The per-run simulator is pluggable (:func:`resolve_engine`): ``umodel.engine.run``
 when it can be imported, else :func:`umodel.config.run`; both return a
 :class:`~umodel.simulation.SimulationResult` with the same metrics. When the fast path
-also offers ``run_configs_fast`` (many runs in one compiled call), a batch goes through it
+also offers ``umodel.engine.run_many`` (many runs in one compiled call), a batch goes through it
 in one call. Rows say which engine made them (``engine``: ``fast`` means through
 :mod:`umodel.fast`, which itself falls back to the reference for what it does not cover).
 """
@@ -77,18 +77,23 @@ def _python_run(cfg):
     return run(cfg, record_parameters=False)
 
 
+def _fast_run(cfg):
+    from ..engine import run
+    return run(cfg, "auto", record_parameters=False)
+
+
 def resolve_engine(name: str = "auto") -> tuple[Callable, str]:
     """The per-run function ``cfg -> SimulationResult`` and its name.
 
-    ``auto`` takes ``umodel.fast.run_config_fast`` when it can be imported and
+    ``auto`` takes ``umodel.engine.run`` when it can be imported and
     :func:`umodel.config.run` otherwise; ``fast`` insists on the former.
     """
     if name not in ENGINES:
         raise UModelError(f"unknown engine {name!r} (expected one of {', '.join(ENGINES)})")
     if name in ("auto", "fast"):
         try:
-            from ..fast import run_config_fast
-            return run_config_fast, "fast"
+            from .. import fast  # noqa: F401 - the compiled engine is importable
+            return _fast_run, "fast"
         except ImportError as exc:
             if name == "fast":
                 raise UModelError(f"the fast engine is not available: {exc}") from None
@@ -131,12 +136,14 @@ def run_batch(items: list[tuple[str, dict]], engine: str = "auto") -> list[dict]
 
 
 def _fast_batch():
-    """``umodel.fast.run_configs_fast`` (many runs in one compiled call), if it exists."""
+    """:func:`umodel.engine.run_many` (many runs in one compiled call), if the compiled
+    engine can be imported."""
     try:
-        from .. import fast
+        from .. import fast  # noqa: F401
     except ImportError:
         return None
-    return getattr(fast, "run_configs_fast", None)
+    from ..engine import run_many
+    return run_many
 
 
 def _run_one(run_id, data, fn, name, engine, parse_config) -> dict:

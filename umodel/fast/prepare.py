@@ -1,0 +1,133 @@
+"""Compile (or load from the disk cache) only the kernels a run needs, saying so.
+
+Each entry point has one explicit signature (the array types every caller in umodel
+passes), so :func:`prepare` knows before compiling whether numba's disk cache holds it
+(:func:`is_cached`). A kernel that must be compiled is announced with one line,
+"compiling the controller kernels once, about N s", and, on a terminal, an elapsed-time
+counter until it is done; a cached start prints nothing.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+__all__ = ["prepare", "is_cached", "SIGNATURES", "COMPILE_ESTIMATE_S"]
+
+#: about how long each entry point takes to compile on a 2-core VM of 2024 (a first
+#: use with an empty cache, measured with ``benchmarks/fast_path.py --cold``)
+COMPILE_ESTIMATE_S = {"closed_loop": 12, "imc_step": 9, "closed_loop_batch": 12,
+                      "pid_loop": 3}
+
+
+def _signatures():
+    from numba import types as T
+    f1, f2, f3 = (T.Array(T.float64, k, "C") for k in (1, 2, 3))
+    i1, i2, i3 = (T.Array(T.int64, k, "C") for k in (1, 2, 3))
+    i8, f8, b1 = T.int64, T.float64, T.boolean
+    return {
+        "imc_step": (f1, i1, f1, f1),
+        "closed_loop": (f1, i1, f1, i1, f2, f2, i8, f8, b1, f2, f2, f2, f2, f2, f2, f1, f2,
+                        i2, f3, f2),
+        "closed_loop_batch": (f2, i2, f2, i2, f3, f3, i8, f1, f3, f3, f3, f3, f3, f3, f2,
+                              f3, i3, i1, i1),
+        "pid_loop": (f1, f8, f1, i1, f1, f1, f2, f2, i8, f8, f2, f2, f2),
+    }
+
+
+SIGNATURES: dict = {}
+
+
+def _dispatcher(name, module=None):
+    if module is None:
+        from . import kernels, pid_kernels
+        module = pid_kernels if name == "pid_loop" else kernels
+    return getattr(module, name)
+
+
+def is_cached(name: str, module=None) -> bool:
+    """Whether numba's disk cache (or this process) already holds the entry point
+    ``name`` for its signature (:data:`SIGNATURES`)."""
+    disp = _dispatcher(name, module)
+    if not hasattr(disp, "compile"):          # NUMBA_DISABLE_JIT=1: plain Python
+        return True
+    if not SIGNATURES:
+        SIGNATURES.update(_signatures())
+    sig = SIGNATURES[name]
+    if tuple(sig) in disp.overloads:
+        return True
+    cache = getattr(disp, "_cache", None)
+    try:
+        key = cache._index_key(sig, disp.targetctx.codegen())
+        return key in cache._cache_file._load_index()
+    except Exception:  # noqa: BLE001 - numba internals moved: assume a compile
+        return False
+
+
+def compile_entry(name: str, module=None):
+    """The compiled entry point ``name`` for its signature (from the cache if there)."""
+    disp = _dispatcher(name, module)
+    if not hasattr(disp, "compile"):
+        return disp
+    if not SIGNATURES:
+        SIGNATURES.update(_signatures())
+    return disp.compile(SIGNATURES[name])
+
+
+def prepare(names, notify=None, module=None, stream=None) -> float:
+    """Compile or load the entry points ``names``; returns the seconds spent compiling.
+
+    When one of them is not in the disk cache, ``notify`` (if given) gets the line
+    "compiling the controller kernels once, about N s", and a terminal ``stream``
+    (stderr by default) shows the seconds elapsed until it is done.
+    """
+    todo = [n for n in names if not is_cached(n, module)]
+    if not todo:
+        for n in names:
+            compile_entry(n, module)
+        return 0.0
+    about = sum(COMPILE_ESTIMATE_S.get(n, 10) for n in todo)
+    if notify:
+        notify(f"compiling the controller kernels once, about {about} s (cached for "
+               f"later runs)")
+    stream = sys.stderr if stream is None else stream
+    ticker = _Ticker(stream, about) if notify and _isatty(stream) else None
+    t0 = time.perf_counter()
+    try:
+        for n in names:
+            compile_entry(n, module)
+    finally:
+        if ticker:
+            ticker.stop()
+    return time.perf_counter() - t0
+
+
+def _isatty(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+class _Ticker:
+    """``  compiling: 7 s of about 15 s`` rewritten in place every half second."""
+
+    def __init__(self, stream, about):
+        self.stream, self.about, self.t0 = stream, about, time.perf_counter()
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._done.wait(0.5):
+            s = time.perf_counter() - self.t0
+            self.stream.write(f"\r  compiling: {s:.0f} s of about {self.about} s ")
+            self.stream.flush()
+
+    def stop(self):
+        self._done.set()
+        self._thread.join()
+        s = time.perf_counter() - self.t0
+        self.stream.write(f"\r  compiled in {s:.0f} s{' ' * 20}\n")
+        self.stream.flush()
