@@ -189,3 +189,23 @@ def test_the_cli_takes_the_engine_option(run_cli, tmp_path):
     np.testing.assert_allclose(a["rmse"], b["rmse"], rtol=1e-9)
     status, _, err = run_cli("simulate", path, "--engine", "turbo")
     assert status == 2 and "--engine" in err
+
+
+@pytest.mark.parametrize("lr,steps,seed,diverged_at", [(0.5, 2000, 0, None),
+                                                       (1.5, 300, 6, 276)])
+def test_engines_agree_on_divergence_away_from_the_stability_edge(lr, steps, seed,
+                                                                  diverged_at):
+    """NLMS on the noisy heat exchanger: inside its bound (mu/eta = 0.5) neither engine
+    trips over a long run; far past it (1.5) both trip at the same sample (276, the
+    reference's own figure for this seed). At the edge (mu/eta = 1.0) the loop amplifies
+    last-bit differences about 1.4x a sample (from the ``eta`` of sample 2 on: BLAS's
+    ``dot`` against the kernels' ordered sum), so which of two runs trips first there is
+    not a property of the engine (docs/performance.md, "Divergence at the edge")."""
+    d = {"steps": steps, "seed": seed,
+         "plant": {"type": "heat-exchanger", "noise_snr_db": 20},
+         "reference": {"type": "reachable-steps", "hold": 300},
+         "controller": {"type": "umodel-imc", "estimator": "nlms", "learning_rate": lr}}
+    cfg = parse_config(d)
+    ref, fast = run(cfg, record_parameters=False), engine.run(cfg, "fast", False)
+    assert ref.diverged_at == diverged_at
+    assert fast.diverged == ref.diverged and fast.diverged_at == ref.diverged_at

@@ -15,7 +15,13 @@ What is timed (all on the paper's 2x2 heat exchanger under the default adaptive 
 ``batch_steps_per_s``, ``batch_size``
     aggregate of independent runs (different seeds) in one compiled parallel call;
 ``compile_s``, ``cached_startup_s``
-    first use in a fresh process with an empty numba cache, then with the cache;
+    first use in a fresh process with an empty cache (``UMODEL_CACHE_DIR``), then with
+    the cache;
+``pid_tune_s``, ``pid_tune_cached_s``
+    the heat exchanger's tuned PID baseline on the compiled loop, then from its cache;
+``excitation_step_in_kernel_us``, ``excitation_step_flops``, ``scalar_fma_flops_per_s``
+    a start-up (RLS) step inside a compiled loop, its floating-point operations, and
+    the machine's scalar multiply-add rate: the step's distance from that limit;
 ``specialised`` (and ``controller_step_specialised_us_p50``, ``closed_loop_specialised_steps_per_s``)
     the step, closed loop and batch with the kernels specialised on the heat exchanger's
     shape (``FastIMC(..., specialise=True)``, :mod:`umodel.fast.specialise`: the same
@@ -241,6 +247,86 @@ def _batch(steps, size):
     return n / total, n / kernel
 
 
+def _scalar_fma_rate(n=2_000_000):
+    """The machine's scalar multiply-add rate (flop/s, two flops each): eight independent
+    chains ``a = a * x + y`` in a compiled loop, without fast-math (as the kernels), so
+    this is the rate the kernels' scalar arithmetic can reach at best. Best of three."""
+    from .._jitcache import numba_cache
+    with numba_cache():
+        from numba import njit
+
+        @njit(cache=True)
+        def chains(n, x, y):
+            a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 1.0
+            for _ in range(n):
+                a0 = a0 * x + y
+                a1 = a1 * x + y
+                a2 = a2 * x + y
+                a3 = a3 * x + y
+                a4 = a4 * x + y
+                a5 = a5 * x + y
+                a6 = a6 * x + y
+                a7 = a7 * x + y
+            return a0 + a1 + a2 + a3 + a4 + a5 + a6 + a7
+    chains(10, 0.5, 0.5)
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        chains(n, 0.999999, 1e-6)
+        best = min(best, time.perf_counter() - t0)
+    return 16 * n / best
+
+
+def excitation_step_flops(n: int, p: int, m: int, deg: int) -> int:
+    """Floating-point operations of one RLS excitation step of ``imc_step`` (counted
+    from the kernel: a-priori error, ``eta``, ``|y'|``, ``P phi``, the gain, the
+    parameter candidate, the ``P`` update (six a term), its trace, the filter, the
+    powers, ``Theta phi``)."""
+    return (p + 2 * n + p * m * deg * 4 + 2 * n * n + 2 * n + n + 2 * p * n + 6 * n * n
+            + n + 3 * p + 2 * deg * m + 2 * p * n)
+
+
+def _excitation_loop(steps):
+    """In-kernel seconds per sample of a compiled closed loop that never leaves the
+    start-up excitation (RLS update every sample, no inverse), and the plant's share
+    (a PID loop on the same plant: the plant step and a few flops)."""
+    from dataclasses import replace
+
+    from ..config import build
+    from ..fast import FastIMC, simulate_fast
+    cfg = _cfg(steps)
+    best = np.inf
+    for _ in range(3):
+        b = build(cfg)
+        c = b.controller
+        ctrl = FastIMC(c.model, replace(c.config, excitation_steps=steps + 1), c.u_min,
+                       c.u_max, np.random.default_rng(0), u_rest=c.u_prev, info=False)
+        r = simulate_fast(b.plant, ctrl, b.reference, b.noise, steps, 0,
+                          record_parameters=False)
+        best = min(best, r.seconds / steps)
+    return best, c.model
+
+
+def _pid_tuning(rounds=3):
+    """Seconds of the heat exchanger's tuned PID baseline on the compiled loop
+    (:func:`umodel.fast.tune_pid_fast`, the tuning of ``examples/heat_exchanger_pid.toml``,
+    best of ``rounds`` without the cache), and of a second request (from the cache)."""
+    from ..config.run import pid_tuning_reference
+    from ..fast import prepare, tune_pid_fast
+    plant = _cfg(10).plant
+    prepare(("pid_loop",))
+    reference = pid_tuning_reference(plant, 200)
+    best = np.inf
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        tune_pid_fast(plant, reference, warmup=200, cache=False)
+        best = min(best, time.perf_counter() - t0)
+    tune_pid_fast(plant, reference, warmup=200)
+    t0 = time.perf_counter()
+    tune_pid_fast(plant, reference, warmup=200)
+    return best, time.perf_counter() - t0
+
+
 def _reference_loop(steps):
     from ..config import build
     from ..simulation import simulate
@@ -363,6 +449,15 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True,
     out["closed_loop_steps_per_s"] = rate
     out["closed_loop_steps"] = steps
     out["closed_loop_unreachable_steps"] = int(np.sum(res.flags["unreachable"]))
+    out["pid_tune_s"], out["pid_tune_cached_s"] = _pid_tuning()
+    exc_s, mdl = _excitation_loop(steps)
+    flops = excitation_step_flops(mdl.n_features, mdl.p, mdl.m, mdl.degree)
+    fma = _scalar_fma_rate()
+    out["excitation_step_in_kernel_us"] = exc_s * 1e6
+    out["excitation_step_flops"] = flops
+    out["scalar_fma_flops_per_s"] = fma
+    out["excitation_step_at_fma_rate_us"] = flops / fma * 1e6
+    out["excitation_step_over_fma_limit"] = exc_s * fma / flops
     agg, kern = _batch(steps, batch)
     out["batch_size"] = batch
     out["batch_steps_per_s"] = agg
@@ -446,6 +541,13 @@ def _human(out) -> str:
         f"{out['speedup_vs_reference']:.0f}x (" + (
             f"all {out['compare_steps']} samples" if out['compare_steps'] ==
             out['closed_loop_steps'] else f"the first {out['compare_steps']} samples") + ")"]
+    lines.append(f"excitation step in-kernel {out['excitation_step_in_kernel_us']:.2f} us "
+                 f"for {out['excitation_step_flops']} flops; at the measured scalar "
+                 f"multiply-add rate ({out['scalar_fma_flops_per_s']:.3g} flop/s) "
+                 f"{out['excitation_step_at_fma_rate_us']:.2f} us "
+                 f"({out['excitation_step_over_fma_limit']:.1f}x that limit)")
+    lines.append(f"tuned PID baseline        {out['pid_tune_s']:.2f} s on the compiled loop "
+                 f"(cached: {out['pid_tune_cached_s'] * 1e3:.1f} ms)")
     pc = out["python_control"]
     lines.append("python-control loop       " + (
         "not installed (pip install 'umodel[bench]')" if pc is None else

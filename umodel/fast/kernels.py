@@ -42,6 +42,11 @@ def njit(*args, **kwargs):
     kwargs.setdefault("error_model", "numpy")
     return _njit(*args, **kwargs)
 
+#: for kernels called only from other kernels: no CPython or C wrapper is generated
+#: (each wrapper is code that every caller's module links in and LLVM optimises again;
+#: about a sixth of a cold compile, measured with ``benchmarks/fast_path.py --cold``)
+_INTERNAL = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+
 __all__ = ["imc_step", "closed_loop", "closed_loop_batch", "plant_output", "plant_step",
            "newton_solve"]
 
@@ -146,7 +151,7 @@ def _pairwise_sum(v, k):
 
 # ============================================================= U-model pieces
 # ================================================= small dense linear algebra
-@njit(cache=True)
+@njit(cache=True, **_INTERNAL)
 def _svd(J, p, m, U, s, V):
     """One-sided Jacobi SVD of ``J`` (p x m, ``p >= m``): ``J = U diag(s) V'``.
 
@@ -199,7 +204,7 @@ def _svd(J, p, m, U, s, V):
                 U[r, i] = U[r, i] / nrm
 
 
-@njit(cache=True)
+@njit(cache=True, **_INTERNAL)
 def _svd_any(J, p, m, JT, U, s, V):
     """SVD of a p x m matrix of either shape; returns ``(k, transposed)``.
 
@@ -229,7 +234,7 @@ def _svals_2x2(a, b, c, d):
     return smax, det / smax, True
 
 
-@njit(cache=True)
+@njit(cache=True, **_INTERNAL)
 def _svals(J, p, m, JT, U, s, V):
     """Largest and smallest singular value of ``J`` (``np.linalg.svd(J)[[0, -1]]``).
 
@@ -259,7 +264,7 @@ def _svals(J, p, m, JT, U, s, V):
     return smax, smin, True
 
 
-@njit(cache=True)
+@njit(cache=True, **_INTERNAL)
 def _pinv_apply(J, p, m, rcond, F, out, JT, U, s, V):
     """``out = pinv(J, rcond) @ F`` (``np.linalg.pinv``: ``s > rcond * max s`` kept)."""
     k, transposed = _svd_any(J, p, m, JT, U, s, V)
@@ -289,7 +294,7 @@ def _pinv_apply(J, p, m, rcond, F, out, JT, U, s, V):
                 out[i] += U[i, q] * proj
 
 
-@njit(cache=True)
+@njit(cache=True, **_INTERNAL)
 def _inverse(J, n, W, out):
     """``out = inv(J)`` (n x n) by Gauss-Jordan with partial pivoting; False if singular."""
     for r in range(n):
@@ -736,7 +741,7 @@ def _newton_step(S, I, W, q, p, m, scale, boost):
     return singular
 
 
-@njit(cache=True)
+@njit(cache=True, **_INTERNAL)
 def _newton(S, I, U0, ou0, W, q, scale, maxit):
     """Damped, projected Newton-Raphson from ``u0 = U0[ou0:]``, at most ``maxit``
     iterations (Eq. 8-12; ``NewtonSolver._newton``).
@@ -848,7 +853,7 @@ def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
     return _solve(S, I, W, q, scale, u0, 0, u_out, 0)
 
 
-@njit(cache=True)
+@njit(cache=True, **_INTERNAL)
 def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
     """:func:`newton_solve` once ``c``, ``E``, ``A_j`` are in ``W``: from
     ``u0 = U0[ou0:]``, the best input into ``UO[ouo:]``."""
@@ -1268,7 +1273,7 @@ def imc_step(S, I, y, r_next):
 # ================================================================== plants
 # The plant kernels index ``PS`` at offsets too (a reshape calls a numba helper, about
 # 40 ns, besides the reference counting of the view).
-@njit(cache=True)
+@njit(cache=True, **_INTERNAL)
 def _plant_output_w(PS, PI, Y, oy):
     """``plant.output(state)`` into ``Y[oy:oy + p]``."""
     p, m, na = PI[Q_P], PI[Q_M], PI[Q_NA]

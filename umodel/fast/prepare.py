@@ -15,10 +15,11 @@ import time
 
 __all__ = ["prepare", "is_cached", "SIGNATURES", "COMPILE_ESTIMATE_S"]
 
-#: about how long each entry point takes to compile on a 2-core VM of 2024 (a first
-#: use with an empty cache, measured with ``benchmarks/fast_path.py --cold``)
-COMPILE_ESTIMATE_S = {"closed_loop": 12, "imc_step": 9, "closed_loop_batch": 12,
-                      "pid_loop": 3}
+#: about how long each entry point takes to compile on the 2-core VM of
+#: docs/performance.md (a first use with an empty cache, ``benchmarks/fast_path.py
+#: --cold``); the closed loop and the controller step share most of their code
+COMPILE_ESTIMATE_S = {"closed_loop": 35, "imc_step": 30, "closed_loop_batch": 40,
+                      "pid_loop": 4}
 
 
 def _signatures():
