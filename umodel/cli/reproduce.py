@@ -23,6 +23,8 @@ def add_parser(sub):
     p.add_argument("--quick", action="store_true",
                    help="shorter runs (for tests and a first look)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from .simulate import add_engine_option
+    add_engine_option(p)
     return p
 
 
@@ -50,7 +52,9 @@ def _output_folder(path: str) -> Path:
 def main(args: argparse.Namespace) -> int:
     from ..experiments import reproduce
     out = _output_folder(args.out)
-    summary = reproduce(out, quick=args.quick, progress=not args.no_progress)
+    from .simulate import notifier
+    summary = reproduce(out, quick=args.quick, progress=not args.no_progress,
+                        engine=args.engine, notify=notifier("reproduce"))
     print(f"wrote {out}/fig5.png ... fig10.png, default_*.png, pid_retuned_strings.png, "
           f"workspace.png, metrics.csv, metrics.md, summary.json "
           f"({summary['meta']['seconds']:.1f} s)")

@@ -7,12 +7,12 @@ import argparse
 
 import sys
 
-from ..config import load_config, run
+from ..config import load_config
 from ..config.run import MAX_STEPS
 from .common import (LOG_FORMATS, check_output_path, print_json, replaced_atomically,
                      write_log)
 
-__all__ = ["add_parser", "main", "describe_controller"]
+__all__ = ["add_parser", "main", "describe_controller", "add_engine_option", "notifier"]
 
 
 def add_parser(sub):
@@ -25,7 +25,25 @@ def add_parser(sub):
     p.add_argument("--log", metavar="FILE",
                    help=f"write the sampled signals ({', '.join(LOG_FORMATS)})")
     p.add_argument("--plot", metavar="FILE", help="write a tracking figure (.png, .pdf, .svg)")
+    add_engine_option(p)
     return p
+
+
+def add_engine_option(p):
+    """``--engine {auto,fast,python}`` (:mod:`umodel.engine`)."""
+    p.add_argument("--engine", choices=("auto", "fast", "python"), default="auto",
+                   help="compiled kernels (fast), the readable reference (python), or "
+                        "the compiled kernels where they cover the run (auto, default; "
+                        "one line on stderr when they do not)")
+
+
+def notifier(command: str):
+    """One-line messages of :mod:`umodel.engine` on stderr, named by the command."""
+    import sys
+
+    def notify(message: str):
+        print(f"umodel {command}: {message}", file=sys.stderr, flush=True)
+    return notify
 
 
 def describe_controller(cfg) -> str:
@@ -61,7 +79,8 @@ def main(args: argparse.Namespace) -> int:
         check_output_path(args.log, "--log", LOG_FORMATS)
     if args.plot is not None:
         check_output_path(args.plot, "--plot", (".png", ".pdf", ".svg"))
-    result = run(cfg)
+    from ..engine import run
+    result = run(cfg, args.engine, notify=notifier("simulate"))
     if args.log is not None:
         write_log(result, args.log)
     if args.plot is not None:

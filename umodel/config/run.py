@@ -628,21 +628,27 @@ def start_up_length(model: UModel, hold: int) -> int:
 
 
 def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDController:
-    """A PID from explicit gains, or tuned by :func:`tune_pid` (or the plant's own tuner)."""
+    """A PID from explicit gains, or tuned by :func:`tune_pid` (or the plant's own tuner).
+
+    ``spec["tuner"]``, if given, replaces :func:`tune_pid` (same arguments; the compiled
+    engine's :func:`umodel.fast.tune_pid_fast` through :func:`umodel.engine.pid_tuner`).
+    """
     if "kp" in spec:
         gains = PIDGains(spec["kp"], spec["ki"], spec["kd"], spec["derivative_filter"])
         if spec.get("decouple", True):
             u0 = 0.5 * (plant.u_min + plant.u_max)
             gains = replace(gains, decoupler=static_decoupler(plant, u0), u0=u0)
     else:
-        gains = tuned_pid(plant, reference, warmup, spec.get("decouple", True))
+        gains = tuned_pid(plant, reference, warmup, spec.get("decouple", True),
+                          tune=spec.get("tuner"))
         gains = replace(gains, derivative_filter=spec.get("derivative_filter", 10.0))
     return PIDController(gains, plant.u_min, plant.u_max)
 
 
-def tuned_pid(plant, reference, warmup, decouple=True) -> PIDGains:
+def tuned_pid(plant, reference, warmup, decouple=True, tune=None) -> PIDGains:
     """The project's tuned baseline: the plant's own tuner if it has one, else ITAE over
-    :func:`pid_tuning_reference` (steps between steady states of the operating range).
+    :func:`pid_tuning_reference` (steps between steady states of the operating range);
+    ``tune`` (default :func:`tune_pid`) does the tuning.
 
     Raises
     ------
@@ -651,6 +657,7 @@ def tuned_pid(plant, reference, warmup, decouple=True) -> PIDGains:
         settle there): fixed gains cannot be tuned over that range, and the tuner says so
         rather than tune on something else.
     """
+    tune = tune_pid if tune is None else tune
     from ..tuning import PID_TUNERS
     tuner = PID_TUNERS.get(getattr(plant, "kind", None))
     if tuner is not None:
@@ -661,7 +668,7 @@ def tuned_pid(plant, reference, warmup, decouple=True) -> PIDGains:
     except UnreachableError as exc:
         raise UnreachableError(f"cannot tune the PID baseline: its tuning steps between the "
                                f"steady states of the operating range, and {exc}")
-    return tune_pid(plant, tuning, warmup=hold, decouple=decouple)
+    return tune(plant, tuning, warmup=hold, decouple=decouple)
 
 
 def pid_tuning_reference(plant, hold: int) -> np.ndarray:

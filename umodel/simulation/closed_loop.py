@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..control.imc import DIVERGENCE_FACTOR
 from ..errors import DimensionError, DivergenceError
 from ..plants.base import checked_plant
 from .metrics import tracking_metrics
@@ -19,8 +20,8 @@ from .metrics import tracking_metrics
 __all__ = ["SimulationResult", "simulate", "default_warmup", "as_reference",
            "DIVERGENCE_FACTOR"]
 
-#: a run is declared diverged when ``|y°| > DIVERGENCE_FACTOR * (1 + max |r|)``
-DIVERGENCE_FACTOR = 1e6
+# DIVERGENCE_FACTOR (umodel.control.imc): a run is declared diverged when
+# ``|y°| > DIVERGENCE_FACTOR * (1 + max |r|)``
 
 _FLAGS = ("exciting", "singular", "unreachable", "at_limit", "rejected", "updated")
 
