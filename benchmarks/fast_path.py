@@ -10,7 +10,7 @@ arm), each in a fresh process with a new empty ``UMODEL_CACHE_DIR``, then again 
 that cache filled, and the same command on ``--engine python`` for the cached start's
 cost.
 
-Runs :func:`umodel.cli.bench.run_bench` (the figures of ``umodel bench --json``) and a
+Runs :func:`umodel.perf.suite.run_bench` (the figures of ``umodel bench --json``) and a
 batch-scaling table: aggregate steps/s of the heat-exchanger batch for each numba thread
 count, so the parallel speed-up is a ratio measured in one run (the machine may be shared).
 """
@@ -23,7 +23,7 @@ import time
 
 import numba
 
-from umodel.cli.bench import _cfg, run_bench
+from umodel.perf.suite import _cfg, run_bench
 from umodel.cli.common import to_jsonable
 from umodel.engine import run_many
 

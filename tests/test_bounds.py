@@ -200,17 +200,17 @@ def test_a_run_with_non_finite_metrics_is_invalid():
 def test_simulate_exits_1_on_an_invalid_result(run_cli, tmp_path, monkeypatch):
     """The results are written (JSON on stdout, the log), then exit status 1 and one
     line saying why."""
-    import umodel.cli.simulate as sim
+    import umodel.engine as engine
     from umodel.config import build
     from umodel.simulation import simulate
 
-    def poisoned(cfg):
+    def poisoned(cfg, engine_name="auto", notify=None):
         b = build(cfg)
         noise = np.zeros((cfg.steps, 2))
         noise[::7, 1] = np.nan
         return simulate(b.plant, b.controller, b.reference, noise, cfg.steps, b.warmup)
 
-    monkeypatch.setattr(sim, "run", poisoned)
+    monkeypatch.setattr(engine, "run", poisoned)
     cfg = write_toml(tmp_path, _toml(UMODEL))
     log = tmp_path / "log.csv"
     status, out, err = run_cli("simulate", cfg, "--json", "--log", log)
