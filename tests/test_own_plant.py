@@ -465,9 +465,12 @@ def test_a_plant_from_the_literature_through_python_and_the_cli_gives_one_run(tm
         amplitude = [1.0]
         period = 50
     """)
-    p = _cli("simulate", cfg, "--json")
+    p = _cli("simulate", cfg, "--json", "--engine", "python")
     assert p.returncode == 0, p.stderr
     cli = json.loads(p.stdout)
+    p = _cli("simulate", cfg, "--json")     # the compiled controller against this plant
+    assert p.returncode == 0, p.stderr
+    np.testing.assert_allclose(json.loads(p.stdout)["rmse"], cli["rmse"], rtol=1e-9)
     c = load_config(cfg)
     b = build(c)
     plant = _NarendraPlant()

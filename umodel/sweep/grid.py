@@ -57,7 +57,9 @@ class SweepSpec:
         """A 16-hex-digit hash of the base configuration and the grid's paths (not their
         values): what a result table records so that only the same sweep, perhaps with
         more values on its axes, resumes from it."""
-        text = json.dumps({"base": self.base, "paths": sorted(p for p, _ in self.axes)},
+        from ..config.run import CONFIG_DIR_KEY
+        base = {k: v for k, v in self.base.items() if k != CONFIG_DIR_KEY}
+        text = json.dumps({"base": base, "paths": sorted(p for p, _ in self.axes)},
                           sort_keys=True, separators=(",", ":"), default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -98,6 +100,9 @@ def run_hash(data: dict) -> str:
     Two runs with the same hash have the same configuration and hence, by the seeding of
     :func:`~umodel.config.build`, the same result.
     """
+    from ..config.run import CONFIG_DIR_KEY
+    # the folder relative paths resolve against is where the file lies, not what it says
+    data = {k: v for k, v in data.items() if k != CONFIG_DIR_KEY}
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -330,7 +330,10 @@ def consolidate(runs, out: str | Path, remove_parts: bool = True,
             name = f"grid.{path}" if path in metric_names or path in row else path
             row[name] = value
         row.update((k, v) for k, v in res.items() if k != "run_id")
-        row["config"] = json.dumps(run.data, sort_keys=True, default=str)
+        from ..config.run import CONFIG_DIR_KEY
+        # the run as written (relative paths stay relative to the sweep file's folder)
+        row["config"] = json.dumps({k: v for k, v in run.data.items() if k != CONFIG_DIR_KEY},
+                                   sort_keys=True, default=str)
         rows.append(row)
     if missing:
         raise KeyError(f"no result for runs {missing[:5]}")
