@@ -1,11 +1,13 @@
 """``umodel plant-server CONFIG --address udp://HOST:PORT [--rate HZ] [--duration S]
 [--drop F] [--delay-ms MS] [--delay-fraction F] [--duplicate F] [--reorder F] [--nan F]
-[--seed N] [--watchdog-s S] [--json]``: a configured plant in real time over UDP.
+[--seed N] [--watchdog-s S] [--key-file FILE] [--session-timeout-s S] [--json]``: a
+configured plant in real time over UDP.
 
 The plant advances one sample every ``1/rate`` seconds on the server's own clock (see
 :mod:`umodel.realtime.server`). It prints ``listening on udp://HOST:PORT`` when ready (port 0
 picks a free port) and, at the end, its counters. With ``--json`` stdout carries only the
-counters' JSON object and the ``listening`` line goes to stderr.
+counters' JSON object and the ``listening`` line goes to stderr. An address that is not
+loopback (``0.0.0.0`` among them) is refused without ``--key-file`` (exit 2).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 
 from ..config import load_config
 from ..errors import ConfigError
+from ..realtime.server import SESSION_TIMEOUT
 from .common import enter_realtime, print_json
 
 __all__ = ["add_parser", "main"]
@@ -31,7 +34,14 @@ def add_parser(sub):
                                    "for tests.")
     p.add_argument("config", help="run configuration (TOML); its [plant] is served")
     p.add_argument("--address", required=True, metavar="udp://HOST:PORT",
-                   help="where to listen (PORT 0: any free port, printed on stdout)")
+                   help="where to listen (PORT 0: any free port, printed on stdout); an "
+                        "address off loopback needs --key-file")
+    p.add_argument("--key-file", metavar="FILE",
+                   help="shared key (16-4096 bytes; the loop's --key-file): every packet "
+                        "must carry an HMAC under it")
+    p.add_argument("--session-timeout-s", type=float, default=SESSION_TIMEOUT, metavar="S",
+                   help="a loop's session may be taken over by a new one after S seconds "
+                        f"without a packet from it (default {SESSION_TIMEOUT:g})")
     p.add_argument("--rate", type=float, metavar="HZ",
                    help="plant samples per second (default 1 / the plant's sample time)")
     p.add_argument("--duration", type=float, metavar="S",
@@ -61,28 +71,38 @@ def add_parser(sub):
     return p
 
 
-def _positive(value, option, allow_none=False):
+def _positive(value, option, allow_none=False, high=math.inf):
     if value is None and allow_none:
         return None
-    if value is None or not math.isfinite(value) or value <= 0:
-        raise ConfigError(option, f"expected a number > 0, got {value}")
+    if value is None or not math.isfinite(value) or value <= 0 or value > high:
+        raise ConfigError(option, f"expected a number > 0"
+                                  + (f" and <= {high:g}" if math.isfinite(high) else "")
+                                  + f", got {value}")
     return value
 
 
 def main(args: argparse.Namespace) -> int:
     from ..config.run import make_reference
     from ..realtime import Faults, PlantServer, parse_udp_address
+    from ..realtime.security import key_file_warning, load_key, require_key
     from ..signals import noise_std
-    cfg = load_config(args.config)
+    # the options first, then the file
     host, port = parse_udp_address(args.address, "--address")
-    plant = cfg.plant
-    rate = _positive(args.rate, "--rate", allow_none=True) or 1.0 / plant.dt
-    duration = _positive(args.duration, "--duration", allow_none=True)
-    _positive(args.watchdog_s, "--watchdog-s")
+    key = None if args.key_file is None else load_key(args.key_file)
+    require_key(host, port, key, "--address")
+    _positive(args.rate, "--rate", allow_none=True, high=20000.0)
+    duration = _positive(args.duration, "--duration", allow_none=True, high=1e9)
+    _positive(args.watchdog_s, "--watchdog-s", high=3600.0)
+    _positive(args.session_timeout_s, "--session-timeout-s", high=86400.0)
     if args.seed is not None and args.seed < 0:
         raise ConfigError("--seed", f"expected an integer >= 0, got {args.seed}")
     faults = Faults(drop=args.drop, delay_ms=args.delay_ms, delay_fraction=args.delay_fraction,
                     duplicate=args.duplicate, reorder=args.reorder, nan=args.nan)
+    cfg = load_config(args.config)
+    plant = cfg.plant
+    rate = args.rate or 1.0 / plant.dt
+    if key is not None and (why := key_file_warning(args.key_file)):
+        print(f"umodel plant-server: warning: {why}", file=sys.stderr)
     seed = cfg.seed if args.seed is None else args.seed
     r_rng, f_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     std = None
@@ -90,11 +110,13 @@ def main(args: argparse.Namespace) -> int:
         ref = make_reference(cfg.reference, plant, cfg.steps + 1, r_rng)
         std = noise_std(ref[:cfg.steps], cfg.noise_snr_db)
     server = PlantServer(plant, host, port, rate, faults, f_rng, noise_std=std,
-                         watchdog=args.watchdog_s)
+                         watchdog=args.watchdog_s, key=key,
+                         session_timeout=args.session_timeout_s)
     old = enter_realtime("plant-server", args.rt_priority)
     try:
         print(f"listening on {server.address} (plant {plant.kind}, {plant.p} outputs, "
-              f"{plant.m} inputs, {rate:g} samples/s)", flush=True,
+              f"{plant.m} inputs, {rate:g} samples/s"
+              + (", key required" if key is not None else "") + ")", flush=True,
               file=sys.stderr if args.json else sys.stdout)
         stats = server.serve(duration)
     finally:

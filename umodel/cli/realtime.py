@@ -1,25 +1,28 @@
-"""``umodel realtime CONFIG --rate HZ --duration S [--plant-address udp://HOST:PORT |
---serial PORT] [--log FILE.csv] [--json]``: the controller in a fixed-rate loop.
+"""``umodel realtime CONFIG --rate HZ --duration S [--plant-address udp://HOST:PORT
+[--key-file FILE] | --serial PORT] [--log FILE.csv] [--json]``: the controller in a
+fixed-rate loop.
 
 Without ``--plant-address`` or ``--serial`` the configured plant runs in this process
 (on the real clock, or with ``--virtual-time`` on a virtual clock: deterministic, as fast
 as the machine goes). Exit status: 0 at the end of the run, 1 if the plant stopped
-answering, the loop stalled, diverged or could not hold the rate (one-line reason on
-stderr; the summary still printed if the loop ran, not when it could not start), 130
-after Ctrl-C or SIGTERM (safe state, log closed, summary printed), 2 for a bad
-configuration or option.
+answering, the loop stalled, diverged, could not hold the rate, or the plant server
+rejected more than ``--max-rejected-inputs`` of its inputs or refused its session
+(one-line reason on stderr; the summary still printed if the loop ran, not when it could
+not start), 130 after Ctrl-C or SIGTERM (safe state, log closed, summary printed), 2 for
+a bad configuration or option (every option is checked before the configuration is
+built: a PID is tuned only for a run that can start).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import os
 import signal
 import sys
 
 from ..config import build, load_config
 from ..errors import ConfigError
+from ..realtime.loop import MAX_RATE, MAX_REJECTED_INPUTS, MAX_SAMPLES
 from .common import check_output_path, enter_realtime, print_json
 
 __all__ = ["add_parser", "main"]
@@ -35,10 +38,18 @@ def add_parser(sub):
     p.add_argument("--duration", type=float, required=True, metavar="S", help="seconds to run")
     rig = p.add_mutually_exclusive_group()
     rig.add_argument("--plant-address", metavar="udp://HOST:PORT",
-                     help="the plant server to control")
+                     help="the plant server to control (an address off loopback needs "
+                          "--key-file)")
     rig.add_argument("--serial", metavar="PORT",
                      help="a board on a serial line (device path or pyserial URL)")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate")
+    p.add_argument("--key-file", metavar="FILE",
+                   help="shared key of the plant server's link (the server's --key-file): "
+                        "every packet carries an HMAC under it")
+    p.add_argument("--max-rejected-inputs", type=int, default=MAX_REJECTED_INPUTS,
+                   metavar="N",
+                   help="stop (exit 1) once the plant server has rejected more than N of "
+                        f"this loop's inputs (default {MAX_REJECTED_INPUTS})")
     p.add_argument("--virtual-time", action="store_true",
                    help="in-process plant on a virtual clock (deterministic)")
     p.add_argument("--log", metavar="FILE.csv", help="one CSV row per sample, crash-safe")
@@ -96,23 +107,42 @@ def main(args: argparse.Namespace) -> int:
     from ..realtime import (CsvLogWriter, LoopOptions, RateError, RealClock,
                             SerialHardware, SimulatedHardware, UDPHardware, VirtualClock,
                             log_columns, parse_udp_address, run_loop, spec_of_plant)
-    from ..realtime.loop import MAX_RATE
+    from ..realtime.security import key_file_warning, load_key, require_key
+    # every option first (nothing built, nothing tuned, no file touched), then the file
     rate = _check(args.rate, "--rate", high=MAX_RATE)
     duration = _check(args.duration, "--duration")
-    _check(args.read_timeout_ms, "--read-timeout-ms")
-    _check(args.watchdog_s, "--watchdog-s")
+    _check(args.read_timeout_ms, "--read-timeout-ms", high=60000.0)
+    _check(args.watchdog_s, "--watchdog-s", high=3600.0)
     _check(args.max_miss_fraction, "--max-miss-fraction", high=1.0, strict=False)
     _check(args.spin_us, "--spin-us", strict=False, high=1e6)
+    if not 0 <= args.max_rejected_inputs <= 10 ** 9:
+        raise ConfigError("--max-rejected-inputs", f"expected 0 to 1000000000, got "
+                                                   f"{args.max_rejected_inputs}")
+    if not 1 <= args.baud <= 100_000_000:
+        raise ConfigError("--baud", f"expected 1 to 100000000, got {args.baud}")
     if args.seed is not None and args.seed < 0:
         raise ConfigError("--seed", f"expected an integer >= 0, got {args.seed}")
+    if rate * duration > MAX_SAMPLES + 0.5:
+        raise ConfigError("--duration", f"{duration:g} s at {rate:g} Hz is "
+                                        f"{rate * duration:.4g} samples, more than the limit "
+                                        f"of {MAX_SAMPLES} per run ({MAX_SAMPLES / rate:g} s "
+                                        f"at this rate)")
     samples = int(round(rate * duration))
     if samples < 1:
         raise ConfigError("--duration", f"{duration:g} s at {rate:g} Hz is less than one sample")
-    if args.virtual_time and (args.plant_address or args.serial):
+    if args.virtual_time and (args.plant_address is not None or args.serial is not None):
         raise ConfigError("--virtual-time", "only for the in-process plant")
-    if args.plant_address:
-        parse_udp_address(args.plant_address)
-    if args.log:
+    if args.serial is not None and not args.serial:
+        raise ConfigError("--serial", "expected a device path or a pyserial URL, got ''")
+    key = None
+    if args.key_file is not None:
+        if args.plant_address is None:
+            raise ConfigError("--key-file", "only for a plant server (--plant-address)")
+        key = load_key(args.key_file)
+    if args.plant_address is not None:
+        host, port = parse_udp_address(args.plant_address)
+        require_key(host, port, key, "--plant-address")
+    if args.log is not None:
         check_output_path(args.log, "--log", (".csv",))
     cfg = load_config(args.config)
     try:
@@ -125,14 +155,17 @@ def main(args: argparse.Namespace) -> int:
                                         f"samples, not more than the file's metrics.warmup "
                                         f"of {cfg.warmup}: run longer or lower the warmup") \
             from None
+    _check_engine(cfg, args.engine)
+    if key is not None and (why := key_file_warning(args.key_file)):
+        print(f"umodel realtime: warning: {why}", file=sys.stderr)
     built = build(cfg)
     plant = built.plant
     controller = _controller_for(built, args.engine)
     spec = spec_of_plant(plant)
     clock = VirtualClock() if args.virtual_time else RealClock(spin_s=args.spin_us * 1e-6)
-    if args.plant_address:
-        hw, where = UDPHardware(args.plant_address, spec), args.plant_address
-    elif args.serial:
+    if args.plant_address is not None:
+        hw, where = UDPHardware(args.plant_address, spec, key=key), args.plant_address
+    elif args.serial is not None:
         hw, where = SerialHardware(args.serial, spec, args.baud), args.serial
     else:
         hw = SimulatedHardware(plant, clock, rate, noise=built.noise)
@@ -140,7 +173,8 @@ def main(args: argparse.Namespace) -> int:
     opts = LoopOptions(
         rate=rate, samples=samples, warmup=built.warmup,
         read_timeout=None if args.read_timeout_ms is None else args.read_timeout_ms * 1e-3,
-        watchdog=args.watchdog_s, max_miss_fraction=args.max_miss_fraction)
+        watchdog=args.watchdog_s, max_miss_fraction=args.max_miss_fraction,
+        max_rejected_inputs=args.max_rejected_inputs)
     tty = sys.stderr.isatty()
     live = _live_printer(tty) if (args.live or tty) and not args.virtual_time else None
     old = enter_realtime("realtime", args.rt_priority)
@@ -152,18 +186,19 @@ def main(args: argparse.Namespace) -> int:
             print(f"umodel realtime: warning: the plant server runs at {served:g} samples/s, "
                   f"the loop at {rate:g} Hz: expect stale or skipped samples", file=sys.stderr)
         try:
-            if args.log:
+            if args.log is not None:
                 try:
-                    log = CsvLogWriter(args.log, log_columns(spec))
+                    # written beside the path until the rate has held for a second: a
+                    # run refused at start leaves the path as it was
+                    log = CsvLogWriter(args.log, log_columns(spec), provisional=True)
                 except OSError as exc:
                     raise ConfigError("--log", f"cannot write {args.log!r}: "
                                                f"{exc.strerror or exc}")
             try:
                 result = run_loop(hw, controller, built.reference, opts, clock, log, live)
             except RateError:
-                if log is not None:  # a rate refused at start: leave nothing behind
-                    log.close()
-                    os.unlink(args.log)
+                if log is not None:  # remove the provisional file this run created
+                    log.discard()
                     log = None
                 raise
         finally:
@@ -175,17 +210,45 @@ def main(args: argparse.Namespace) -> int:
         if live is not None and tty:
             sys.stderr.write("\n")
     summary = result.summary()
+    summary.setdefault("inputs_rejected", 0)
     summary.update({"plant": plant.kind, "rig": where, "log": args.log,
-                    "log_rows": None if not args.log else result.samples})
+                    "log_rows": None if args.log is None else result.samples,
+                    "max_rejected_inputs": args.max_rejected_inputs})
     if args.json:
         print_json(summary)
     else:
         _print_summary(summary)
+    refused = summary.get("server_refused_packets")
+    if refused:
+        print(f"umodel realtime: warning: the plant server refused {refused} packets that "
+              f"were not this loop's (malformed, unauthenticated, or from another address "
+              f"or session): something else is sending to it", file=sys.stderr)
     reason = result.stop_reason
     if reason is None:
         return 0
     print(f"umodel realtime: stopped: {reason}", file=sys.stderr)
     return 130 if reason.startswith("interrupted") else 1
+
+
+def _check_engine(cfg, engine: str) -> None:
+    """Refuse ``--engine fast``/``fast-specialised`` for a controller the compiled step does
+    not cover, from the configuration alone (before a PID is tuned or a model built)."""
+    if engine not in ("fast", "fast-specialised"):
+        return
+    spec = cfg.controller
+    if spec is not None and spec["type"] != "umodel-imc":
+        raise ConfigError("--engine", f"the compiled engine is for the U-model IMC only "
+                                      f"(controller.type is {spec['type']!r})")
+    try:
+        from ..fast.layout import supports_controller
+    except ImportError as exc:  # numba missing
+        raise ConfigError("--engine", f"the compiled engine is unavailable: {exc}")
+    from ..config.run import default_imc
+    imc = spec["imc"] if spec is not None else default_imc(cfg.plant)
+    if not supports_controller(imc):
+        raise ConfigError("--engine", "the compiled engine does not cover this "
+                                      "controller configuration (controller.inverse = "
+                                      f"{imc.inverse!r}; it supports 'newton')")
 
 
 def _controller_for(built, engine: str):
@@ -236,5 +299,9 @@ def _print_summary(s):
           f"{_fmt(s['compute_us_p50'], ' us')}, p99 {_fmt(s['compute_us_p99'], ' us')}")
     print(f"packets lost {s['packets_lost']}, stale samples {s['stale_samples']}, rejected "
           f"readings {s['rejected_readings']}, late replies {s['late_replies']}")
+    if "server_refused_packets" in s:
+        print(f"inputs sent {s['inputs_sent']}, accepted by the server "
+              f"{s['inputs_accepted']}, rejected {s['inputs_rejected']}; packets not of "
+              f"this loop refused by the server {s['server_refused_packets']}")
     rmse = ", ".join("n/a" if v is None else f"{v:.4g}" for v in s["rmse"])
     print(f"rmse [{rmse}]" + ("  DIVERGED" if s["diverged"] else ""))

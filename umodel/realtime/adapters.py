@@ -20,6 +20,7 @@
 from __future__ import annotations
 
 import math
+import secrets
 import select
 import socket
 import time
@@ -114,20 +115,32 @@ def parse_udp_address(text: str, option: str = "--plant-address") -> tuple[str, 
 class UDPHardware(HardwareInterface):
     """Client of ``umodel plant-server``: one READ/OUTPUT round trip and one INPUT per sample.
 
-    A reply is matched to its request by sequence number: replies to older requests
-    (delayed, duplicated, reordered) are counted in ``late`` and ignored, malformed
-    datagrams in ``malformed``; a request without a matching reply before the timeout is
-    counted in ``lost`` and the read returns None.
+    ``open`` opens a session (HELLO with a fresh random nonce, INFO with the server's
+    session number); every later packet carries both, and with a ``key`` a MAC. A reply
+    is matched to its request by sequence number, session and nonce: replies to older
+    requests (delayed, duplicated, reordered) are counted in ``late`` and ignored,
+    malformed or unauthenticated datagrams in ``malformed``; a request without a matching
+    reply before the timeout is counted in ``lost`` and the read returns None.
+
+    Every ``OUTPUT`` carries the server's counters of the session: ``inputs_accepted``,
+    ``rejected_inputs`` (inputs of this client the server rejected) and
+    ``server_refused`` (packets not of this session the server refused). A ``REFUSE``
+    of this client's session sets ``link_error``.
     """
 
-    def __init__(self, address: str, spec: HardwareSpec, open_timeout: float = 2.0):
+    def __init__(self, address: str, spec: HardwareSpec, open_timeout: float = 5.0,
+                 key: bytes | None = None):
         super().__init__(spec)
         self.address = address
         self.host, self.port = parse_udp_address(address)
         self.open_timeout = open_timeout
+        self.key = key or None
         self.lost = self.late = self.malformed = 0
+        self.inputs_sent = self.inputs_accepted = self.server_refused = 0
         self._seq = 0
         self._useq = 0
+        self.nonce = secrets.randbits(64)
+        self.session = 0
         self.server_rate = None
 
     def _open(self):
@@ -137,27 +150,36 @@ class UDPHardware(HardwareInterface):
             raise ConfigError("--plant-address", f"cannot resolve {self.host!r}: {exc}")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
+        # a connected socket: the kernel drops datagrams from any other address
         self.sock.connect(infos[0][4])
         deadline = time.monotonic() + self.open_timeout
         info = None
         while info is None and time.monotonic() < deadline:
             self._seq += 1
-            self._send(pk.encode(pk.HELLO, self._seq))
-            info = self._wait(pk.INFO, self._seq, min(0.1, deadline - time.monotonic()))
+            self._send(pk.encode(pk.HELLO, self._seq, nonce=self.nonce, key=self.key))
+            info = self._wait((pk.INFO, pk.REFUSE), self._seq,
+                              min(0.1, deadline - time.monotonic()))
         if info is None:
             self.sock.close()
             raise HardwareError(f"no plant server answers at {self.address} "
                                 f"(waited {self.open_timeout:g} s)")
+        if info.kind == pk.REFUSE:
+            self.sock.close()
+            raise HardwareError(f"the plant server at {self.address} refused the session: "
+                                f"{_refuse_reason(info)}")
+        self.session = info.session
         v = info.values
         p, m = (int(v[0]), int(v[1])) if len(v) >= 2 else (-1, -1)
         if (p, m) != (self.spec.n_outputs, self.spec.n_inputs):
-            self.sock.close()
+            self._close()
             raise HardwareError(f"the server at {self.address} serves a plant with {p} "
                                 f"outputs and {m} inputs; the configuration has "
                                 f"{self.spec.n_outputs} and {self.spec.n_inputs}")
         self.server_rate = float(v[2]) if len(v) > 2 else None
 
     def _close(self):
+        self._send(pk.encode(pk.BYE, self._seq + 1, session=self.session, nonce=self.nonce,
+                             key=self.key))
         self.sock.close()
 
     def _send(self, data: bytes):
@@ -166,7 +188,16 @@ class UDPHardware(HardwareInterface):
         except (ConnectionRefusedError, BlockingIOError):
             pass  # nobody listening (yet), or the buffer is full: same as a lost packet
 
-    def _wait(self, kind: int, seq: int, timeout: float, n_values: int | None = None):
+    def _trusted(self, pkt) -> bool:
+        """Whether a decoded reply may be believed (its MAC, its session, its nonce)."""
+        if pkt.nonce != self.nonce or (self.session and pkt.session != self.session):
+            return False
+        if pkt.kind == pk.REFUSE and not self.session and len(pkt.values) == 1 \
+                and pkt.values[0] in (pk.NO_KEY, pk.BAD_MAC, pk.KEY_REQUIRED):
+            return True  # during the handshake: the two sides' keys differ, no MAC holds
+        return pkt.authentic if self.key else not pkt.signed
+
+    def _wait(self, kinds, seq: int, timeout: float, n_values: int | None = None):
         deadline = time.perf_counter() + timeout
         while True:
             try:
@@ -184,11 +215,16 @@ class UDPHardware(HardwareInterface):
                     return None
                 continue
             try:
-                pkt = pk.decode(data)
+                pkt = pk.decode(data, self.key)
             except pk.PacketError:
                 self.malformed += 1
                 continue
-            if pkt.kind == kind and pkt.seq == seq:
+            if not self._trusted(pkt):
+                self.malformed += 1
+                continue
+            if pkt.kind in kinds and pkt.seq == seq:
+                if pkt.kind == pk.REFUSE:
+                    return pkt
                 if n_values is not None and len(pkt.values) != n_values:
                     self.malformed += 1  # right header, wrong size: not this plant's sample
                     continue
@@ -197,16 +233,39 @@ class UDPHardware(HardwareInterface):
 
     def _read(self, timeout):
         self._seq += 1
-        self._send(pk.encode(pk.READ, self._seq, stamp=time.perf_counter()))
-        pkt = self._wait(pk.OUTPUT, self._seq, timeout, self.spec.n_outputs)
+        self._send(pk.encode(pk.READ, self._seq, stamp=time.perf_counter(),
+                             session=self.session, nonce=self.nonce, key=self.key))
+        p = self.spec.n_outputs
+        pkt = self._wait((pk.OUTPUT, pk.REFUSE), self._seq, timeout, p + 3)
         if pkt is None:
             self.lost += 1
             return None
-        return Reading(np.array(pkt.values), pkt.stamp, pkt.index, pkt.age)
+        if pkt.kind == pk.REFUSE:
+            self.lost += 1
+            self.link_error = f"the plant server refused this loop's session: " \
+                              f"{_refuse_reason(pkt)}"
+            return None
+        accepted, rejected, refused = (int(v) for v in pkt.values[p:])
+        self.inputs_accepted = max(self.inputs_accepted, accepted)
+        self.rejected_inputs = max(self.rejected_inputs, rejected)
+        self.server_refused = max(self.server_refused, refused)
+        return Reading(np.array(pkt.values[:p]), pkt.stamp, pkt.index, pkt.age)
 
     def _write(self, u):
         self._useq += 1
-        self._send(pk.encode(pk.INPUT, self._useq, u, stamp=time.perf_counter()))
+        self.inputs_sent += 1
+        self._send(pk.encode(pk.INPUT, self._useq, u, stamp=time.perf_counter(),
+                             session=self.session, nonce=self.nonce, key=self.key))
+
+    def link_stats(self) -> dict:
+        return {"inputs_sent": self.inputs_sent, "inputs_accepted": self.inputs_accepted,
+                "inputs_rejected": self.rejected_inputs,
+                "server_refused_packets": self.server_refused}
+
+
+def _refuse_reason(pkt) -> str:
+    code = int(pkt.values[0]) if len(pkt.values) == 1 and math.isfinite(pkt.values[0]) else 0
+    return pk.REFUSE_REASONS.get(code, f"reason code {code}")
 
 
 # --------------------------------------------------------------------- serial

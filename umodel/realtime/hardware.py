@@ -109,6 +109,10 @@ class HardwareInterface(ABC):
         self.spec = spec
         self.is_open = False
         self.last_written = spec.safe_input.copy()
+        #: inputs of this loop the rig said it rejected (the loop stops past a threshold)
+        self.rejected_inputs = 0
+        #: why the rig refuses this loop altogether (the loop stops), or None
+        self.link_error: str | None = None
 
     # ------------------------------------------------------- what a rig implements
     @abstractmethod
@@ -161,6 +165,10 @@ class HardwareInterface(ABC):
         self._write(u)
         self.last_written = u
         return u
+
+    def link_stats(self) -> dict:
+        """Counters of the link for the run's summary (a networked rig adds its own)."""
+        return {"inputs_rejected": self.rejected_inputs}
 
     def safe_state(self) -> None:
         """Write the declared safe input."""

@@ -35,6 +35,19 @@ does) the releases are placed ``phase * T`` after the rig's sampling instants, s
 reading is fresh and the input lands before the rig's next sample.
 
 **Jitter** of release ``k`` is ``start_k - D_k``, the lateness of its start.
+
+**The link.** A rig that can tell that it rejected some of the loop's inputs
+(``hw.rejected_inputs``, as the plant server does for inputs outside its sequence window)
+or that it refuses the loop altogether (``hw.link_error``, a session the plant server no
+longer serves) stops the run: past ``max_rejected_inputs`` rejected inputs, or at the
+first refusal, the loop is no longer the one driving the plant.
+
+**Virtual time** passes only when the loop waits for a deadline; a read waits for the rig
+up to ``read_timeout`` seconds of wall time (half a period by default) and the virtual
+clock does not move meanwhile.
+
+**The log** of a run that may be refused for its rate (``CsvLogWriter(provisional=True)``)
+is committed to its path once the first ``check_s`` seconds held the rate.
 """
 
 from __future__ import annotations
@@ -48,7 +61,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import UModelError
+from ..errors import ConfigError, UModelError
 from .hardware import Clock, HardwareError, HardwareInterface, RealClock
 from .log import CsvLogWriter
 
@@ -58,6 +71,11 @@ __all__ = ["LoopOptions", "RealtimeResult", "RateError", "run_loop", "log_column
 MAX_RATE = 20000.0
 #: outputs larger than this multiple of (1 + max|r|) count as divergence
 DIVERGENCE_FACTOR = 1e3
+#: the most releases of one run (the loop keeps two float64 figures per release; about
+#: 2.8 hours at 1 kHz)
+MAX_SAMPLES = 10_000_000
+#: default of LoopOptions.max_rejected_inputs
+MAX_REJECTED_INPUTS = 10
 
 
 class RateError(UModelError, RuntimeError):
@@ -88,6 +106,8 @@ class LoopOptions:
     """Releases left out of the RMSE."""
     live_interval: float = 1.0
     """Seconds between calls of the ``live`` callback."""
+    max_rejected_inputs: int = MAX_REJECTED_INPUTS
+    """More of the loop's inputs rejected by the rig than this stops the run."""
 
 
 @dataclass
@@ -203,6 +223,8 @@ def run_loop(hw: HardwareInterface, controller, reference: np.ndarray,
     rate, n = float(options.rate), int(options.samples)
     if not (math.isfinite(rate) and 0 < rate <= MAX_RATE):
         raise RateError(f"rate {rate:g} Hz is outside (0, {MAX_RATE:g}] Hz")
+    if not 1 <= n <= MAX_SAMPLES:
+        raise ConfigError("samples", f"expected 1 to {MAX_SAMPLES} releases, got {n}")
     T = 1.0 / rate
     read_timeout = options.read_timeout if options.read_timeout is not None else 0.5 * T
     watchdog = options.watchdog if options.watchdog is not None else max(0.25, 25 * T)
@@ -263,7 +285,8 @@ def run_loop(hw: HardwareInterface, controller, reference: np.ndarray,
                 late = start - deadline
             if dog is not None:
                 dog.kick()
-            reading = hw.read(min(read_timeout, max(0.0, deadline + 0.9 * T - clock.now())))
+            reading = hw.read(read_timeout if clock.virtual else
+                              min(read_timeout, max(0.0, deadline + 0.9 * T - clock.now())))
             is_lost = reading is None
             is_stale = (not is_lost and reading.index is not None and last_index is not None
                         and reading.index <= last_index)
@@ -307,6 +330,16 @@ def run_loop(hw: HardwareInterface, controller, reference: np.ndarray,
                 diverged = True
                 stop_reason = f"the loop diverged at release {k}"
                 break
+            link_error = getattr(hw, "link_error", None)
+            n_rejected = getattr(hw, "rejected_inputs", 0)
+            if link_error:
+                stop_reason = f"{link_error}; safe state requested"
+                break
+            if n_rejected > options.max_rejected_inputs:
+                stop_reason = (f"the rig rejected {n_rejected} of this loop's inputs "
+                               f"(more than {options.max_rejected_inputs}): this loop is not "
+                               f"the one driving the plant; safe state requested")
+                break
             if dog is not None and dog.fired:
                 stop_reason = (f"watchdog: the loop stalled for more than {watchdog:g} s; "
                                f"safe state applied")
@@ -331,6 +364,9 @@ def run_loop(hw: HardwareInterface, controller, reference: np.ndarray,
                         f"the loop cannot hold {rate:g} Hz: {missed} of the first {k} "
                         f"releases missed their deadline (controller step p50 "
                         f"{np.median(compute[:samples]):.0f} us, period {T * 1e6:.0f} us)")
+                commit = getattr(log, "commit", None)
+                if commit is not None:
+                    commit()   # the rate held: the log now takes its path
             if live is not None and end >= next_live:
                 next_live = end + options.live_interval
                 live(_live_stats(k, samples, overruns + skipped, jitter[:samples],
@@ -354,7 +390,8 @@ def run_loop(hw: HardwareInterface, controller, reference: np.ndarray,
         compute_us=compute[:samples].copy(), packets_lost=lost, stale_samples=stale,
         rejected_readings=rejected, late_replies=int(getattr(hw, "late", 0)),
         malformed_replies=int(getattr(hw, "malformed", 0)), rmse=rmse, diverged=diverged,
-        stop_reason=stop_reason, seconds=time.perf_counter() - wall0, rate=rate)
+        stop_reason=stop_reason, seconds=time.perf_counter() - wall0, rate=rate,
+        extra=hw.link_stats() if hasattr(hw, "link_stats") else {})
 
 
 def _live_stats(k, samples, missed, jitter, compute, lost, stale, rejected) -> dict:
