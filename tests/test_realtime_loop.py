@@ -1,7 +1,8 @@
 """The fixed-rate loop in-process: the same controller as the simulator, faults, policies.
 
-Runs on a virtual clock (deterministic) except where a real clock is the point (skip
-policy, watchdog); those use slow rates and assert only what timing noise cannot change.
+Runs on a virtual clock (deterministic: a slow controller step advances the virtual clock
+by its cost) except where a real clock is the point (the watchdog thread); there the
+stall lasts until the watchdog has acted, so no verdict depends on how busy the machine is.
 """
 
 import time
@@ -138,69 +139,177 @@ def test_pid_runs_in_the_same_loop():
     assert res.rmse[0] < 0.2
 
 
+def _pid_siso():
+    return build(parse_config({**SISO, "controller": {"type": "pid", "kp": 0.5, "ki": 0.2,
+                                                      "kd": 0.0}}))
+
+
 def test_overrun_skips_missed_releases_instead_of_queueing(tmp_path):
-    # real clock, 50 Hz; one step takes 50 ms (2.5 periods): releases whose time passed
-    # are skipped, none runs twice or late in a burst
-    b = build(parse_config({**SISO, "controller": {"type": "pid", "kp": 0.5, "ki": 0.2,
-                                                   "kd": 0.0}}))
+    # 50 Hz on the virtual clock; step 5 costs 50 ms (2.5 periods): the releases whose
+    # time passed are skipped, none runs twice or late in a burst
+    b = _pid_siso()
+    clock = VirtualClock()
 
     class Slow(_Spy):
         def step(self, y, r):
             if len(self.ys) == 5:
-                time.sleep(0.05)
+                clock.advance(0.05)
             return super().step(y, r)
-    clock = RealClock()
     rig = SimulatedHardware(b.plant, clock, 50.0)
     log = CsvLogWriter(tmp_path / "l.csv", log_columns(rig.spec))
     with rig:
         res = run_loop(rig, Slow(b.controller), b.reference,
-                       LoopOptions(rate=50.0, samples=20, watchdog=5.0), clock, log)
+                       LoopOptions(rate=50.0, samples=20), clock, log)
     log.close()
     rows = np.genfromtxt(tmp_path / "l.csv", delimiter=",", names=True)
     releases = rows["release"].astype(int)
-    assert res.overruns >= 1 and res.skipped >= 2
+    # step 5 starts at 0.10 s and ends at 0.15 s: releases 6 and 7 (0.12, 0.14 s) passed
+    assert (res.overruns, res.skipped, res.samples) == (1, 2, 18)
     assert res.samples + res.skipped == res.releases == 20
     assert res.deadline_misses == res.overruns + res.skipped
-    assert np.all(np.diff(releases) >= 1)            # no release ran twice
-    assert np.any(np.diff(releases) >= 3)            # the ones that passed were skipped
+    assert list(releases) == [0, 1, 2, 3, 4, 5] + list(range(8, 20))
+    assert rows["overrun"][5] == 1 and rows["skipped_before"][6] == 2
 
 
 def test_watchdog_applies_the_safe_state_when_the_loop_stalls():
-    b = build(parse_config({**SISO, "controller": {"type": "pid", "kp": 0.5, "ki": 0.2,
-                                                   "kd": 0.0}}))
+    import threading
+    b = _pid_siso()
     clock = RealClock()
     spec = spec_of_plant(b.plant, safe_input=[-0.5])
     rig = SimulatedHardware(b.plant, clock, 100.0, spec=spec)
     seen = []
+    safe_written = threading.Event()
     orig = rig._write
-    rig._write = lambda u: (seen.append((time.monotonic(), u.copy())), orig(u))
+
+    def write(u):
+        seen.append(u.copy())
+        if u[0] == -0.5:
+            safe_written.set()
+        orig(u)
+    rig._write = write
 
     class Stuck(_Spy):
         def step(self, y, r):
             if len(self.ys) == 10:
-                time.sleep(0.6)
+                # stuck until the watchdog thread has written the safe input (60 s: a
+                # bound that only a broken watchdog reaches)
+                assert safe_written.wait(60.0)
             return super().step(y, r)
     with rig:
         res = run_loop(rig, Stuck(b.controller), b.reference,
-                       LoopOptions(rate=100.0, samples=200, watchdog=0.2), clock)
+                       LoopOptions(rate=100.0, samples=200, watchdog=1.0), clock)
     assert res.stop_reason.startswith("watchdog")
-    assert res.samples == 11
-    safe_writes = [u for _, u in seen if u[0] == -0.5]
+    # the stall at step 10 fires it (or, on a machine so busy that the loop was not
+    # scheduled for a whole second, an earlier stall did: the same path)
+    assert res.samples <= 11
+    safe_writes = [u for u in seen if u[0] == -0.5]
     assert len(safe_writes) >= 2  # by the watchdog during the stall, then on exit
 
 
 def test_a_rate_that_cannot_be_held_is_refused():
     b = build(parse_config(SISO))
+    clock = VirtualClock()
 
     class Slow:
         def step(self, y, r):
-            time.sleep(0.004)
+            clock.advance(0.004)          # a 4 ms step against a 1 ms period
             return np.zeros(1), None
-    clock = RealClock()
     rig = SimulatedHardware(b.plant, clock, 1000.0)
     with rig, pytest.raises(RateError, match="cannot hold 1000 Hz"):
         run_loop(rig, Slow(), b.reference,
-                 LoopOptions(rate=1000.0, samples=3000, check_s=0.2, watchdog=5.0), clock)
+                 LoopOptions(rate=1000.0, samples=3000, check_s=0.2), clock)
+
+
+class _Rejecting(SimulatedHardware):
+    """A rig that reports, from write ``after`` on, each input as rejected."""
+
+    def __init__(self, *a, after=5, refuse_at=None, **kw):
+        super().__init__(*a, **kw)
+        self.after, self.refuse_at, self.writes = after, refuse_at, 0
+
+    def _write(self, u):
+        super()._write(u)
+        self.writes += 1
+        if self.writes > self.after:
+            self.rejected_inputs += 1
+        if self.refuse_at is not None and self.writes >= self.refuse_at:
+            self.link_error = "the rig refused this loop"
+
+
+def test_rejected_inputs_past_the_threshold_stop_the_run():
+    b = _pid_siso()
+    clock = VirtualClock()
+    rig = _Rejecting(b.plant, clock, 100.0, after=5)
+    with rig:
+        res = run_loop(rig, b.controller, b.reference,
+                       LoopOptions(rate=100.0, samples=200, max_rejected_inputs=10), clock)
+    # writes 6..16 rejected: the 11th rejection (write 16, sample 16) is past 10; the
+    # safe-state write on exit is the 12th
+    assert res.samples == 16 and res.summary()["inputs_rejected"] == 12
+    assert "rejected 11 of this loop's inputs (more than 10)" in res.stop_reason
+    assert not res.diverged
+
+
+def test_a_refused_link_stops_the_run_at_once():
+    b = _pid_siso()
+    clock = VirtualClock()
+    rig = _Rejecting(b.plant, clock, 100.0, after=10 ** 6, refuse_at=3)
+    with rig:
+        res = run_loop(rig, b.controller, b.reference,
+                       LoopOptions(rate=100.0, samples=200), clock)
+    assert res.samples == 3 and res.stop_reason.startswith("the rig refused this loop")
+
+
+def test_a_run_longer_than_the_bound_is_refused():
+    from umodel.errors import ConfigError
+    from umodel.realtime.loop import MAX_SAMPLES
+    b = _pid_siso()
+    clock = VirtualClock()
+    with SimulatedHardware(b.plant, clock, 100.0) as rig, \
+            pytest.raises(ConfigError, match="samples"):
+        run_loop(rig, b.controller, b.reference,
+                 LoopOptions(rate=100.0, samples=MAX_SAMPLES + 1), clock)
+
+
+def test_a_provisional_log_leaves_the_path_alone_until_committed(tmp_path):
+    path = tmp_path / "run.csv"
+    path.write_text("the user's own file\n")
+    log = CsvLogWriter(path, ["a", "b"], provisional=True)
+    log.add([1, 2.5])
+    log.flush()
+    assert path.read_text() == "the user's own file\n" and not log.committed
+    log.discard()                                        # a refused run: nothing changes
+    assert path.read_text() == "the user's own file\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.csv"]
+    log = CsvLogWriter(path, ["a", "b"], provisional=True)
+    log.add([1, 2.5])
+    log.commit()                                         # the rate held: it takes the path
+    log.add([2, 3.5])
+    log.close()
+    assert path.read_text() == "a,b\n1,2.5\n2,3.5\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.csv"]
+
+
+def test_the_loop_commits_its_log_once_the_rate_held(tmp_path):
+    b = _pid_siso()
+    clock = VirtualClock()
+    path = tmp_path / "run.csv"
+    path.write_text("old\n")
+    rig = SimulatedHardware(b.plant, clock, 100.0)
+    log = CsvLogWriter(path, log_columns(rig.spec), provisional=True)
+    seen = []
+
+    class Peek(_Spy):
+        def step(self, y, r):
+            seen.append(log.committed)
+            return super().step(y, r)
+    with rig:
+        run_loop(rig, Peek(b.controller), b.reference,
+                 LoopOptions(rate=100.0, samples=150, check_s=1.0), clock, log)
+    # releases 0..99 run before the check at k = 100, the rest after it
+    assert seen[:100] == [False] * 100 and all(seen[100:])
+    log.close()
+    assert len(np.genfromtxt(path, delimiter=",", names=True)) == 150
 
 
 def test_spec_checks_sizes_and_limits():

@@ -2,7 +2,9 @@
 
 The emulated board speaks the ASCII line protocol of :mod:`umodel.realtime.adapters` and
 runs the plant one sample per read request (the board's own clock does not matter here:
-the point is the line protocol, the seq matching and the rejection of bad lines).
+the point is the line protocol, the seq matching and the rejection of bad lines). The loop
+runs on a virtual clock with a long read timeout, so every request gets its line and the
+counts are exact however busy the machine is.
 """
 
 import os
@@ -14,7 +16,7 @@ import numpy as np
 import pytest
 
 from umodel.config import build, parse_config
-from umodel.realtime import (LoopOptions, RealClock, SerialHardware, run_loop,
+from umodel.realtime import (LoopOptions, SerialHardware, VirtualClock, run_loop,
                              spec_of_plant)
 
 pytest.importorskip("serial")
@@ -68,6 +70,13 @@ class Board(threading.Thread):
             self.inputs.append(self.u)
 
 
+def _wait_for(done, timeout=30.0):
+    end = time.monotonic() + timeout
+    while not done():
+        assert time.monotonic() < end, "the board never got every line"
+        time.sleep(0.01)
+
+
 @pytest.fixture
 def pty_board():
     master, slave = os.openpty()
@@ -93,13 +102,13 @@ def test_loop_runs_through_a_pseudo_terminal(pty_board):
     hw = SerialHardware(port, spec_of_plant(built.plant, safe_input=safe))
     with hw:
         res = run_loop(hw, built.controller, built.reference,
-                       LoopOptions(rate=100.0, samples=150, watchdog=2.0,
-                                   max_miss_fraction=1.0), RealClock())
-    time.sleep(0.1)
+                       LoopOptions(rate=100.0, samples=150, read_timeout=30.0),
+                       VirtualClock())
+    _wait_for(lambda: len(board.inputs) >= 151)   # the loop's 150 inputs and the safe one
     assert res.stop_reason is None and not res.diverged
-    assert res.samples + res.skipped == 150
-    assert hw.malformed >= 3                  # the garbage lines were skipped, counted
-    assert res.rejected_readings >= 2         # NaN readings rejected
+    assert res.samples == 150 and res.packets_lost == 0
+    assert hw.malformed == 6                  # the garbage lines (reads 25, 50, ..., 150)
+    assert res.rejected_readings == 3         # NaN readings (reads 40, 80, 120) rejected
     assert res.rmse[0] is not None and res.rmse[0] < 0.3
     np.testing.assert_allclose(board.inputs[-1], safe)  # the safe state is the last word
     assert all(np.all((u >= -1) & (u <= 1)) for u in board.inputs)
@@ -113,7 +122,7 @@ def test_a_board_that_does_not_answer_is_lost_not_hung(pty_board):
         with hw:
             t0 = time.monotonic()
             assert hw.read(0.05) is None
-            assert time.monotonic() - t0 < 1.0 and hw.lost == 1
+            assert time.monotonic() - t0 < 20.0 and hw.lost == 1   # lost, not hung
     finally:
         os.close(slave)
         os.close(master)

@@ -209,8 +209,8 @@ def main(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, old)
         if live is not None and tty:
             sys.stderr.write("\n")
+    result.extra.update(hw.link_stats())   # with the safe input close() wrote
     summary = result.summary()
-    summary.setdefault("inputs_rejected", 0)
     summary.update({"plant": plant.kind, "rig": where, "log": args.log,
                     "log_rows": None if args.log is None else result.samples,
                     "max_rejected_inputs": args.max_rejected_inputs})
