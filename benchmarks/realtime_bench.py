@@ -7,7 +7,9 @@ as separate processes on 127.0.0.1 and reports ``deadline_misses``, jitter p50/p
 separate the cost of the loop and the transport from the cost of the controller step.
 
     PYTHONPATH=$PWD python benchmarks/realtime_bench.py [--duration 10] [--rates 500,1000]
-        [--config examples/heat_exchanger.toml ...] [--json out.json]
+        [--config examples/heat_exchanger.toml ...] [--key-file link.key] [--json out.json]
+
+``--key-file`` gives both processes the shared key (every packet then carries an HMAC).
 
 The figures depend on the machine and on what else runs on it: report them with the
 machine's load (printed at the start).
@@ -29,13 +31,15 @@ ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 PRIO: tuple = ()
 LOOP_EXTRA: tuple = ()
+KEY: tuple = ()
 
 
 def _server(config, rate, duration, *extra):
     extra = tuple(extra)
     proc = subprocess.Popen([sys.executable, "-m", "umodel", "plant-server", str(config),
                              "--address", "udp://127.0.0.1:0", "--rate", str(rate),
-                             "--duration", str(duration), "--json", *map(str, extra + PRIO)],
+                             "--duration", str(duration), "--json",
+                             *map(str, extra + PRIO + KEY)],
                             env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # --json: the line is on stderr, after a warning if real-time priority was refused
     deadline = time.monotonic() + 60
@@ -55,7 +59,7 @@ def run_one(config, rate, duration, server_extra=(), loop_extra=()):
         p = subprocess.run([sys.executable, "-m", "umodel", "realtime", str(config),
                             "--rate", str(rate), "--duration", str(duration),
                             "--plant-address", address, "--json", "--max-miss-fraction", "1",
-                            *map(str, tuple(loop_extra) + LOOP_EXTRA + PRIO)],
+                            *map(str, tuple(loop_extra) + LOOP_EXTRA + PRIO + KEY)],
                            env=ENV, capture_output=True, text=True, timeout=duration + 120)
         if p.returncode not in (0, 1):
             raise RuntimeError(p.stderr)
@@ -94,7 +98,8 @@ def _pid_variant(config: Path, tmp: Path) -> Path:
 
 COLS = ("samples", "deadline_misses", "deadline_miss_fraction", "period_jitter_us_p50",
         "period_jitter_us_p99", "compute_us_p50", "compute_us_p99", "compute_us_max",
-        "packets_lost", "stale_samples", "rmse", "diverged")
+        "packets_lost", "stale_samples", "rmse", "diverged", "inputs_rejected",
+        "server_refused_packets")
 
 
 def main(argv=None):
@@ -108,16 +113,18 @@ def main(argv=None):
                     help="run server and loop under SCHED_FIFO at this priority")
     ap.add_argument("--watchdog-s", type=float,
                     help="the loop's watchdog (default the loop's own: max(0.25 s, 25 periods))")
+    ap.add_argument("--key-file", type=Path, help="shared key for both processes")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
-    global PRIO, LOOP_EXTRA
+    global PRIO, LOOP_EXTRA, KEY
+    KEY = () if args.key_file is None else ("--key-file", args.key_file)
     PRIO = () if args.rt_priority is None else ("--rt-priority", args.rt_priority)
     LOOP_EXTRA = () if args.watchdog_s is None else ("--watchdog-s", args.watchdog_s)
     configs = args.config or [p for p in (ROOT / "examples" / "heat_exchanger.toml",
                                           ROOT / "examples" / "robot_arm.toml") if p.exists()]
     rates = [float(r) for r in args.rates.split(",")]
     print(f"# {os.cpu_count()} cores, load average {os.getloadavg()}, priority {PRIO or 'normal'}, "
-          f"{time.strftime('%Y-%m-%d %H:%M:%S')}", flush=True)
+          f"key {'yes' if KEY else 'no'}, {time.strftime('%Y-%m-%d %H:%M:%S')}", flush=True)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for config in configs:

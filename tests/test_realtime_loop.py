@@ -5,7 +5,6 @@ by its cost) except where a real clock is the point (the watchdog thread); there
 stall lasts until the watchdog has acted, so no verdict depends on how busy the machine is.
 """
 
-import time
 from pathlib import Path
 
 import numpy as np

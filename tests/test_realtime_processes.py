@@ -10,11 +10,12 @@ cannot end it.
 
 import json
 import os
-import select
 import signal
 import socket
+import queue
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -70,40 +71,54 @@ def _umodel(*args, **kw):
                             preexec_fn=_default_sigint, **kw)
 
 
-def _line_starting(stream, prefix, timeout):
-    """The first line of ``stream`` that starts with ``prefix`` ("" if none in time)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        ready, _, _ = select.select([stream], [], [], max(0.0, deadline - time.monotonic()))
-        line = stream.readline() if ready else ""
-        if not line or line.startswith(prefix):
-            return line
-
-
 class Server:
-    """``umodel plant-server`` on a free port; ``address`` once it listens."""
+    """``umodel plant-server`` on a free port; ``address`` once it listens.
+
+    A thread reads the server's stderr line by line into a queue (a select() on a
+    buffered pipe can miss lines already read ahead), so :meth:`wait_for` sees each line.
+    """
 
     def __init__(self, config, rate, duration, *extra):
         self.proc = _umodel("plant-server", config, "--address", "udp://127.0.0.1:0",
                             "--rate", rate, "--duration", duration, "--json", *extra)
+        self.lines = queue.Queue()
+        self.seen = []
+        threading.Thread(target=self._pump, daemon=True).start()
         # with --json the "listening" line is on stderr (stdout: one JSON object), after
         # a warning if real-time priority was refused
-        line = _line_starting(self.proc.stderr, "listening on ", 120)
+        line = self._next_starting("listening on ", 120)
         if not line.startswith("listening on "):
             self.stop()
-            raise RuntimeError(f"server did not start: {line!r} {self.proc.stderr.read()}")
+            raise RuntimeError(f"server did not start: {self.seen!r}")
         self.address = line.split()[2]
         self.port = int(self.address.rsplit(":", 1)[1])
 
+    def _pump(self):
+        for line in self.proc.stderr:
+            self.lines.put(line)
+        self.lines.put("")                                   # end of the stream
+
+    def _next_starting(self, prefix, timeout):
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                line = self.lines.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                return ""
+            self.seen.append(line)
+            if not line or line.startswith(prefix):
+                return line
+
     def wait_for(self, text, timeout=120):
         """The server's next stderr line that starts with ``umodel plant-server: text``."""
-        line = _line_starting(self.proc.stderr, f"umodel plant-server: {text}", timeout)
-        assert line, f"the server never said {text!r}"
+        line = self._next_starting(f"umodel plant-server: {text}", timeout)
+        assert line, f"the server never said {text!r} (it said {self.seen!r})"
         return line
 
-    def stats(self, timeout=30):
-        out, _ = self.proc.communicate(timeout=timeout)
-        return json.loads(out)               # --json: stdout is exactly one object
+    def stats(self, timeout=120):
+        # --json: stdout is exactly one small object, written at the end (no pipe fills)
+        self.proc.wait(timeout=timeout)
+        return json.loads(self.proc.stdout.read())
 
     def stop(self):
         if self.proc.poll() is None:

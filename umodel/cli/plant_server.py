@@ -75,7 +75,7 @@ def _positive(value, option, allow_none=False, high=math.inf):
     if value is None and allow_none:
         return None
     if value is None or not math.isfinite(value) or value <= 0 or value > high:
-        raise ConfigError(option, f"expected a number > 0"
+        raise ConfigError(option, "expected a number > 0"
                                   + (f" and <= {high:g}" if math.isfinite(high) else "")
                                   + f", got {value}")
     return value

@@ -7,8 +7,10 @@
 ``umodel.realtime.loop``      the fixed-rate loop (absolute deadlines, skip on overrun,
                               stale/lost/non-finite readings, watchdogs)
 ``umodel.realtime.log``       the crash-safe CSV log writer
-``umodel.realtime.packet``    the UDP packet format (versioned, fixed binary layout)
-``umodel.realtime.server``    the plant server with fault modes
+``umodel.realtime.packet``    the UDP packet format (versioned, fixed binary layout,
+                              sessions, optional HMAC)
+``umodel.realtime.server``    the plant server with fault modes and sessions
+``umodel.realtime.security``  the shared key of a link, and which addresses need one
 
 The loop drives the very controller objects the simulator drives
 (``step(y, r_next) -> (u, info)``); see ``docs/realtime.md``.

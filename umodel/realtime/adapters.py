@@ -23,6 +23,7 @@ import math
 import secrets
 import select
 import socket
+import threading
 import time
 from urllib.parse import urlparse
 
@@ -52,7 +53,16 @@ class SimulatedHardware(HardwareInterface):
         Share of reads that return nothing / return NaN (fault tests).
     rng : numpy.random.Generator, optional
         Randomness of the faults.
+
+    On a real clock the plant catches up at most :attr:`MAX_CATCH_UP_S` of its time per
+    read or write: a machine too slow (or too busy) to simulate the plant at ``rate``
+    stretches the plant's time instead of spending ever longer catching up (the samples
+    it did not simulate are counted in ``lag_samples``). On a virtual clock nothing is
+    left out. Reads and writes take a lock: the loop's watchdog thread may write.
     """
+
+    #: the most plant time simulated in one read or write on a real clock, seconds
+    MAX_CATCH_UP_S = 0.1
 
     def __init__(self, plant, clock: Clock, rate: float, noise=None, drop: float = 0.0,
                  nan: float = 0.0, rng: np.random.Generator | None = None, spec=None):
@@ -63,6 +73,8 @@ class SimulatedHardware(HardwareInterface):
         self.drop, self.nan = float(drop), float(nan)
         self.rng = rng if rng is not None else np.random.default_rng(0)
         self.u_applied = []
+        self.lag_samples = 0
+        self._lock = threading.Lock()
 
     def _open(self):
         self.state = self.plant.initial_state()
@@ -75,12 +87,22 @@ class SimulatedHardware(HardwareInterface):
 
     def _advance(self):
         target = math.floor((self.clock.now() - self.t_start) * self.rate + 1e-6)
+        cap = max(1, math.ceil(self.MAX_CATCH_UP_S * self.rate))
+        if not self.clock.virtual and target - self.k > cap:
+            skip = target - self.k - cap     # the plant's time stretches by these samples
+            self.t_start += skip / self.rate
+            self.lag_samples += skip
+            target -= skip
         while self.k < target:
             self.state = self.plant.step(self.state, self.u)
             self.u_applied.append(self.u.copy())
             self.k += 1
 
     def _read(self, timeout):
+        with self._lock:
+            return self._read_locked()
+
+    def _read_locked(self):
         self._advance()
         if self.drop and self.rng.random() < self.drop:
             return None
@@ -92,8 +114,13 @@ class SimulatedHardware(HardwareInterface):
         return Reading(y, self.t_start + self.k / self.rate, self.k, None)
 
     def _write(self, u):
-        self._advance()
-        self.u = u.copy()
+        with self._lock:
+            self._advance()
+            self.u = u.copy()
+
+    def link_stats(self) -> dict:
+        return {"inputs_rejected": self.rejected_inputs,
+                "simulated_plant_lag_samples": self.lag_samples}
 
 
 # ------------------------------------------------------------------------ UDP

@@ -13,6 +13,10 @@ Ctrl-C, watchdog). A subclass implements four methods::
         def _read(self, timeout) -> Reading | None   # None: nothing arrived in time
         def _write(self, u): ...                  # u is already clamped and finite
 
+A rig that can tell that it rejected inputs of the loop counts them in
+``rejected_inputs``, and sets ``link_error`` if it refuses the loop altogether; the loop
+stops on either (see :mod:`umodel.realtime.loop`).
+
 The loop runs on a :class:`Clock`: :class:`RealClock` (the monotonic clock, sleeping then
 spinning for the last microseconds), or :class:`VirtualClock` (time moves only when the
 loop waits, so a run against an in-process plant is deterministic).
