@@ -354,6 +354,8 @@ def test_an_address_that_cannot_be_bound_is_refused_cleanly(siso):
      "--watchdog-s"),
     (["realtime", "{cfg}", "--rate", "100", "--duration", "1", "--max-rejected-inputs",
       "-1"], "--max-rejected-inputs"),
+    (["realtime", "{cfg}", "--rate", "100", "--duration", "1", "--rt-priority", "0"],
+     "--rt-priority"),
     # off loopback, a key is required on both sides
     (["plant-server", "{cfg}", "--address", "udp://0.0.0.0:0"], "--key-file"),
     (["plant-server", "{cfg}", "--address", "udp://0.0.0.0:0"], "--address"),

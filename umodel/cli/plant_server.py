@@ -96,6 +96,8 @@ def main(args: argparse.Namespace) -> int:
     _positive(args.session_timeout_s, "--session-timeout-s", high=86400.0)
     if args.seed is not None and args.seed < 0:
         raise ConfigError("--seed", f"expected an integer >= 0, got {args.seed}")
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        raise ConfigError("--rt-priority", f"expected 1-99, got {args.rt_priority}")
     faults = Faults(drop=args.drop, delay_ms=args.delay_ms, delay_fraction=args.delay_fraction,
                     duplicate=args.duplicate, reorder=args.reorder, nan=args.nan)
     cfg = load_config(args.config)

@@ -122,6 +122,8 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError("--baud", f"expected 1 to 100000000, got {args.baud}")
     if args.seed is not None and args.seed < 0:
         raise ConfigError("--seed", f"expected an integer >= 0, got {args.seed}")
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        raise ConfigError("--rt-priority", f"expected 1-99, got {args.rt_priority}")
     if rate * duration > MAX_SAMPLES + 0.5:
         raise ConfigError("--duration", f"{duration:g} s at {rate:g} Hz is "
                                         f"{rate * duration:.4g} samples, more than the limit "
@@ -148,6 +150,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         cfg = cfg.with_overrides(seed=args.seed, steps=samples)
     except ConfigError as exc:
+        if exc.path == "steps":   # the run's length comes from --rate x --duration here
+            raise ConfigError("--duration", f"{duration:g} s at {rate:g} Hz is {samples} "
+                                            f"samples: {exc.detail}") from None
         if exc.path != "metrics.warmup":
             raise
         # the run's length comes from --rate x --duration here, not from the file's steps
