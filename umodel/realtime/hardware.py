@@ -13,6 +13,10 @@ Ctrl-C, watchdog). A subclass implements four methods::
         def _read(self, timeout) -> Reading | None   # None: nothing arrived in time
         def _write(self, u): ...                  # u is already clamped and finite
 
+A rig that can tell that it rejected inputs of the loop counts them in
+``rejected_inputs``, and sets ``link_error`` if it refuses the loop altogether; the loop
+stops on either (see :mod:`umodel.realtime.loop`).
+
 The loop runs on a :class:`Clock`: :class:`RealClock` (the monotonic clock, sleeping then
 spinning for the last microseconds), or :class:`VirtualClock` (time moves only when the
 loop waits, so a run against an in-process plant is deterministic).
@@ -109,6 +113,10 @@ class HardwareInterface(ABC):
         self.spec = spec
         self.is_open = False
         self.last_written = spec.safe_input.copy()
+        #: inputs of this loop the rig said it rejected (the loop stops past a threshold)
+        self.rejected_inputs = 0
+        #: why the rig refuses this loop altogether (the loop stops), or None
+        self.link_error: str | None = None
 
     # ------------------------------------------------------- what a rig implements
     @abstractmethod
@@ -161,6 +169,10 @@ class HardwareInterface(ABC):
         self._write(u)
         self.last_written = u
         return u
+
+    def link_stats(self) -> dict:
+        """Counters of the link for the run's summary (a networked rig adds its own)."""
+        return {"inputs_rejected": self.rejected_inputs}
 
     def safe_state(self) -> None:
         """Write the declared safe input."""
