@@ -479,3 +479,30 @@ def test_a_plant_from_the_literature_through_python_and_the_cli_gives_one_run(tm
     assert res.metrics["rmse"] == cli["rmse"] and not res.diverged
     assert res.warmup == ctl.n_excitation
     assert isinstance(plant.u_min, np.ndarray)             # made arrays by the driver
+
+
+def test_a_users_plant_in_the_real_time_loop_on_a_virtual_clock():
+    """The real-time loop drives a FunctionPlant through the in-process link on a virtual
+    clock (no wall-clock verdict), applies what the simulator applies, and releases the
+    plant's state when the link closes."""
+    from umodel.realtime import LoopOptions, VirtualClock, run_loop
+    from umodel.realtime.adapters import SimulatedHardware
+    released = []
+
+    class Tracked(FunctionPlant):
+        def release(self, state):
+            released.append(state)
+
+    def make():
+        return Tracked(lambda x, u: 0.8 * x + 0.2 * u ** 2, lambda x: x, x0=[0.0],
+                       u_min=[0.0], u_max=[1.0])
+    r = umodel.signals.steps([[0.3], [0.6]], 100, 301)
+    sim = umodel.simulate(make(), umodel.default_controller(make(), hold=100), r)
+    clock = VirtualClock()
+    rig = SimulatedHardware(make(), clock, 100.0)
+    with rig:
+        res = run_loop(rig, umodel.default_controller(make(), hold=100), r,
+                       LoopOptions(rate=100.0, samples=300), clock)
+    assert res.samples == 300 and res.stop_reason is None
+    np.testing.assert_array_equal(np.array(rig.u_applied[:299]), sim.inputs[:299])
+    assert len(released) == 2          # once by simulate, once when the link closed
