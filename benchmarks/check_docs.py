@@ -17,11 +17,15 @@ in rendered Markdown) placed before the paragraph or table that quotes it::
 * ``EXPR = FIGURE``: EXPR is read from the output (JSON keys with ``.`` and ``[i]``,
   arithmetic, ``median``, ``mean``, ``max``, ``min``, ``abs``, ``sum``, ``len``, and
   ``cell(TABLE, ROW, COLUMN)`` for a Markdown table in stdout: TABLE its index or the start
-  of the heading above it, ROW the text of its first cell, COLUMN an index or a header).
+  of the heading above it, ROW the text of its first cell, COLUMN an index or a header;
+  ``column(TABLE, COLUMN)`` its numbers as a list, ``column(TABLE, COLUMN, WHERE, VALUE)``
+  those of the rows whose column WHERE reads VALUE; ``above(LIST, X)`` counts values > X).
   FIGURE is the figure as printed; it must appear in the text the marker covers (down to
   the next marker or heading), and EXPR must agree with it to its printed digits
   (``0.032`` means 0.0315-0.0325, ``1.2e-4`` means 1.15e-4-1.25e-4, ``40%`` means 39.5-40.5).
 * ``EXPR`` holding a comparison (``lossless_max_abs_deviation < 1e-15``) must be true.
+* ``runs``: the command must succeed (exit status 0), e.g. ``python -m doctest FILE.md``
+  for the ``>>>`` examples of a page.
 * ``table``: the first table the marker covers equals a table of the command's stdout
   with the same header, row by row (rows matched by their first cell, every row present),
   each number to its printed digits; ``tables``: every table it covers, in order, against
@@ -85,7 +89,9 @@ class Check:
     source: str | None = None          # "from PATH"
     reads: list[Read] = field(default_factory=list)
     tables: str | None = None          # None, "table" or "tables"
+    runs: bool = False                 # "runs": the command must succeed
     scope: str = ""                    # text the marker covers
+    rest: str = ""                     # text down to the next marker ("tables")
 
     @property
     def quick(self) -> bool:
@@ -171,6 +177,9 @@ def parse_doc(path: str, text: str) -> list[Check]:
                 if item in ("table", "tables"):
                     c.tables = item
                     continue
+                if item == "runs":
+                    c.runs = True
+                    continue
                 expr, eq, quoted = item.rpartition("=")
                 if eq and not expr.endswith(("=", "<", ">", "!")):
                     parse_figure(quoted.strip())   # malformed figures fail at parse time
@@ -178,9 +187,9 @@ def parse_doc(path: str, text: str) -> list[Check]:
                 else:
                     c.reads.append(Read(item))
                 _compile(c.reads[-1].expr, f"{path}:{line}")
-        if not c.reads and not c.tables:
-            raise MarkerError(f"{path}:{line}: a check marker needs '| EXPR = FIGURE' or "
-                              f"'| table'")
+        if not c.reads and not c.tables and not c.runs:
+            raise MarkerError(f"{path}:{line}: a check marker needs '| EXPR = FIGURE', "
+                              f"'| table' or '| runs'")
         # scope: after the comment, down to the next marker or heading
         end_line = text.count("\n", 0, m.end())
         scope = []
@@ -189,6 +198,12 @@ def parse_doc(path: str, text: str) -> list[Check]:
                 break
             scope.append(ln)
         c.scope = "\n".join(scope)
+        rest = []
+        for ln in lines[end_line + 1:]:
+            if MARKER.search(ln) or ln.lstrip().startswith("<!--"):
+                break
+            rest.append(ln)
+        c.rest = "\n".join(rest)
         for r in c.reads:
             if r.quoted is not None and not _contains_figure(c.scope, r.quoted):
                 raise MarkerError(f"{c.where()}: figure {r.quoted} ({r.expr}) is not in the "
@@ -274,6 +289,7 @@ def _median(xs):
 
 _FUNCS["median"] = _median
 _FUNCS["mean"] = lambda xs: sum(xs) / len(xs)
+_FUNCS["above"] = lambda xs, t: sum(1 for x in xs if x is not None and x > t)
 
 _BIN = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
         ast.Mult: lambda a, b: a * b, ast.Div: lambda a, b: a / b,
@@ -310,12 +326,24 @@ def evaluate(expr: str, data, tables: list[dict]):
             raise ValueError(f"cell {r[col]!r} does not hold one number")
         return float(nums[0].replace(",", ""))
 
+    def column(table, col, where=None, equals=None):
+        t = tables[table] if isinstance(table, int) else next(
+            t for t in tables if t["heading"].startswith(table))
+        heads = [_norm(h) for h in t["header"]]
+        j = col if isinstance(col, int) else heads.index(_norm(col))
+        k = None if where is None else (where if isinstance(where, int)
+                                        else heads.index(_norm(where)))
+        return [float(NUMBER.findall(r[j])[0].replace(",", "")) for r in t["rows"]
+                if k is None or _norm(r[k]) == _norm(str(equals))]
+
     def ev(n):
         if isinstance(n, ast.Constant):
             return n.value
         if isinstance(n, ast.Name):
             if n.id == "cell":
                 return cell
+            if n.id == "column":
+                return column
             if n.id in _FUNCS:
                 return _FUNCS[n.id]
             if n.id == "out":
@@ -436,7 +464,7 @@ def check_timing(c: Check) -> list[str]:
 def check_values(c: Check, out: Output) -> list[str]:
     tag = f"({c.command})"
     if out.returncode != 0:
-        last = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        last = ((out.stderr.strip() or out.stdout.strip()).splitlines() or ["no output"])[-1]
         return [f"{c.where()}: command failed with exit status {out.returncode}: {last} {tag}"]
     errs = []
     tables = md_tables(out.stdout)
@@ -464,7 +492,7 @@ def check_values(c: Check, out: Output) -> list[str]:
             errs.append(f"{c.where()}: {r.expr}: quoted {r.quoted}, measured "
                         f"{_shown(r.quoted, v)} {tag}")
     if c.tables:
-        doc_tables = md_tables(c.scope)
+        doc_tables = md_tables(c.scope if c.tables == "table" else c.rest)
         if not doc_tables:
             errs.append(f"{c.where()}: no table after the marker")
         pairs = []
@@ -560,7 +588,7 @@ def main(argv=None) -> int:
     except MarkerError as e:
         print(f"check_docs: error: {e}", file=sys.stderr)
         return 2
-    nread = sum(len(c.reads) + bool(c.tables) for c in checks)
+    nread = sum(len(c.reads) + bool(c.tables) + c.runs for c in checks)
     for e in errs:
         print(e)
     print(f"check_docs: {len(checks)} markers, {nread} reads, {len(errs)} disagreements "
