@@ -19,10 +19,13 @@ in rendered Markdown) placed before the paragraph or table that quotes it::
   ``cell(TABLE, ROW, COLUMN)`` for a Markdown table in stdout: TABLE its index or the start
   of the heading above it, ROW the text of its first cell, COLUMN an index or a header;
   ``column(TABLE, COLUMN)`` its numbers as a list, ``column(TABLE, COLUMN, WHERE, VALUE)``
-  those of the rows whose column WHERE reads VALUE; ``above(LIST, X)`` counts values > X).
+  those of the rows whose column WHERE reads VALUE; ``above(LIST, X)`` counts values > X;
+  ``[c.x for c in out if c.y < 2]``, one ``for``, filters a list).
   FIGURE is the figure as printed; it must appear in the text the marker covers (down to
   the next marker or heading), and EXPR must agree with it to its printed digits
   (``0.032`` means 0.0315-0.0325, ``1.2e-4`` means 1.15e-4-1.25e-4, ``40%`` means 39.5-40.5).
+  Markers stacked one right after the other share the text after the last of them, so
+  one table can quote several commands.
 * ``EXPR`` holding a comparison (``lossless_max_abs_deviation < 1e-15``) must be true.
 * ``runs``: the command must succeed (exit status 0), e.g. ``python -m doctest FILE.md``
   for the ``>>>`` examples of a page.
@@ -152,7 +155,6 @@ def _split_bars(body: str) -> list[str]:
 def parse_doc(path: str, text: str) -> list[Check]:
     """Every marker of one document, with the text each one covers."""
     checks = []
-    lines = text.splitlines()
     for m in MARKER.finditer(text):
         line = text.count("\n", 0, m.start()) + 1
         body = m.group(2).strip()
@@ -190,20 +192,25 @@ def parse_doc(path: str, text: str) -> list[Check]:
         if not c.reads and not c.tables and not c.runs:
             raise MarkerError(f"{path}:{line}: a check marker needs '| EXPR = FIGURE', "
                               f"'| table' or '| runs'")
-        # scope: after the comment, down to the next marker or heading
-        end_line = text.count("\n", 0, m.end())
-        scope = []
-        for ln in lines[end_line + 1:]:
-            if ln.lstrip().startswith("#") or MARKER.search(ln) or ln.lstrip().startswith("<!--"):
+        # scope: after the comment (and the markers stacked right after it), down to the
+        # next marker or heading
+        pos = m.end()
+        while True:
+            nxt = MARKER.match(text[pos:].lstrip())
+            if not nxt:
                 break
-            scope.append(ln)
-        c.scope = "\n".join(scope)
-        rest = []
-        for ln in lines[end_line + 1:]:
-            if MARKER.search(ln) or ln.lstrip().startswith("<!--"):
+            pos += len(text[pos:]) - len(text[pos:].lstrip()) + nxt.end()
+        following = text[pos:].split("\n")[1:]
+        scope, rest, in_scope = [], [], True
+        for ln in following:
+            if ln.lstrip().startswith("<!--"):
                 break
+            if ln.lstrip().startswith("#"):
+                in_scope = False
+            if in_scope:
+                scope.append(ln)
             rest.append(ln)
-        c.rest = "\n".join(rest)
+        c.scope, c.rest = "\n".join(scope), "\n".join(rest)
         for r in c.reads:
             if r.quoted is not None and not _contains_figure(c.scope, r.quoted):
                 raise MarkerError(f"{c.where()}: figure {r.quoted} ({r.expr}) is not in the "
@@ -336,10 +343,13 @@ def evaluate(expr: str, data, tables: list[dict]):
         return [float(NUMBER.findall(r[j])[0].replace(",", "")) for r in t["rows"]
                 if k is None or _norm(r[k]) == _norm(str(equals))]
 
-    def ev(n):
+    def ev(n, local=None):
+        local = local or {}
         if isinstance(n, ast.Constant):
             return n.value
         if isinstance(n, ast.Name):
+            if n.id in local:
+                return local[n.id]
             if n.id == "cell":
                 return cell
             if n.id == "column":
@@ -352,30 +362,42 @@ def evaluate(expr: str, data, tables: list[dict]):
                 return data[n.id]
             raise KeyError(n.id)
         if isinstance(n, ast.Attribute):
-            return ev(n.value)[n.attr]
+            return ev(n.value, local)[n.attr]
         if isinstance(n, ast.Subscript):
-            v, k = ev(n.value), n.slice
+            v, k = ev(n.value, local), n.slice
             if isinstance(k, ast.Slice):
-                return v[slice(*(None if x is None else ev(x)
+                return v[slice(*(None if x is None else ev(x, local)
                                  for x in (k.lower, k.upper, k.step)))]
-            return v[ev(k)]
+            return v[ev(k, local)]
         if isinstance(n, ast.BinOp) and type(n.op) in _BIN:
-            return _BIN[type(n.op)](ev(n.left), ev(n.right))
+            return _BIN[type(n.op)](ev(n.left, local), ev(n.right, local))
         if isinstance(n, ast.UnaryOp) and isinstance(n.op, (ast.USub, ast.UAdd)):
-            v = ev(n.operand)
+            v = ev(n.operand, local)
             return -v if isinstance(n.op, ast.USub) else v
         if isinstance(n, ast.Compare):
-            left = ev(n.left)
+            left = ev(n.left, local)
             for op, right in zip(n.ops, n.comparators):
-                r = ev(right)
+                r = ev(right, local)
                 if type(op) not in _CMP or not _CMP[type(op)](left, r):
                     return False
                 left = r
             return True
         if isinstance(n, ast.Call) and not n.keywords:
-            return ev(n.func)(*[ev(a) for a in n.args])
+            return ev(n.func, local)(*[ev(a, local) for a in n.args])
+        if (isinstance(n, ast.ListComp) and len(n.generators) == 1
+                and isinstance(n.generators[0].target, ast.Name)):
+            g = n.generators[0]
+            res = []
+            for item in ev(g.iter, local):
+                inner = {**local, g.target.id: item}
+                if all(ev(c, inner) for c in g.ifs):
+                    res.append(ev(n.elt, inner))
+            return res
+        if isinstance(n, ast.BoolOp):
+            vals = [ev(v, local) for v in n.values]
+            return all(vals) if isinstance(n.op, ast.And) else any(vals)
         if isinstance(n, (ast.List, ast.Tuple)):
-            return [ev(x) for x in n.elts]
+            return [ev(x, local) for x in n.elts]
         raise ValueError(f"{ast.dump(n)[:40]}... is not allowed in a read expression")
 
     return ev(ast.parse(expr, mode="eval").body)

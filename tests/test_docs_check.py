@@ -111,3 +111,21 @@ def test_quick_mode_on_the_repository_docs():
                        cwd=ROOT, capture_output=True, text=True, timeout=1800)
     assert p.returncode == 0, p.stdout + p.stderr[-2000:]
     assert "0 disagreements" in p.stderr
+
+
+def test_stacked_markers_share_the_table_below():
+    a = _json_command({"x": [0.5]})
+    b = _json_command({"y": [2.25]})
+    doc = (f"<!-- check: {a} | x[0] = 0.50 -->\n<!-- check: {b} | y[0] = 2.3 -->\n"
+           "| x | y |\n|---|---|\n| 0.50 | 2.3 |\n")
+    checks = cd.parse_doc("fake.md", doc)
+    assert len(checks) == 2 and all("| 0.50 | 2.3 |" in c.scope for c in checks)
+    assert cd.run_checks(checks, jobs=1, log=lambda s: None) == []
+
+
+def test_filtered_list_reads():
+    cells = [{"lr": 0.5, "rel": 0.03, "div": 0}, {"lr": 3.0, "rel": 0.3, "div": 7}]
+    assert cd.evaluate("max([c.rel for c in out if c.lr <= 1.9])", cells, []) == 0.03
+    assert cd.evaluate("sum([c.div for c in out if c.lr == 3.0])", cells, []) == 7
+    with pytest.raises(KeyError):
+        cd.evaluate("__import__('os')", cells, [])    # no Python eval: names are data
