@@ -12,7 +12,8 @@ import pytest
 
 from umodel import engine
 from umodel.config import build, parse_config, run
-from umodel.control.pid import PIDController, PIDGains, tune_pid
+from umodel.control.pid import PIDController, PIDGains
+from umodel.tuning.pid import tune_pid
 from umodel.errors import ConfigError
 from umodel.fast import pid as fast_pid
 from umodel.simulation import simulate

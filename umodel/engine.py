@@ -30,7 +30,7 @@ from typing import Callable
 
 from .errors import ConfigError
 
-__all__ = ["ENGINES", "Plan", "plan", "run", "run_many", "build", "simulate", "simulator",
+__all__ = ["ENGINES", "Plan", "run", "run_many", "build", "simulate", "simulator",
            "pid_tuner"]
 
 ENGINES = ("auto", "fast", "python")
@@ -166,7 +166,7 @@ def pid_tuner(engine: str = "auto", notify: Notify = None) -> Callable | None:
             if notify:
                 notify(f"tuning the PID on the Python reference engine: no compiled form "
                        f"of the {type(plant).__name__} plant")
-            from .control.pid import tune_pid
+            from .tuning.pid import tune_pid
             return tune_pid(plant, reference, warmup, decouple, **kwargs)
         return fast.tune_pid_fast(plant, reference, warmup, decouple, notify=notify,
                                   **kwargs)

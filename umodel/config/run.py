@@ -22,7 +22,8 @@ import numpy as np
 
 from ..control.imc import (IMCConfig, default_excitation_steps,
                            require_excitation)
-from ..control.pid import PIDController, PIDGains, static_decoupler, tune_pid
+from ..control.pid import PIDController, PIDGains, static_decoupler
+from ..tuning.pid import tune_pid
 from ..errors import ConfigError, ParameterError, UModelError, UnreachableError
 from ..model import UModel
 from ..plants import HammersteinPlant, UModelPlant, heat_exchanger

@@ -20,7 +20,8 @@ import numpy as np
 
 from .._jitcache import user_cache_root
 from ..control.imc import DIVERGENCE_FACTOR
-from ..control.pid import PIDController, PIDGains, tune_pid
+from ..control.pid import PIDController, PIDGains
+from ..tuning.pid import tune_pid
 from ..simulation.closed_loop import SimulationResult
 from ..simulation.metrics import tracking_metrics
 from . import pid_kernels as PK

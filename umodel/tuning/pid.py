@@ -1,0 +1,66 @@
+"""The project's reproducible PID tuning: the static decoupler from finite differences of
+the steady-state map, then ``(kp, ki, kd)`` minimising the ITAE of a noise-free
+step-response run on the plant (Nelder-Mead on the logarithms of the gains).
+
+It simulates closed loops, so it lives above the controllers and the simulator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..control.pid import PIDController, PIDGains, static_decoupler
+from ..errors import DimensionError
+
+__all__ = ["tune_pid"]
+
+
+def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = True,
+             u0=None, max_evals: int = 150, simulate_fn=None) -> PIDGains:
+    """Tune the decoupled PID on ``plant`` by minimising ITAE on ``reference`` (noise-free).
+
+    Parameters
+    ----------
+    plant : Plant
+    reference : (n + 1, p) array
+        Tuning reference (the run's own reference shape, without noise).
+    decouple : bool
+        Use the inverse steady-state gain at ``u0`` as a static decoupler (needs
+        ``plant.steady_state``; falls back to identity if unavailable or singular).
+    """
+    from scipy.optimize import minimize
+
+    from ..simulation.closed_loop import simulate
+    simulate_fn = simulate_fn or simulate
+    p, m = plant.p, plant.m
+    if p != m:
+        raise DimensionError(f"pid needs as many inputs as outputs, "
+                                             f"got {p} outputs and {m} inputs")
+    u0 = 0.5 * (plant.u_min + plant.u_max) if u0 is None else np.asarray(u0, float)
+    K = static_decoupler(plant, u0) if decouple else None
+    n = len(reference) - 1
+    tw = np.arange(n) * plant.dt
+    scale = np.maximum(np.std(reference[:n], axis=0), 1e-12)
+
+    def cost(logg):
+        kp, ki, kd = np.exp(logg)
+        g = PIDGains(np.full(p, kp), np.full(p, ki), np.full(p, kd), decoupler=K, u0=u0)
+        res = simulate_fn(plant, PIDController(g, plant.u_min, plant.u_max), reference, None,
+                          n, warmup=warmup, record_parameters=False)
+        if res.diverged or len(res.output) < n:
+            return 1e30
+        err = np.abs(res.reference - res.output) / scale
+        return float(np.sum(tw[warmup:, None] * err[warmup:]))
+
+    # a coarse grid first (Nelder-Mead alone starts inside an unstable region and stays
+    # there), then Nelder-Mead from the best grid point
+    grid = [(np.log(kp), np.log(kp * ratio), np.log(kp * 0.01))
+            for kp in np.logspace(-3, 0.5, 8) for ratio in (0.02, 0.1, 0.5)]
+    costs = [cost(np.array(g)) for g in grid]
+    start = np.array(grid[int(np.argmin(costs))])
+    best = minimize(cost, start, method="Nelder-Mead",
+                    options={"maxfev": max_evals, "xatol": 1e-2, "fatol": 1e-4,
+                             "initial_simplex": start + np.array(
+                                 [[0, 0, 0], [0.7, 0, 0], [0, 0.7, 0], [0, 0, 2.0]])})
+    kp, ki, kd = np.exp(best.x)
+    return PIDGains(np.full(p, kp), np.full(p, ki), np.full(p, kd), decoupler=K, u0=u0)
