@@ -1,0 +1,43 @@
+"""The package's layers run one way: no module imports a folder above its own (README,
+Layout). Lazy imports inside functions count too."""
+
+import re
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1] / "umodel"
+
+#: the folders (and top-level modules) from the bottom up, as the README draws them
+ORDER = ["errors", "params", "model", "estimation", "inversion", "analysis", "plants",
+         "signals", "control", "simulation", "tuning", "fast", "config", "engine",
+         "experiments", "sweep", "realtime", "perf", "cli"]
+RANK = {name: i for i, name in enumerate(ORDER)}
+
+
+def _imports(path: Path):
+    """Top-level umodel folders that ``path`` imports (relative or absolute)."""
+    parts = path.relative_to(PKG).parts
+    depth = len(parts) - 1
+    for m in re.finditer(r"^\s*from (\.+)([A-Za-z_][\w.]*)? import", path.read_text(), re.M):
+        dots, mod = m.group(1), m.group(2) or ""
+        if len(dots) == depth + 1 and mod:        # from ..folder import / from .module
+            yield mod.split(".")[0]
+    for m in re.finditer(r"^\s*(?:from|import) umodel\.([A-Za-z_]\w*)", path.read_text(), re.M):
+        yield m.group(1)
+
+
+def test_no_import_runs_against_the_layers():
+    wrong = []
+    for path in PKG.rglob("*.py"):
+        own = path.relative_to(PKG).parts[0].removesuffix(".py")
+        if own not in RANK:
+            continue
+        for target in _imports(path):
+            if target in RANK and RANK[target] > RANK[own]:
+                wrong.append(f"{path.relative_to(PKG)} imports {target}")
+    assert not wrong, "\n".join(sorted(wrong))
+
+
+def test_every_folder_is_placed():
+    """A new folder must take its place in ORDER (and in the README's drawing)."""
+    folders = {p.name for p in PKG.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    assert folders <= set(RANK), folders - set(RANK)
