@@ -280,13 +280,50 @@ def reference_hold(spec: dict, plant) -> int:
 
 
 # ------------------------------------------------------------- controllers
+#: keys of the optional layers of the U-model IMC (horizon, supervisor, structure)
+_LAYER_KEYS = {"horizon", "move_weight", "u_rate_max", "horizon_moves", "horizon_max_iter",
+               "supervisor", "supervisor_after", "supervisor_tolerance", "supervisor_steps",
+               "structure"}
 _IMC_KEYS = {"type", "estimator", "learning_rate", "degree", "a0", "output_lags",
              "input_lags", "rbf_neurons", "rbf_width", "inverse", "singular_remedy",
              "newton_max_iter", "newton_tol", "newton_max_step", "newton_restarts",
              "newton_restart_cooldown",
              "excitation_steps", "excitation_hold", "excitation_band", "feedback_filter",
-             "regressor_outputs", "rls_p0", "probe_after", "probe_amplitude"}
+             "regressor_outputs", "rls_p0", "probe_after", "probe_amplitude",
+             *_LAYER_KEYS}
 _PID_KEYS = {"type", "kp", "ki", "kd", "derivative_filter", "decouple"}
+
+
+def _parse_layers(t: Table, base: IMCConfig, m: int) -> dict:
+    """The optional layers' keys (horizon, supervisor, structure; control/imc.py)."""
+    from ..control.horizon import HorizonOptions
+    from ..control.supervisor import SupervisorOptions
+    h, sv = base.horizon, base.supervisor
+    rate = None
+    if "u_rate_max" in t:
+        v = t.raw("u_rate_max")
+        rate = (get_float(t, "u_rate_max", min_value=0.0, strict_min=True),) * m \
+            if isinstance(v, (int, float)) and not isinstance(v, bool) \
+            else tuple(get_vector(t, "u_rate_max", length=m))
+        if any(not r > 0 for r in rate):
+            raise ConfigError(t.key("u_rate_max"), "expected numbers > 0")
+    horizon = HorizonOptions(
+        horizon=get_int(t, "horizon", default=h.horizon, min_value=1, max_value=1000),
+        move_weight=get_float(t, "move_weight", default=h.move_weight, min_value=0.0),
+        u_rate_max=rate if rate is not None else h.u_rate_max,
+        moves=get_int(t, "horizon_moves", default=h.moves, min_value=1),
+        max_iter=get_int(t, "horizon_max_iter", default=h.max_iter, min_value=1))
+    supervisor = SupervisorOptions(
+        enabled=get_bool(t, "supervisor", default=sv.enabled),
+        after=get_int(t, "supervisor_after", default=sv.after, min_value=1),
+        tolerance=get_float(t, "supervisor_tolerance", default=sv.tolerance,
+                            min_value=0.0, strict_min=True),
+        steps=get_int(t, "supervisor_steps", default=sv.steps, min_value=1))
+    structure = get_str(t, "structure", default=base.structure, choices=["fixed", "select"])
+    return {"horizon": horizon, "supervisor": supervisor, "structure": structure}
+
+
+
 
 
 def default_imc(plant) -> IMCConfig:
@@ -368,7 +405,8 @@ def _parse_controller(t: Table, plant) -> dict:
                                   choices=["filtered", "measured"]),
         probe_after=get_int(t, "probe_after", default=base.probe_after, min_value=0),
         probe_amplitude=get_float(t, "probe_amplitude", default=base.probe_amplitude,
-                                  min_value=0.0, max_value=0.5))
+                                  min_value=0.0, max_value=0.5),
+        **_parse_layers(t, base, plant.m))
     if cfg.inverse == "roots" and (plant.p, plant.m) != (1, 1):
         raise ConfigError(t.key("inverse"), "'roots' is for SISO plants only")
     require_excitation(cfg.estimator, cfg.excitation_steps, t.key("excitation_steps"))
@@ -418,7 +456,8 @@ def build(cfg: RunConfig, controller_override: dict | None = None) -> Built:
         imc = spec["imc"]
         model = UModel(plant.p, plant.m, imc.degree, imc.a0)
         if imc.excitation_steps is None and hold > 0:
-            imc = replace(imc, excitation_steps=start_up_length(model, hold))
+            imc = replace(imc, excitation_steps=start_up_length(model, hold,
+                                                                imc.structure == "select"))
         controller = UModelIMC(model, imc, plant.u_min, plant.u_max, c_rng,
                                u_rest=plant.rest_input())
         if isinstance(plant, UModelPlant) and model == plant.structure():
@@ -426,7 +465,7 @@ def build(cfg: RunConfig, controller_override: dict | None = None) -> Built:
     return Built(cfg, plant, controller, reference, noise, warmup, model, true_theta)
 
 
-def start_up_length(model: UModel, hold: int) -> int:
+def start_up_length(model: UModel, hold: int, select: bool = False) -> int:
     """Default start-up excitation for a reference that holds each level ``hold`` samples.
 
     The controller's own default is ``clip(3 n, 30, 300)`` samples (``n`` parameters per
@@ -435,6 +474,9 @@ def start_up_length(model: UModel, hold: int) -> int:
     more samples than parameters).
     """
     n = model.n_features
+    if select:       # structure chosen from the start-up data (model/structure.py)
+        from ..model.structure import select_length
+        return select_length(model.p, model.m, hold)
     return int(min(default_excitation_steps(n), max(hold, 2 * n)))
 
 

@@ -28,6 +28,23 @@ the filtered model error, a complementary filter that takes the slow part from t
 measurement and the fast part from the model, so measurement noise barely enters the
 regressor. ``"measured"`` uses the raw ``y(t)`` as the paper does. During excitation the
 measured outputs are always used (the model is not yet worth anything).
+
+Three optional layers extend the loop, each in its own module and off by default:
+
+* ``structure = "select"`` (:mod:`umodel.model.structure`): at the end of the start-up
+  the degree, the lags and the ``A_0`` features (with monomials of past outputs) are
+  chosen by held-out one-step prediction error on the excitation data; the estimator is
+  replayed over that data with the chosen structure, and the loop closes on it.
+* ``horizon = N > 1`` (:mod:`umodel.control.horizon`): the input is the first of ``N``
+  chosen against ``N`` predicted outputs, the reference previewed where known
+  (:meth:`UModelIMC.set_preview`; without preview ``r(t+1)`` is held); the one-step
+  inverse's input is one of its starts.
+* ``supervisor`` (:mod:`umodel.control.supervisor`): a persisting tracking error while
+  the loop is stuck starts a short re-excitation and re-opens the RLS covariance.
+
+On a target the model holds out of reach, the inverse returns the input of least
+residual within the limits (the closest reachable output, a best-effort input), and
+the loop goes on; with the supervisor on, a loop that stays stuck there is re-excited.
 """
 
 from __future__ import annotations
@@ -40,6 +57,8 @@ from ..errors import ConfigError
 from ..estimation import (LMSState, RLSState, eta_of, lms_update, make_rate, rls_update)
 from ..inversion import NewtonOptions, NewtonSolver, roots_inverse
 from ..model import A0Spec, Normalisation, UModel
+from .horizon import HorizonOptions, HorizonSolver, UModelPredictor
+from .supervisor import Supervisor, SupervisorOptions
 
 __all__ = ["IMCConfig", "UModelIMC", "StepInfo"]
 
@@ -85,6 +104,13 @@ class IMCConfig:
     input constant, and a constant input teaches the estimator nothing about the slope."""
     probe_amplitude: float = 0.02
     """Probing square wave amplitude, as a fraction of each input's range."""
+    horizon: HorizonOptions = field(default_factory=HorizonOptions)
+    """Receding-horizon settings; ``horizon.horizon = 1`` is the one-step inverse."""
+    supervisor: SupervisorOptions = field(default_factory=SupervisorOptions)
+    """Supervisor settings (off by default)."""
+    structure: str = "fixed"
+    """``fixed`` (the configured structure) or ``select`` (chosen from the start-up data,
+    :mod:`umodel.model.structure`)."""
 
     def __post_init__(self):
         if self.estimator not in ESTIMATORS:
@@ -120,6 +146,9 @@ class IMCConfig:
             raise ConfigError("controller.probe_after", "expected an int >= 0")
         if not 0 <= self.probe_amplitude <= 0.5:
             raise ConfigError("controller.probe_amplitude", "expected 0 <= amplitude <= 0.5")
+        if self.structure not in ("fixed", "select"):
+            raise ConfigError("controller.structure",
+                              f"expected 'fixed' or 'select', got {self.structure!r}")
 
 
 def require_excitation(estimator: str, excitation_steps: int | None,
@@ -165,6 +194,8 @@ class StepInfo:
     at_limit: bool
     rejected: bool
     """The measurement was not finite and was ignored."""
+    reexciting: bool = False
+    """The supervisor's re-excitation chose the input."""
 
 
 class UModelIMC:
@@ -199,6 +230,9 @@ class UModelIMC:
         n = model.n_features
         self.n_excitation = (config.excitation_steps if config.excitation_steps is not None
                              else default_excitation_steps(n))
+        if config.structure == "select" and config.excitation_steps is None:
+            from ..model.structure import select_length
+            self.n_excitation = select_length(model.p, model.m)
         if theta0 is None:
             require_excitation(config.estimator, self.n_excitation)
         theta = model.zeros() if theta0 is None else np.array(theta0, float)
@@ -227,6 +261,7 @@ class UModelIMC:
         self._y_scale = 0.0
         self.t = 0
         self.diverged = False
+        self._init_layers()
 
     # ------------------------------------------------------------------ state
     @property
@@ -236,7 +271,109 @@ class UModelIMC:
 
     @property
     def exciting(self) -> bool:
-        return self.t < self.n_excitation
+        """Open loop now: the start-up excitation or a supervisor's re-excitation."""
+        return self.t < self.n_excitation or (self._supervisor is not None
+                                              and self._supervisor.active)
+
+    # --------------------------------------------- optional layers (module doc)
+    def _init_layers(self):
+        cfg, m = self.config, self.model.m
+        self._u_rest0 = self.u_prev.copy()
+        self._u_prev2 = self.u_prev.copy()
+        self._r_now = None
+        self._preview = None
+        self._horizon = None
+        if cfg.horizon.horizon > 1:
+            rate = cfg.horizon.u_rate_max
+            if rate is not None and len(rate) not in (1, m):
+                raise ConfigError("controller.u_rate_max", f"expected 1 or {m} numbers")
+            self._horizon = HorizonSolver(self.u_min, self.u_max, cfg.horizon,
+                                          cfg.newton.max_step)
+        self._supervisor = (Supervisor(cfg.supervisor, self.u_min, self.u_max)
+                            if cfg.supervisor.enabled else None)
+        self._structure_pending = cfg.structure == "select"
+        self.structure_choice = None
+        self._rec_y, self._rec_u = [], []
+
+    @property
+    def preview_length(self) -> int:
+        """Reference samples ahead the controller uses (``N``; 0 without a horizon)."""
+        return self.config.horizon.horizon if self._horizon is not None else 0
+
+    def set_preview(self, r_future) -> None:
+        """The reference ``r(t+1), ..., r(t+N)`` for the next :meth:`step` (H2); without
+        it the horizon holds ``r(t+1)``."""
+        self._preview = np.asarray(r_future, float)
+
+    @property
+    def extra_flags(self) -> tuple:
+        """Per-sample flags beyond the standard ones, for the run's log."""
+        return ("reexciting",) if self._supervisor is not None else ()
+
+    def run_info(self) -> dict:
+        """What the optional layers did, for the run's summary (``reexcitations``,
+        ``structure``)."""
+        out = {}
+        if self._supervisor is not None:
+            out["reexcitations"] = int(self._supervisor.reexcitations)
+        if self.config.structure == "select":
+            from ..model.structure import describe
+            out["structure"] = describe(self.model)
+        if self._horizon is not None:
+            out["horizon"] = int(self.config.horizon.horizon)
+        return out
+
+    def _y_range(self) -> np.ndarray:
+        rng = self._y_hi - self._y_lo
+        return np.where(np.isfinite(rng) & (rng > 0), rng, 1.0)
+
+    def _select_structure(self, y):
+        """End of the start-up: choose the structure (T1) and replay the estimator."""
+        from ..model.structure import candidate_models, replay, select_structure
+        self._structure_pending = False
+        Y = np.array(self._rec_y + [y])
+        U = np.array(self._rec_u)
+        if U.shape[0] < 4:
+            return
+        half = np.maximum(0.5 * (self._y_hi - self._y_lo), 1e-6 * (1 + np.abs(y)))
+        norm = Normalisation(0.5 * (self._y_hi + self._y_lo), half)
+        model = self.model
+        choice = select_structure(Y, U, self._u_rest0, norm,
+                                  candidate_models(model.p, model.m))
+        self.structure_choice = choice
+        cfg = self.config
+        new = replay(choice.model, Y, U, self._u_rest0, norm, cfg.estimator,
+                     cfg.learning_rate, cfg.rls_p0, self._rate, cfg.feedback_filter)
+        self.model, self.norm = choice.model, norm
+        self._est, self._phi_prev, self._ym_next, self._d_f, self._y_hist, \
+            self._u_hist = new
+        self._phi0_prev = self._phi_prev[:self.model.n_features0]
+        self._na = self._y_hist.shape[0]
+
+    def _reopen(self):
+        """The supervisor's intervention (S3): re-open the RLS covariance."""
+        if isinstance(self._est, RLSState):
+            n = self._est.theta.shape[1]
+            self._est = RLSState(self._est.theta, self.config.rls_p0 * np.eye(n),
+                                 self._est.trace_cap)
+        if self._horizon is not None:
+            self._horizon.reset()
+
+    def _plan(self, target, r_next, u_seed):
+        """The receding-horizon input (H1-H4), from the one-step inverse's ``u_seed``."""
+        N = self.config.horizon.horizon
+        pv = self._preview
+        if pv is not None and pv.ndim == 2 and pv.shape[0] >= 1:
+            r = pv[:N]
+            if r.shape[0] < N:
+                r = np.vstack([r, np.tile(r[-1], (N - r.shape[0], 1))])
+        else:
+            r = np.tile(r_next, (N, 1))
+        targets = r - self._d_f[None, :]
+        pred = UModelPredictor(self.model, self.theta, self.norm, self._y_hist,
+                               self._u_hist, self._d_f)
+        res = self._horizon.solve(pred, targets, self.u_prev, self._y_range(), seed=u_seed)
+        return res.u
 
     # ------------------------------------------------------------------- step
     def step(self, y: np.ndarray, r_next: np.ndarray) -> tuple[np.ndarray, StepInfo]:
@@ -247,8 +384,23 @@ class UModelIMC:
         nan_p = np.full(model.p, np.nan)
         if not np.all(np.isfinite(y)):
             return self._reject()
-        exciting = self.exciting
-        if exciting:
+        startup = self.t < self.n_excitation
+        if self._structure_pending:
+            if startup:
+                self._rec_y.append(y.copy())
+            else:
+                self._select_structure(y)
+                model = self.model
+        reexciting = False
+        if self._supervisor is not None and not startup:
+            if self._r_now is not None and self._supervisor.observe(
+                    y, self._r_now, self._y_range(), self.u_prev, self._u_prev2,
+                    self._gain_diag()):
+                self._reopen()
+            reexciting = self._supervisor.active
+        self._r_now = r_next.copy()
+        exciting = startup or reexciting
+        if startup:
             self._y_lo = np.minimum(self._y_lo, y)
             self._y_hi = np.maximum(self._y_hi, y)
             if model.a0.has_rbf:
@@ -314,6 +466,8 @@ class UModelIMC:
                 u, singular, unreachable = res.u, res.singular, not res.converged
             if not np.all(np.isfinite(u)):
                 u, self.diverged = self.u_prev.copy(), True
+            if self._horizon is not None and np.all(np.isfinite(u)):
+                u = self._plan(target, r_next, u)
             self._stuck = self._stuck + 1 if unreachable else 0
             if cfg.probe_after and self._stuck >= cfg.probe_after:
                 u = self._probe(u)
@@ -327,10 +481,23 @@ class UModelIMC:
         if not np.all(np.abs(self._ym_next) <= DIVERGENCE_FACTOR * (1.0 + self._y_scale)):
             self.diverged = True
         self._phi_prev, self._phi0_prev = phi_next, phi0
+        if self._structure_pending and startup:
+            self._rec_u.append(u.copy())
+        if reexciting:
+            self._supervisor.tick()
+        self._u_prev2 = self.u_prev
         self.u_prev = u
         self.t += 1
         return u.copy(), StepInfo(y_m, e, mu, eta, yprime, target, updated, exciting,
-                                  singular, unreachable, at_limit, False)
+                                  singular, unreachable, at_limit, False, reexciting)
+
+    def _gain_diag(self):
+        """The model's ``dY_k/dU_k`` at ``U(t-1)`` (Eq. 10), for the supervisor's sign
+        test (S2); None for non-square models."""
+        if self.model.p != self.model.m or self._phi0_prev is None:
+            return None
+        _, A = self.model.split(self.theta, self._phi0_prev)
+        return np.diag(self.model.jacobian(A, self.u_prev)).copy()
 
     def _reject(self) -> tuple[np.ndarray, StepInfo]:
         """A missing or non-finite reading: hold the input, leave the parameters alone.

@@ -31,8 +31,10 @@ REMEDY_CODES = {"pinv": K.REM_PINV, "previous": K.REM_PREVIOUS,
 
 
 def supports_controller(config: IMCConfig) -> bool:
-    """The compiled path covers every IMC setting except the SISO ``roots`` inverse."""
-    return config.inverse == "newton"
+    """The compiled path covers every IMC setting except the SISO ``roots`` inverse and
+    the optional layers (a horizon above 1, the supervisor, structure selection)."""
+    return (config.inverse == "newton" and config.horizon.horizon == 1
+            and not config.supervisor.enabled and config.structure == "fixed")
 
 
 def supports_plant(plant) -> bool:

@@ -101,7 +101,7 @@ class SimulationResult:
             cols[f"u_{name}"] = self.inputs[:, i]
         for i, name in enumerate(yn):
             cols[f"mu_{name}"] = self.mu[:, i]
-        for k in _FLAGS:
+        for k in (*_FLAGS, *(k for k in self.flags if k not in _FLAGS)):
             if k in self.flags:
                 cols[k] = self.flags[k].astype(int)
         return cols
@@ -134,7 +134,10 @@ def simulate(plant, controller, reference: np.ndarray, noise: np.ndarray | None 
     Y0, Y, U = np.full((steps, p), np.nan), np.full((steps, p), np.nan), np.full((steps, m), np.nan)
     YM, E, MU, YP = (np.full((steps, p), np.nan) for _ in range(4))
     ETA = np.full(steps, np.nan)
-    flags = {k: np.zeros(steps, bool) for k in _FLAGS}
+    # controllers may add flags (the supervisor's "reexciting") and use reference preview
+    flag_names = (*_FLAGS, *getattr(controller, "extra_flags", ()))
+    flags = {k: np.zeros(steps, bool) for k in flag_names}
+    preview = int(getattr(controller, "preview_length", 0) or 0)
     theta0 = getattr(controller, "theta", None)
     record = record_parameters and theta0 is not None
     TH = np.full((steps,) + theta0.shape, np.nan) if record else None
@@ -158,12 +161,18 @@ def simulate(plant, controller, reference: np.ndarray, noise: np.ndarray | None 
         # holds the last input it gave: the rest of the run, and its metrics, are what the
         # plant does then
         if not tripped:
+            if preview:
+                ahead = reference[t + 1:t + 1 + preview]
+                controller.set_preview(np.vstack([ahead, np.repeat(
+                    reference[-1:], preview - len(ahead), 0)]))
             u, info = controller.step(y, reference[t + 1])
             if info is not None:
                 YM[t], E[t], MU[t], ETA[t], YP[t] = (info.y_model, info.target, info.mu,
                                                       info.eta, info.yprime)
-                for k in _FLAGS:
+                for k in flag_names:
                     flags[k][t] = getattr(info, k, False)
+            if record and controller.theta.shape != TH.shape[1:]:
+                record, TH, PHI = False, None, None   # the structure changed (selection)
             if record:
                 TH[t] = controller.theta
                 phi = getattr(controller, "_phi_prev", None)
@@ -189,4 +198,5 @@ def simulate(plant, controller, reference: np.ndarray, noise: np.ndarray | None 
         flags={k: f[sl] for k, f in flags.items()}, metrics=metrics,
         diverged=diverged_at is not None, diverged_at=diverged_at, seconds=seconds,
         dt=plant.dt, output_names=plant.output_names_or_default(),
-        input_names=plant.input_names_or_default(), steps_requested=steps)
+        input_names=plant.input_names_or_default(), steps_requested=steps,
+        info=dict(controller.run_info()) if hasattr(controller, "run_info") else {})
