@@ -63,14 +63,13 @@ __all__ = ["HorizonOptions", "HorizonResult", "HorizonSolver", "UModelPredictor"
 
 
 def block_starts(horizon: int, moves: int) -> np.ndarray:
-    """First sample of each input block: ``floor(N (i / B)^2)``, ``i = 0..B-1``, with
-    repeats dropped, so blocks are short where the plan matters most (its first inputs)
-    and long towards the end. ``B = min(N, moves)``; ``B = N`` gives one block per
-    sample."""
+    """First sample of each input block: ``i + floor((N - B) (i / B)^2)``,
+    ``i = 0..B-1``, ``B = min(N, moves)``: the first block is the applied input alone,
+    blocks grow towards the end of the horizon, where the plan matters least; ``B = N``
+    gives one block per sample."""
     B = min(horizon, moves)
-    if B >= horizon:
-        return np.arange(horizon)
-    return np.unique(np.floor(horizon * (np.arange(B) / B) ** 2).astype(int))
+    i = np.arange(B)
+    return i + np.floor((horizon - B) * (i / B) ** 2).astype(int)
 
 
 @dataclass(frozen=True)
@@ -362,6 +361,13 @@ class HorizonSolver:
         lam = self.options.move_weight
         U = self.expand(V)
         N, m = U.shape
+        if sensitivities and getattr(predictor, "directional", False):
+            # a predictor that differentiates along the block directions itself
+            ym, SK = predictor.predict_directional(U, self.K)
+            Re = ((targets - ym) * w_e).reshape(-1)
+            dU = np.diff(np.vstack([u_prev[None, :], U]), axis=0)
+            Ru = (math.sqrt(lam) * dU / self.span).reshape(-1)
+            return Re, Ru, -SK * np.tile(w_e, N)[:, None], self._Ju
         out = predictor.predict(U, sensitivities)
         ym, S = out if sensitivities else (out, None)
         Re = ((targets - ym) * w_e).reshape(-1)
@@ -386,6 +392,9 @@ class HorizonSolver:
         Parameters
         ----------
         predictor : UModelPredictor
+            Or any object with ``predict(U) -> Y`` and either ``predict(U, True) ->
+            (Y, S)`` or, with ``directional = True``, ``predict_directional(U, K) ->
+            (Y, dY/dV)``.
         targets : (N, p) array
             ``E(t+1..t+N)`` of (H2).
         u_prev : (m,) array
@@ -437,7 +446,7 @@ class HorizonSolver:
             if big > 1.0:
                 step = step / big
             alpha, improved = 1.0, False
-            for _ in range(10):
+            for _ in range(16):
                 Vn = self.project((x + alpha * step).reshape(B, m), u_prev)
                 fn = self.cost(predictor, Vn, targets, u_prev, w_e)
                 if fn < f:
@@ -447,7 +456,9 @@ class HorizonSolver:
             boost = max(10.0 * boost, 1e-3) if alpha < 1.0 else 0.1 * boost
             if not improved:
                 break
-            done = f - fn <= opt.tol * f
+            # a shortened step's small decrease is no sign of a minimum (a flat start,
+            # e.g. a zero derivative): only a full step's is
+            done = alpha == 1.0 and f - fn <= opt.tol * f
             V, f = Vn, fn
             if done:
                 break

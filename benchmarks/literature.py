@@ -1,0 +1,338 @@
+"""U-model control on plants from the literature, against the tuned PID and two anchors.
+
+    python benchmarks/literature.py [--plants all] [--seeds 3] [--workers 2]
+                                    [--controllers default,pid,...] [--json FILE]
+
+Plants: ``benchmarks/literature_plants.py`` (each cited there). Per plant and seed: a
+reference of reachable steady states (inputs drawn uniformly in the limits shrunk by 10%
+at each end, each level held ``hold`` samples; ``np2-sine``: a sinusoid inside the
+plant's steady-state range), 20 dB output noise, the metrics after the first hold.
+Controllers:
+
+``default``     the project's default U-model IMC (no ``[controller]`` table)
+``pid``         the project's tuned PID (``umodel.config.run.tuned_pid``), tuned once
+                per plant
+``supervisor``  the default with ``supervisor = true``
+``structure``   the default with ``structure = "select"``
+``horizon``     the default with ``horizon = N``, ``move_weight = w`` (per plant, below)
+``all``         the three together
+``anchor-ss``   the exact steady-state input of each level, applied open loop
+``anchor-mpc``  an exact-model predictive controller: the true plant equations from the
+                true initial state, the same horizon, move weight, limits and preview,
+                the same noisy measurements (their filtered difference to the exact
+                model's output feeds back as in the IMC), solved by the same projected
+                Gauss-Newton (finite-difference sensitivities of the true equations; the exact
+                steady-state input of the last previewed level is one of its starts)
+
+Each row is ``max_i relative_rmse_i`` of the run (docs/contract.md section 2).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse                                          # noqa: E402
+import json                                              # noqa: E402
+import sys                                               # noqa: E402
+import time                                              # noqa: E402
+from concurrent.futures import ProcessPoolExecutor       # noqa: E402
+from dataclasses import replace                          # noqa: E402
+from pathlib import Path                                 # noqa: E402
+
+import numpy as np                                       # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from literature_plants import LiteraturePlant, make_plant  # noqa: E402
+
+#: per plant: reference hold, steps, horizon N, move weight, reference kind
+SETUP = {
+    "np1-hammerstein": dict(plant="np1-hammerstein", hold=200, steps=2000, N=10, w=0.01),
+    "np2-steps": dict(plant="np2-rational", hold=200, steps=2000, N=10, w=0.01),
+    "np2-sine": dict(plant="np2-rational", hold=200, steps=2000, N=10, w=0.01,
+                     ref="sine"),
+    "np3-cubic": dict(plant="np3-cubic", hold=200, steps=2000, N=10, w=0.01),
+    "np-mimo": dict(plant="np-mimo", hold=200, steps=2000, N=10, w=0.01),
+    "quad-tank-mp": dict(plant="quad-tank-mp", hold=300, steps=2400, N=20, w=0.01),
+    "quad-tank-nmp": dict(plant="quad-tank-nmp", hold=300, steps=2400, N=80, w=0.01),
+    "vdv-cstr": dict(plant="vdv-cstr", hold=200, steps=2000, N=20, w=0.01),
+    "wiener": dict(plant="wiener", hold=200, steps=2000, N=10, w=0.01),
+}
+CONTROLLERS = ("default", "pid", "supervisor", "structure", "horizon", "all", "anchor-ss",
+               "anchor-mpc")
+
+
+# ---------------------------------------------------------------- reference
+def reference_for(plant, setup, seed):
+    """``r(0..steps)`` and the steady-state input of each sample's level (NaN for the
+    sinusoid, whose anchor-ss solves each sample's steady state instead)."""
+    rng = np.random.default_rng([seed, 1])
+    n, hold = setup["steps"] + 1, setup["hold"]
+    span = plant.u_max - plant.u_min
+    lo, hi = plant.u_min + 0.1 * span, plant.u_max - 0.1 * span
+    if setup.get("ref") == "sine":
+        y_lo = plant.steady_state(lo)
+        y_hi = plant.steady_state(hi)
+        mid, amp = 0.5 * (y_lo + y_hi), 0.35 * (y_hi - y_lo)
+        t = np.arange(n)[:, None]
+        r = mid + amp * np.sin(2 * np.pi * t / 50.0)
+        r[:hold] = mid
+        return r, None
+    k = -(-n // hold)
+    inputs = rng.uniform(lo, hi, (k, plant.m))
+    inputs[0] = plant.rest_input()
+    levels = np.array([plant.steady_state(u) for u in inputs])
+    idx = np.minimum(np.arange(n) // hold, k - 1)
+    return levels[idx], inputs[idx]
+
+
+def noise_for(reference, steps, seed, snr=20.0):
+    from umodel.signals import white_noise
+    return white_noise(reference[:steps], snr, np.random.default_rng([seed, 2]))
+
+
+# ------------------------------------------------------------------ anchors
+class SteadyStateAnchor:
+    """Applies the exact steady-state input of ``r(t+1)`` open loop."""
+
+    def __init__(self, plant, reference, inputs):
+        self.plant, self.ref, self.inputs = plant, reference, inputs
+        self.t = 0
+        self._cache = {}
+
+    def step(self, y, r_next):
+        t = self.t
+        self.t += 1
+        if self.inputs is not None:
+            return self.inputs[min(t + 1, len(self.inputs) - 1)].copy(), None
+        from scipy.optimize import least_squares
+        key = tuple(np.round(r_next, 12))
+        if key not in self._cache:
+            P = self.plant
+            # the best point of a 9-per-input grid, then least squares from it
+            axes = [np.linspace(lo, hi, 9) for lo, hi in zip(P.u_min, P.u_max)]
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, P.m)
+            err = [np.sum((P.steady_state(u) - r_next) ** 2) for u in grid]
+            x0 = grid[int(np.argmin(err))]
+            sol = least_squares(lambda u: P.steady_state(u) - r_next, x0,
+                                bounds=(P.u_min, P.u_max))
+            self._cache[key] = sol.x
+        return self._cache[key].copy(), None
+
+
+class ExactPredictor:
+    """The true plant equations run ``N`` samples ahead from the anchor's state, with
+    sensitivities along the solver's block directions by forward differences."""
+
+    directional = True
+
+    def __init__(self, plant, x, d_f):
+        self.plant, self.x, self.d_f = plant, x, d_f
+
+    def _run(self, X, U):
+        """Outputs (B, N, p) of states X (B, nx) under inputs U (B, N, m)."""
+        P = self.plant
+        B, N, _ = U.shape
+        out = np.empty((B, N, P.p))
+        for k in range(N):
+            X = P.step(X, U[:, k])
+            out[:, k] = P.output(X)
+        return out
+
+    def predict(self, U, sensitivities=False):
+        return self._run(self.x[None, :], U[None])[0]
+
+    def predict_directional(self, U, K):
+        """``Y`` (N, p) and ``dY/dV`` (N p, B m) with ``U = K V`` (move blocking)."""
+        N, m = U.shape
+        nd = K.shape[1]
+        h = 1e-6 * (self.plant.u_max - self.plant.u_min)
+        Us = np.repeat(U[None], nd + 1, axis=0)
+        steps = np.empty(nd)
+        for j in range(nd):
+            col = K[:, j].reshape(N, m)
+            i = j % m
+            sgn = 1.0 if np.all(U[col > 0] + h[i] <= self.plant.u_max[i]) else -1.0
+            steps[j] = sgn * h[i]
+            Us[j + 1] = U + steps[j] * col
+        X = np.repeat(self.x[None, :], nd + 1, axis=0)
+        Y = self._run(X, Us)
+        J = ((Y[1:] - Y[0][None]) / steps[:, None, None]).reshape(nd, -1).T
+        return Y[0], J
+
+
+class ExactMPC:
+    """The exact-model predictive anchor (module doc)."""
+
+    def __init__(self, plant, N, w, y_range, alpha=0.1, max_iter=4):
+        from umodel.control.horizon import HorizonOptions, HorizonSolver
+        self.plant = plant
+        self.solver = HorizonSolver(plant.u_min, plant.u_max,
+                                    HorizonOptions(N, w, max_iter=max_iter))
+        self.N, self.alpha = N, alpha
+        self.y_range = y_range
+        self.x = plant.initial_state()
+        self.u_prev = plant.rest_input()
+        self.d_f = np.zeros(plant.p)
+        self._preview = None
+        # the exact steady-state input of the last previewed level: one of the starts
+        self._ss = SteadyStateAnchor(plant, None, None)
+
+    preview_length = property(lambda self: self.N)
+
+    def set_preview(self, r):
+        self._preview = np.asarray(r, float)
+
+    def step(self, y, r_next):
+        P = self.plant
+        self.d_f = self.d_f + self.alpha * ((y - P.output(self.x)) - self.d_f)
+        r = self._preview if self._preview is not None else np.tile(r_next, (self.N, 1))
+        pred = ExactPredictor(P, self.x, self.d_f)
+        res = self.solver.solve(pred, r - self.d_f, self.u_prev, self.y_range,
+                                seed=self._ss.step(None, r[-1])[0])
+        u = res.u
+        self.x = P.step(self.x, u)
+        self.u_prev = u
+        return u.copy(), None
+
+
+# -------------------------------------------------------------- controllers
+def imc_config(plant, name, setup):
+    from umodel.config.run import default_imc
+    from umodel.control.horizon import HorizonOptions
+    from umodel.control.supervisor import SupervisorOptions
+    cfg = default_imc(plant)
+    if name in ("supervisor", "all"):
+        cfg = replace(cfg, supervisor=SupervisorOptions(enabled=True))
+    if name in ("structure", "all"):
+        cfg = replace(cfg, structure="select")
+    if name in ("horizon", "all"):
+        cfg = replace(cfg, horizon=HorizonOptions(setup["N"], setup["w"]))
+    return cfg
+
+
+def make_controller(plant, name, setup, reference, inputs, seed, pid_gains=None):
+    from umodel.config.run import start_up_length
+    from umodel.control import UModelIMC
+    from umodel.control.pid import PIDController
+    from umodel.model import UModel
+    if name == "pid":
+        return PIDController(pid_gains, plant.u_min, plant.u_max)
+    if name == "anchor-ss":
+        return SteadyStateAnchor(plant, reference, inputs)
+    if name == "anchor-mpc":
+        y_range = np.maximum(np.ptp(reference, axis=0), 1e-9)
+        return ExactMPC(plant, setup["N"], setup["w"], y_range)
+    cfg = imc_config(plant, name, setup)
+    model = UModel(plant.p, plant.m, cfg.degree, cfg.a0)
+    cfg = replace(cfg, excitation_steps=start_up_length(model, setup["hold"],
+                                                        cfg.structure == "select"))
+    return UModelIMC(model, cfg, plant.u_min, plant.u_max,
+                     np.random.default_rng([seed, 3]), u_rest=plant.rest_input())
+
+
+def tune(case):
+    """The tuned PID of a plant (the project's baseline), once per plant."""
+    from umodel.config.run import tuned_pid
+    setup = SETUP[case]
+    plant = make_plant(setup["plant"])
+    reference, _ = reference_for(plant, setup, 0)
+    return case, tuned_pid(plant, reference, setup["hold"])
+
+
+def one(job):
+    case, name, seed, gains = job
+    from umodel.simulation import simulate
+    setup = SETUP[case]
+    plant = make_plant(setup["plant"])
+    reference, inputs = reference_for(plant, setup, seed)
+    steps = setup["steps"]
+    noise = noise_for(reference, steps, seed)
+    ctrl = make_controller(plant, name, setup, reference, inputs, seed, gains)
+    t0 = time.perf_counter()
+    res = simulate(plant, ctrl, reference, noise, steps, warmup=setup["hold"],
+                   record_parameters=False)
+    s = res.summary()
+    rel = [v for v in s["relative_rmse"] if v is not None]
+    return {"case": case, "controller": name, "seed": seed,
+            "rel": float(max(rel)) if rel and not res.diverged else float("inf"),
+            "relative_rmse": s["relative_rmse"], "diverged": s["diverged"],
+            "saturated": s["u_saturated_fraction"],
+            "unreachable": s["unreachable_steps"], "reexcitations": s.get("reexcitations"),
+            "structure": s.get("structure"), "seconds": time.perf_counter() - t0,
+            "stuck_end": stuck_at_end(res, plant)}
+
+
+def stuck_at_end(res, plant, tail=200, tol=0.1):
+    """Whether the run ends with an input on a limit while the error persists: the last
+    ``tail`` samples all have an input on a limit and an error above ``tol`` of the
+    reference range."""
+    U, e = res.inputs[-tail:], np.abs(res.reference[-tail:] - res.output[-tail:])
+    on = np.any((U <= plant.u_min) | (U >= plant.u_max), axis=1)
+    scale = np.maximum(np.ptp(res.reference, axis=0), 1e-12)
+    big = np.max(e / scale, axis=1) > tol
+    return bool(np.all(on & big))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plants", default="all")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--controllers", default=",".join(CONTROLLERS))
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", help="write all rows to this JSON file")
+    a = ap.parse_args(argv)
+    cases = list(SETUP) if a.plants == "all" else a.plants.split(",")
+    names = a.controllers.split(",")
+    for c in cases:
+        if c not in SETUP:
+            sys.exit(f"unknown plant {c!r}; choose from {', '.join(SETUP)}")
+    for n in names:
+        if n not in CONTROLLERS:
+            sys.exit(f"unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}")
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(a.workers) as ex:
+        gains = dict(ex.map(tune, cases)) if "pid" in names else {}
+        jobs = [(c, n, s, gains.get(c)) for c in cases for n in names
+                for s in range(a.seeds)]
+        # the slowest jobs first, so that the two workers finish together
+        jobs.sort(key=lambda j: -(SETUP[j[0]]["N"] if j[1] in ("horizon", "all",
+                                                               "anchor-mpc") else 1))
+        rows = list(ex.map(one, jobs))
+    took = time.perf_counter() - t0
+    print(f"# literature benchmark: {len(cases)} plants x {a.seeds} seeds, 20 dB, "
+          f"({took:.0f} s, {a.workers} workers)\n")
+    print("max relative RMSE over outputs; in brackets the ratio to anchor-mpc\n")
+    print("| plant | seed | " + " | ".join(names) + " |")
+    print("|---|---:|" + "---:|" * len(names))
+    for c in cases:
+        for s in range(a.seeds):
+            rr = {r["controller"]: r for r in rows if r["case"] == c and r["seed"] == s}
+            anc = rr.get("anchor-mpc", {}).get("rel")
+            cells = []
+            for n in names:
+                v = rr[n]["rel"]
+                cell = f"{v:.3f}"
+                if anc and n != "anchor-mpc" and np.isfinite(v):
+                    cell += f" ({v / anc:.1f}x)"
+                if rr[n].get("reexcitations"):
+                    cell += f" r{rr[n]['reexcitations']}"
+                if rr[n].get("stuck_end"):
+                    cell += " STUCK"
+                cells.append(cell)
+            print(f"| {c} | {s} | " + " | ".join(cells) + " |")
+    print("\n| plant | " + " | ".join(f"median {n}" for n in names) + " |")
+    print("|---|" + "---:|" * len(names))
+    for c in cases:
+        med = [np.median([r["rel"] for r in rows if r["case"] == c and r["controller"] == n])
+               for n in names]
+        print(f"| {c} | " + " | ".join(f"{v:.3f}" for v in med) + " |")
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(rows, fh, default=str)
+
+
+if __name__ == "__main__":
+    main()

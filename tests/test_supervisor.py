@@ -1,0 +1,82 @@
+"""The supervisor that keeps adaptation alive (umodel/control/supervisor.py, S1-S3)."""
+
+import numpy as np
+
+from umodel.control import IMCConfig, UModelIMC
+from umodel.estimation import RLSState
+from umodel.control.supervisor import Supervisor, SupervisorOptions
+from umodel.model import A0Spec, UModel
+from umodel.plants import HammersteinPlant
+from umodel.simulation import simulate
+
+
+def _plant():
+    # y(t+1) = 0.5 y(t) + u(t): steady-state gain 2, limits [-1, 1]
+    return HammersteinPlant.from_arrays([[0.0, 1.0]], [[[0.5]]], [[[1.0]]], [-1.0], [1.0])
+
+
+def _controller(supervise: bool, gain: float):
+    """RLS U-model IMC started from parameters with input gain ``gain`` (the true one
+    is +1) and a covariance that has shrunk to 1e-6 I: a run whose estimator has
+    converged to a wrong estimate."""
+    model = UModel(1, 1, 1, A0Spec("arx", 1, 0))
+    theta = model.theta_from_blocks(c0=[0.0], a=[[[0.5]]], coefficients=[[[gain]]])
+    cfg = IMCConfig(degree=1, a0=model.a0, estimator="rls", learning_rate=0.999,
+                    rls_p0=1e3, excitation_steps=0, excitation_hold=4,
+                    supervisor=SupervisorOptions(supervise, after=30, tolerance=0.1,
+                                                 steps=40))
+    ctrl = UModelIMC(model, cfg, [-1.0], [1.0], np.random.default_rng(0),
+                     u_rest=np.zeros(1), theta0=theta)
+    ctrl._y_lo, ctrl._y_hi = np.array([-2.0]), np.array([2.0])   # output range seen
+    est = ctrl._est
+    ctrl._est = RLSState(est.theta, 1e-6 * np.eye(est.theta.shape[1]), est.trace_cap)
+    return ctrl
+
+
+def _reference(n=801):
+    return np.where(np.arange(n) < 200, 1.0, -1.0)[:, None]
+
+
+def test_wrong_sign_gain_locks_up_without_the_supervisor():
+    """The reference: with the wrong-sign gain the inverse sends the input to the limit
+    away from the target, a constant input teaches RLS nothing (its covariance small),
+    and the run ends stuck there with the error persisting."""
+    res = simulate(_plant(), _controller(False, -1.0), _reference(), warmup=0)
+    assert np.all(res.inputs[-100:] == res.inputs[-1])           # constant ...
+    assert res.inputs[-1, 0] in (-1.0, 1.0)                      # ... on a limit
+    assert np.min(np.abs(res.reference[-100:] - res.output[-100:])) >= 0.5
+    assert "reexcitations" not in res.summary()                  # supervisor off
+
+
+def test_supervisor_reexcites_a_locked_run_and_it_recovers():
+    res = simulate(_plant(), _controller(True, -1.0), _reference(), warmup=0)
+    s = res.summary()
+    assert s["reexcitations"] >= 1
+    assert np.any(res.flags["reexciting"])
+    assert "reexciting" in res.columns()                         # in the log
+    # after the intervention the loop tracks both set points
+    for a, b in [(150, 200), (750, 800)]:
+        assert np.max(np.abs(res.reference[a:b] - res.output[a:b])) < 0.05
+    # the estimated input gain has the right sign again
+    assert res.parameters[-1][0, -1] > 0
+
+
+def test_supervisor_leaves_a_tracking_loop_alone():
+    res = simulate(_plant(), _controller(True, 1.0), _reference(), warmup=0)
+    assert res.summary()["reexcitations"] == 0
+    assert not np.any(res.flags["reexciting"])
+
+
+def test_progress_ends_a_streak():
+    """A slow approach with the input on a limit is not a lock-up (S2: progress)."""
+    sup = Supervisor(SupervisorOptions(True, after=5, tolerance=0.1, steps=3),
+                     [-1.0], [1.0])
+    u = np.array([1.0])
+    started = [sup.observe(np.array([y]), np.array([1.0]), np.array([1.0]), u, u)
+               for y in (-1.0, -0.7, -0.4, -0.1, 0.2, 0.4, 0.55, 0.65, 0.72)]
+    assert not any(started)
+    sup = Supervisor(SupervisorOptions(True, after=5, tolerance=0.1, steps=3),
+                     [-1.0], [1.0])
+    stuck = [sup.observe(np.array([0.0]), np.array([1.0]), np.array([1.0]), u, u)
+             for _ in range(5)]
+    assert stuck == [False] * 4 + [True] and sup.reexcitations == 1 and sup.active
