@@ -49,19 +49,26 @@ from literature_plants import LiteraturePlant, make_plant  # noqa: E402
 
 #: per plant: reference hold, steps, horizon N, move weight, reference kind
 SETUP = {
-    "np1-hammerstein": dict(plant="np1-hammerstein", hold=200, steps=2000, N=10, w=0.01),
-    "np2-steps": dict(plant="np2-rational", hold=200, steps=2000, N=10, w=0.01),
-    "np2-sine": dict(plant="np2-rational", hold=200, steps=2000, N=10, w=0.01,
+    "np1-hammerstein": dict(plant="np1-hammerstein", hold=200, steps=1200, N=10, w=0.01),
+    "np2-steps": dict(plant="np2-rational", hold=200, steps=1200, N=10, w=0.01),
+    "np2-sine": dict(plant="np2-rational", hold=200, steps=1200, N=10, w=0.01,
                      ref="sine"),
-    "np3-cubic": dict(plant="np3-cubic", hold=200, steps=2000, N=10, w=0.01),
-    "np-mimo": dict(plant="np-mimo", hold=200, steps=2000, N=10, w=0.01),
-    "quad-tank-mp": dict(plant="quad-tank-mp", hold=300, steps=2400, N=20, w=0.01),
-    "quad-tank-nmp": dict(plant="quad-tank-nmp", hold=300, steps=2400, N=80, w=0.01),
-    "vdv-cstr": dict(plant="vdv-cstr", hold=200, steps=2000, N=20, w=0.01),
-    "wiener": dict(plant="wiener", hold=200, steps=2000, N=10, w=0.01),
+    "np3-cubic": dict(plant="np3-cubic", hold=200, steps=1200, N=10, w=0.01),
+    "np-mimo": dict(plant="np-mimo", hold=200, steps=1200, N=10, w=0.01),
+    "wiener": dict(plant="wiener", hold=200, steps=1200, N=10, w=0.01),
+    "vdv-cstr": dict(plant="vdv-cstr", hold=200, steps=1200, N=20, w=0.01),
+    "quad-tank-mp": dict(plant="quad-tank-mp", hold=300, steps=1500, N=20, w=0.01),
+    "quad-tank-nmp": dict(plant="quad-tank-nmp", hold=300, steps=1500, N=80, w=0.01),
 }
+#: the non-minimum-phase plants of benchmarks/random_hammerstein.py (offset 5000), run
+#: with --plants rh5000-10,rh5000-14,rh5000-23
+SETUP.update({f"rh5000-{i}": dict(plant=f"rh5000-{i}", hold=300, steps=1500, N=30, w=0.01)
+              for i in (10, 14, 23)})
+LITERATURE = [c for c in SETUP if not c.startswith("rh")]
 CONTROLLERS = ("default", "pid", "supervisor", "structure", "horizon", "all", "anchor-ss",
                "anchor-mpc")
+DEFAULT_CONTROLLERS = ("default", "pid", "supervisor", "structure", "horizon", "anchor-ss",
+                       "anchor-mpc")
 
 
 # ---------------------------------------------------------------- reference
@@ -224,7 +231,7 @@ def make_controller(plant, name, setup, reference, inputs, seed, pid_gains=None)
         return SteadyStateAnchor(plant, reference, inputs)
     if name == "anchor-mpc":
         y_range = np.maximum(np.ptp(reference, axis=0), 1e-9)
-        return ExactMPC(plant, setup["N"], setup["w"], y_range)
+        return ExactMPC(plant, setup["N"], setup["w"], y_range, max_iter=3)
     cfg = imc_config(plant, name, setup)
     model = UModel(plant.p, plant.m, cfg.degree, cfg.a0)
     cfg = replace(cfg, excitation_steps=start_up_length(model, setup["hold"],
@@ -279,12 +286,17 @@ def stuck_at_end(res, plant, tail=200, tol=0.1):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plants", default="all")
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--controllers", default=",".join(CONTROLLERS))
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--json", help="write all rows to this JSON file")
+    ap.add_argument("--rows", help="append every finished row to this JSON-lines file "
+                                   "(and print the table of all rows in it)")
+    ap.add_argument("--pid-cache", help="JSON file of tuned PID gains (read if present, "
+                                        "else written)")
+    ap.add_argument("--table-only", action="store_true",
+                    help="print the table of the rows already in --rows, run nothing")
     a = ap.parse_args(argv)
-    cases = list(SETUP) if a.plants == "all" else a.plants.split(",")
+    cases = LITERATURE if a.plants == "all" else a.plants.split(",")
     names = a.controllers.split(",")
     for c in cases:
         if c not in SETUP:
@@ -293,26 +305,65 @@ def main(argv=None):
         if n not in CONTROLLERS:
             sys.exit(f"unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}")
     t0 = time.perf_counter()
+    rows = []
+    if not a.table_only:
+        rows = run_jobs(a, cases, names)
+    if a.rows and Path(a.rows).exists():
+        rows = [json.loads(line) for line in Path(a.rows).read_text().splitlines() if line]
+    print_table(rows, cases, names, a.seeds, time.perf_counter() - t0, a.workers)
+
+
+def run_jobs(a, cases, names):
+    from concurrent.futures import as_completed
+    from umodel.control.pid import PIDGains
+    gains = {}
+    if a.pid_cache and Path(a.pid_cache).exists():
+        gains = {c: PIDGains(**{k: (None if v is None else np.asarray(v) if isinstance(
+            v, list) else v) for k, v in g.items()})
+            for c, g in json.loads(Path(a.pid_cache).read_text()).items()}
+    rows = []
     with ProcessPoolExecutor(a.workers) as ex:
-        gains = dict(ex.map(tune, cases)) if "pid" in names else {}
-        jobs = [(c, n, s, gains.get(c)) for c in cases for n in names
-                for s in range(a.seeds)]
-        # the slowest jobs first, so that the two workers finish together
-        jobs.sort(key=lambda j: -(SETUP[j[0]]["N"] if j[1] in ("horizon", "all",
-                                                               "anchor-mpc") else 1))
-        rows = list(ex.map(one, jobs))
-    took = time.perf_counter() - t0
-    print(f"# literature benchmark: {len(cases)} plants x {a.seeds} seeds, 20 dB, "
-          f"({took:.0f} s, {a.workers} workers)\n")
-    print("max relative RMSE over outputs; in brackets the ratio to anchor-mpc\n")
+        todo = [c for c in cases if c not in gains] if "pid" in names else []
+        for c, g in ex.map(tune, todo):
+            gains[c] = g
+        if a.pid_cache and todo:
+            Path(a.pid_cache).write_text(json.dumps({c: {
+                k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                for k, v in vars(g).items()} for c, g in gains.items()}))
+        # seed by seed, the cheap jobs first: a partial run still fills whole rows
+        jobs = [(c, n, s, gains.get(c)) for s in range(a.seeds) for c in cases
+                for n in names]
+        jobs.sort(key=lambda j: (j[2], SETUP[j[0]]["N"] if j[1] in ("horizon", "all",
+                                                                    "anchor-mpc") else 0))
+        futures = [ex.submit(one, j) for j in jobs]
+        for f in as_completed(futures):
+            row = f.result()
+            rows.append(row)
+            if a.rows:
+                with open(a.rows, "a") as fh:
+                    fh.write(json.dumps(row, default=str) + "\n")
+    return rows
+
+
+def print_table(rows, cases, names, seeds, took, workers):
+    print(f"# literature benchmark: {len(cases)} plants x {seeds} seeds, 20 dB "
+          f"({took:.0f} s, {workers} workers)\n")
+    print("max relative RMSE over outputs; in brackets the ratio to anchor-mpc; "
+          "rN: N re-excitations; STUCK: the run ends on a limit with the error above "
+          "0.1 of the reference range\n")
     print("| plant | seed | " + " | ".join(names) + " |")
     print("|---|---:|" + "---:|" * len(names))
     for c in cases:
-        for s in range(a.seeds):
+        for s in range(seeds):
             rr = {r["controller"]: r for r in rows if r["case"] == c and r["seed"] == s}
+            if not rr:
+                continue
             anc = rr.get("anchor-mpc", {}).get("rel")
             cells = []
             for n in names:
+                if n not in rr:
+                    cells.append("-")
+                    continue
                 v = rr[n]["rel"]
                 cell = f"{v:.3f}"
                 if anc and n != "anchor-mpc" and np.isfinite(v):
@@ -326,12 +377,17 @@ def main(argv=None):
     print("\n| plant | " + " | ".join(f"median {n}" for n in names) + " |")
     print("|---|" + "---:|" * len(names))
     for c in cases:
-        med = [np.median([r["rel"] for r in rows if r["case"] == c and r["controller"] == n])
-               for n in names]
-        print(f"| {c} | " + " | ".join(f"{v:.3f}" for v in med) + " |")
-    if a.json:
-        with open(a.json, "w") as fh:
-            json.dump(rows, fh, default=str)
+        med = []
+        for n in names:
+            v = [r["rel"] for r in rows if r["case"] == c and r["controller"] == n]
+            med.append(f"{np.median(v):.3f}" if v else "-")
+        print(f"| {c} | " + " | ".join(med) + " |")
+    structures = [r for r in rows if r.get("structure")]
+    if structures:
+        print("\nstructures chosen (controller 'structure'):\n")
+        for r in sorted(structures, key=lambda r: (r["case"], r["seed"])):
+            if r["controller"] == "structure":
+                print(f"- {r['case']} seed {r['seed']}: {r['structure']}")
 
 
 if __name__ == "__main__":

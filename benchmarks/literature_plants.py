@@ -334,3 +334,73 @@ PLANTS = {
 def make_plant(name: str) -> LiteraturePlant:
     """A fresh plant by name (:data:`PLANTS`)."""
     return PLANTS[name]()
+
+
+# ------------------------------------------- random Hammerstein plants, batched
+class BatchedHammerstein(LiteraturePlant):
+    """A :class:`~umodel.plants.HammersteinPlant` (e.g. one of
+    ``benchmarks/random_hammerstein.py``) with a flat state ``[y(t-1..t-na), x(t..)]``,
+    the same equations, so that the exact-model anchor can run it over a batch."""
+
+    def __init__(self, plant, name):
+        self.h = plant
+        self.kind = name
+        self.citation = "benchmarks/random_hammerstein.py " + name
+        self.p, self.m = plant.p, plant.m
+        self.u_min, self.u_max = plant.u_min, plant.u_max
+        self.na, self.nb = len(plant.a), len(plant.b)
+        ys, xs = plant.initial_state()
+        self.x_rest = np.concatenate([ys.reshape(-1), xs.reshape(-1)])
+
+    def rest_input(self):
+        return self.h.rest_input()
+
+    def _split(self, x):
+        p, m, na = self.p, self.m, self.na
+        yp = x[..., :na * p].reshape(x.shape[:-1] + (na, p))
+        xh = x[..., na * p:].reshape(x.shape[:-1] + (self.nb, m))
+        return yp, xh
+
+    def _y(self, yp, xh):
+        y = 0.0
+        for k, ak in enumerate(self.h.a):
+            y = y + yp[..., k, :] @ ak.T
+        for k, bk in enumerate(self.h.b):
+            y = y + xh[..., k, :] @ bk.T
+        return y
+
+    def _next(self, x, u):
+        yp, xh = self._split(x)
+        y_now = self._y(yp, xh)
+        pw = u[..., :, None] ** np.arange(self.h.poly.shape[1])
+        x_next = np.sum(self.h.poly * pw, axis=-1)
+        if self.na:
+            yp = np.concatenate([y_now[..., None, :], yp[..., :-1, :]], axis=-2)
+        xh = np.concatenate([x_next[..., None, :], xh[..., :-1, :]], axis=-2)
+        flat = x.shape[:-1] + (-1,)
+        return np.concatenate([yp.reshape(flat), xh.reshape(flat)], axis=-1)
+
+    def _out(self, x):
+        return self._y(*self._split(x))
+
+    def steady_state_state(self, u):
+        ys, xs = self.h.initial_state() if u is None else (
+            np.tile(self.h.steady_state(u), (self.na, 1)),
+            np.tile(self.h.nonlinearity(np.clip(u, self.u_min, self.u_max)), (self.nb, 1)))
+        return np.concatenate([ys.reshape(-1), xs.reshape(-1)])
+
+
+def random_hammerstein(offset: int, index: int) -> BatchedHammerstein:
+    """Plant ``index`` of ``benchmarks/random_hammerstein.py --offset offset``."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from random_hammerstein import random_plant
+    from umodel.plants import HammersteinPlant
+    d = random_plant(index, offset)
+    plant = HammersteinPlant.from_arrays(d["poly"], d["a"], d["b"], d["u_min"], d["u_max"])
+    return BatchedHammerstein(plant, f"rh{offset}-{index}")
+
+
+for _i in (10, 14, 23):
+    PLANTS[f"rh5000-{_i}"] = (lambda i: lambda: random_hammerstein(5000, i))(_i)
