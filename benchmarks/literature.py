@@ -115,6 +115,8 @@ class SteadyStateAnchor:
         if self.inputs is not None:
             return self.inputs[min(t + 1, len(self.inputs) - 1)].copy(), None
         from scipy.optimize import least_squares
+        if hasattr(self.plant, "steady_input"):      # explicit inverse of the map
+            return self.plant.steady_input(r_next), None
         key = tuple(np.round(r_next, 12))
         if key not in self._cache:
             P = self.plant
@@ -251,6 +253,8 @@ def tune(case):
 
 def one(job):
     case, name, seed, gains = job
+    print(f"start {case} {name} {seed} {time.strftime('%H:%M:%S')}", file=sys.stderr,
+          flush=True)
     from umodel.simulation import simulate
     setup = SETUP[case]
     plant = make_plant(setup["plant"])
@@ -335,6 +339,10 @@ def run_jobs(a, cases, names):
                 for n in names]
         jobs.sort(key=lambda j: (j[2], SETUP[j[0]]["N"] if j[1] in ("horizon", "all",
                                                                     "anchor-mpc") else 0))
+        if a.rows and Path(a.rows).exists():      # resume: skip the rows already there
+            done = {(r["case"], r["controller"], r["seed"]) for r in (
+                json.loads(line) for line in Path(a.rows).read_text().splitlines() if line)}
+            jobs = [j for j in jobs if (j[0], j[1], j[2]) not in done]
         futures = [ex.submit(one, j) for j in jobs]
         for f in as_completed(futures):
             row = f.result()

@@ -116,6 +116,12 @@ class NP2Rational(LiteraturePlant):
     u_min, u_max = np.array([-2.0]), np.array([2.0])
     x_rest = np.zeros(2)
 
+    def steady_input(self, y):
+        """The input that holds ``y`` at steady state: ``u = y - y^2 (y + 2.5) /
+        (1 + 2 y^2)``."""
+        y = float(np.asarray(y, float)[0])
+        return np.array([y - y * y * (y + 2.5) / (1 + 2 * y * y)])
+
     def _next(self, x, u):
         y, y1 = x[..., 0], x[..., 1]
         yn = y * y1 * (y + 2.5) / (1 + y * y + y1 * y1) + u[..., 0]

@@ -105,7 +105,7 @@ class OutputPolyUModel(UModel):
     def describe(self) -> dict:
         d = describe(UModel(self.p, self.m, self.degree, self.a0))
         d.update({"output_monomial_degree": self.y_degree, "output_monomial_lags":
-                  self.y_lags})
+                  self.y_lags, "parameters_per_output": self.n_features})
         return d
 
 
