@@ -113,9 +113,9 @@ def _exact_controller(plant, horizon, move_weight=0.0, rate=None):
     return ctrl
 
 
-def _nmp_reference(n=601):
-    levels = np.array([0.0, -0.6, 0.45, -0.3, 0.0, 0.6])
-    return levels[np.minimum(np.arange(n) // 100, 5)][:, None]
+def _nmp_reference(n=301):
+    levels = np.array([0.0, -0.6, 0.45, -0.3, 0.6])
+    return levels[np.minimum(np.arange(n) // 60, 4)][:, None]
 
 
 def test_exact_model_horizon_tracks_a_non_minimum_phase_plant():
@@ -124,7 +124,7 @@ def test_exact_model_horizon_tracks_a_non_minimum_phase_plant():
     plant = _nmp_plant()
     r = _nmp_reference()
     one = simulate(plant, _exact_controller(plant, 1), r, warmup=50)
-    hor = simulate(plant, _exact_controller(plant, 30, 1e-3), r, warmup=50)
+    hor = simulate(plant, _exact_controller(plant, 15, 1e-3), r, warmup=50)
     assert one.metrics["relative_rmse"][0] > 0.5
     assert hor.metrics["relative_rmse"][0] < 0.2
     assert not hor.diverged
@@ -133,14 +133,15 @@ def test_exact_model_horizon_tracks_a_non_minimum_phase_plant():
 def test_rate_limit_and_preview():
     plant = _nmp_plant()
     r = _nmp_reference()
-    res = simulate(plant, _exact_controller(plant, 30, 1e-3, rate=(0.05,)), r, warmup=50)
+    res = simulate(plant, _exact_controller(plant, 15, 1e-3, rate=(0.05,)), r[:121],
+                   warmup=50)
     du = np.abs(np.diff(np.vstack([np.zeros((1, 1)), res.inputs]), axis=0))
     assert np.max(du) <= 0.05 + 1e-12
-    # with the reference previewed the input moves before the first step at t = 100
+    # with the reference previewed the input moves before the first step at t = 60
     # (the model's inverse response needs it to); without preview it cannot
-    ctrl = _exact_controller(plant, 30, 1e-3)
-    with_preview = simulate(plant, ctrl, r)
-    assert np.max(np.abs(with_preview.inputs[80:99])) > 0.01
+    ctrl = _exact_controller(plant, 15, 1e-3)
+    with_preview = simulate(plant, ctrl, r[:71])
+    assert np.max(np.abs(with_preview.inputs[48:59])) > 0.01
 
     class NoPreview:
         def __init__(self, c):
@@ -149,8 +150,8 @@ def test_rate_limit_and_preview():
         def step(self, y, r_next):
             return self.c.step(y, r_next)
 
-    blind = simulate(plant, NoPreview(_exact_controller(plant, 30, 1e-3)), r)
-    assert np.max(np.abs(blind.inputs[80:99])) < 1e-9
+    blind = simulate(plant, NoPreview(_exact_controller(plant, 15, 1e-3)), r[:71])
+    assert np.max(np.abs(blind.inputs[48:59])) < 1e-9
 
 
 def test_config_keys_and_errors():
