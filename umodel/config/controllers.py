@@ -35,7 +35,8 @@ def make_controller(spec: dict, plant, hold: int, rng: np.random.Generator,
     imc = spec["imc"]
     model = UModel(plant.p, plant.m, imc.degree, imc.a0)
     if imc.excitation_steps is None and hold > 0:
-        imc = replace(imc, excitation_steps=start_up_length(model, hold))
+        imc = replace(imc, excitation_steps=start_up_length(model, hold,
+                                                            imc.structure == "select"))
     return UModelIMC(model, imc, plant.u_min, plant.u_max, rng,
                      u_rest=plant.rest_input()), model
 

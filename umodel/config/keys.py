@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import dataclasses
 
+from ..control.horizon import HorizonOptions
 from ..control.imc import DEFAULT_RATES, IMCConfig
+from ..control.supervisor import SupervisorOptions
 from ..errors import ConfigError, ParameterError
 from ..inversion import NewtonOptions
 from ..model import A0Spec
 from ..params import ParamSpec
-from .schema import Table, get_bool, get_float, get_int, get_str
+from .schema import Table, get_bool, get_float, get_int, get_str, get_vector
 
 __all__ = ["IMC_KEYS", "PID_KEYS", "read_imc", "key_of", "markdown_table"]
 
@@ -49,6 +51,16 @@ IMC_KEYS: dict[str, tuple[str, ...]] = {
     "regressor_outputs": ("regressor_outputs",),
     "probe_after": ("probe_after",),
     "probe_amplitude": ("probe_amplitude",),
+    "structure": ("structure",),
+    "horizon": ("horizon", "horizon"),
+    "move_weight": ("horizon", "move_weight"),
+    "u_rate_max": ("horizon", "u_rate_max"),
+    "horizon_moves": ("horizon", "moves"),
+    "horizon_max_iter": ("horizon", "max_iter"),
+    "supervisor": ("supervisor", "enabled"),
+    "supervisor_after": ("supervisor", "after"),
+    "supervisor_tolerance": ("supervisor", "tolerance"),
+    "supervisor_steps": ("supervisor", "steps"),
 }
 
 #: ``[controller] type = "pid"`` keys and their documentation (the PID's own reader is
@@ -62,8 +74,10 @@ PID_KEYS: dict[str, str] = {
     "decouple": "a static decoupler, the inverse steady-state gain at mid-range [true]",
 }
 
-_OWNERS = {"IMCConfig": (), "A0Spec": ("a0",), "NewtonOptions": ("newton",)}
-_CLASSES = {(): IMCConfig, ("a0",): A0Spec, ("newton",): NewtonOptions}
+_OWNERS = {"IMCConfig": (), "A0Spec": ("a0",), "NewtonOptions": ("newton",),
+           "HorizonOptions": ("horizon",), "SupervisorOptions": ("supervisor",)}
+_CLASSES = {(): IMCConfig, ("a0",): A0Spec, ("newton",): NewtonOptions,
+            ("horizon",): HorizonOptions, ("supervisor",): SupervisorOptions}
 
 
 def _spec(path: tuple[str, ...]) -> ParamSpec:
@@ -95,6 +109,11 @@ def key_of(name: str, table: str = "controller") -> str:
 
 
 def _read(t: Table, key: str, spec: ParamSpec, default):
+    if spec.kind is tuple:         # one number for every input, or one per input
+        v = t.raw(key)
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            return (get_float(t, key, min_value=0.0, strict_min=True),)
+        return tuple(float(x) for x in get_vector(t, key))
     if spec.choices is not None:
         return get_str(t, key, default=default, choices=list(spec.choices))
     if spec.kind is bool:
@@ -126,12 +145,12 @@ def read_imc(t: Table, base: IMCConfig) -> IMCConfig:
         values[("learning_rate",)] = (base.learning_rate if est == base.estimator
                                       else DEFAULT_RATES[est])
     try:
-        groups: dict[tuple[str, ...], dict] = {(): {}, ("a0",): {}, ("newton",): {}}
+        groups: dict[tuple[str, ...], dict] = {k: {} for k in _CLASSES}
         for path, v in values.items():
             groups[path[:-1]][path[-1]] = v
-        a0 = dataclasses.replace(base.a0, **groups[("a0",)])
-        newton = dataclasses.replace(base.newton, **groups[("newton",)])
-        return dataclasses.replace(base, a0=a0, newton=newton, **groups[()])
+        nested = {name[0]: dataclasses.replace(getattr(base, name[0]), **groups[name])
+                  for name in _CLASSES if name}
+        return dataclasses.replace(base, **nested, **groups[()])
     except ParameterError as exc:
         raise ConfigError(key_of(exc.name, t.path or "controller"), exc.detail) from None
 
@@ -145,14 +164,16 @@ def markdown_table() -> str:
         if key == "learning_rate":
             shown = "per estimator"
         elif d is None:
-            shown = "auto"
+            shown = "auto" if key == "excitation_steps" else "none"
         elif isinstance(d, bool):
             shown = str(d).lower()
         elif isinstance(d, str):
             shown = f"`{d}`"
         else:
             shown = f"{d:g}"
-        rows.append(f"| `{key}` | {shown} | {spec.bounds_text()} | {spec.doc} |")
+        allowed = ("`true`, `false`" if spec.kind is bool else "numbers > 0"
+                   if spec.kind is tuple else spec.bounds_text())
+        rows.append(f"| `{key}` | {shown} | {allowed} | {spec.doc} |")
     return "\n".join(rows)
 
 

@@ -616,7 +616,7 @@ def build(cfg: RunConfig, controller_override: dict | None = None) -> Built:
     return Built(cfg, plant, controller, reference, noise, warmup, model, true_theta)
 
 
-def start_up_length(model: UModel, hold: int) -> int:
+def start_up_length(model: UModel, hold: int, select: bool = False) -> int:
     """Default start-up excitation for a reference that holds each level ``hold`` samples.
 
     The controller's own default is ``clip(3 n, 30, 300)`` samples (``n`` parameters per
@@ -625,6 +625,9 @@ def start_up_length(model: UModel, hold: int) -> int:
     more samples than parameters).
     """
     n = model.n_features
+    if select:       # structure chosen from the start-up data (model/structure.py)
+        from ..model.structure import select_length
+        return select_length(model.p, model.m, hold)
     return int(min(default_excitation_steps(n), max(hold, 2 * n)))
 
 

@@ -33,9 +33,16 @@ Optional, recorded when present
 ``regressor``
     The regressor built at the last step (``phi(t)``, Eq. 15), stored per sample in
     :attr:`~umodel.simulation.SimulationResult.regressors`; ``None`` before the first.
-``extra_info()``
+``run_info()``
     A dict of run-level facts merged into the result's :attr:`info` and the JSON summary
-    at the end of a run (e.g. counts of interventions).
+    at the end of a run (the supervisor's ``reexcitations``, the chosen ``structure``).
+``extra_flags``
+    Names of further per-sample flags the ``StepInfo`` carries (``reexciting``), recorded
+    beside the standard ones.
+``preview_length`` and ``set_preview(r)``
+    A controller that uses reference preview (the receding horizon) says how many samples
+    ahead it wants; the simulator then hands it ``r(t+1 .. t+N)`` before each ``step``
+    (the last value held past the end). Without them it sees ``r(t+1)`` only.
 """
 
 from __future__ import annotations

@@ -130,7 +130,7 @@ class SimulationResult:
             cols[f"u_{name}"] = self.inputs[:, i]
         for i, name in enumerate(yn):
             cols[f"mu_{name}"] = self.mu[:, i]
-        for k in _FLAGS:
+        for k in (*_FLAGS, *(k for k in self.flags if k not in _FLAGS)):
             if k in self.flags:
                 cols[k] = self.flags[k].astype(int)
         return cols
@@ -253,7 +253,10 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
     Y0, Y, U = np.full((steps, p), np.nan), np.full((steps, p), np.nan), np.full((steps, m), np.nan)
     YM, E, MU, YP = (np.full((steps, p), np.nan) for _ in range(4))
     ETA = np.full(steps, np.nan)
-    flags = {k: np.zeros(steps, bool) for k in _FLAGS}
+    # controllers may add flags (the supervisor's "reexciting") and use reference preview
+    flag_names = (*_FLAGS, *getattr(controller, "extra_flags", ()))
+    flags = {k: np.zeros(steps, bool) for k in flag_names}
+    preview = int(getattr(controller, "preview_length", 0) or 0)
     theta0 = getattr(controller, "theta", None)
     record = record_parameters and theta0 is not None
     TH = np.full((steps,) + theta0.shape, np.nan) if record else None
@@ -278,6 +281,10 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
             # actuator holds the last input it gave: the rest of the run, and its metrics,
             # are what the plant does then
             if not tripped:
+                if preview:
+                    ahead = reference[t + 1:t + 1 + preview]
+                    controller.set_preview(np.vstack([ahead, np.repeat(
+                        reference[-1:], preview - len(ahead), 0)]))
                 u, info = controller.step(y, reference[t + 1])
                 u = np.clip(np.asarray(u, float).reshape(m), u_lo, u_hi)
                 if not np.all(np.isfinite(u)):
@@ -286,8 +293,10 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
                 if info is not None:
                     YM[t], E[t], MU[t], ETA[t], YP[t] = (info.y_model, info.target,
                                                           info.mu, info.eta, info.yprime)
-                    for k in _FLAGS:
+                    for k in flag_names:
                         flags[k][t] = getattr(info, k, False)
+                if record and controller.theta.shape != TH.shape[1:]:
+                    record, TH, PHI = False, None, None   # the structure changed (selection)
                 if record:
                     TH[t] = controller.theta
                     phi = getattr(controller, "regressor", None)
@@ -302,7 +311,7 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
     finally:
         plant.release(state)
     seconds = time.perf_counter() - t0
-    extra = getattr(controller, "extra_info", None)
+    extra = getattr(controller, "run_info", None)
     info_out = dict(extra()) if callable(extra) else {}
 
     sl = slice(0, n_done)
