@@ -561,6 +561,10 @@ def _parse_controller(t: Table, plant) -> dict:
         return out
     from .keys import read_imc
     cfg = read_imc(t, default_imc(plant))
+    rate = cfg.horizon.u_rate_max
+    if rate is not None and len(rate) not in (1, plant.m):
+        raise ConfigError(t.key("u_rate_max"), f"expected one number or a list of {plant.m} "
+                                               f"(one per input), got {len(rate)}")
     if cfg.inverse == "roots" and (plant.p, plant.m) != (1, 1):
         raise ConfigError(t.key("inverse"), "'roots' is for SISO plants only")
     try:
