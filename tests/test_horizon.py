@@ -10,7 +10,7 @@ from umodel.control.horizon import (HorizonOptions, HorizonSolver, UModelPredict
 from umodel.errors import ConfigError
 from umodel.inversion import NewtonSolver
 from umodel.model import A0Spec, Normalisation, UModel
-from umodel.model.structure import OutputPolyUModel
+from umodel.control.structure import OutputPolyUModel
 from umodel.plants import HammersteinPlant
 from umodel.simulation import simulate
 

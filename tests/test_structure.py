@@ -1,10 +1,10 @@
-"""Structure chosen from data (umodel/model/structure.py, T1)."""
+"""Structure chosen from data (umodel/control/structure.py, T1)."""
 
 import numpy as np
 
 from umodel.control import IMCConfig, UModelIMC
 from umodel.model import A0Spec, UModel
-from umodel.model.structure import (OutputPolyUModel, candidate_models, describe,
+from umodel.control.structure import (OutputPolyUModel, candidate_models, describe,
                                     regressor_matrix, select_structure)
 from umodel.plants import HammersteinPlant
 from umodel.simulation import simulate

@@ -629,8 +629,8 @@ def start_up_length(model: UModel, hold: int, select: bool = False) -> int:
     more samples than parameters).
     """
     n = model.n_features
-    if select:       # structure chosen from the start-up data (model/structure.py)
-        from ..model.structure import select_length
+    if select:       # structure chosen from the start-up data (control/structure.py)
+        from ..control.structure import select_length
         return select_length(model.p, model.m, hold)
     return int(min(default_excitation_steps(n), max(hold, 2 * n)))
 

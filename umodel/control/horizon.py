@@ -126,7 +126,7 @@ def feature_jacobians(model: UModel, y_hist: np.ndarray, u_hist: np.ndarray,
         ``d phi_0 / d u_hist``.
 
     Models with their own ``feature_jacobians`` method (e.g. the output-polynomial
-    features of :mod:`umodel.model.structure`) provide it; otherwise the ARX part and
+    features of :mod:`umodel.control.structure`) provide it; otherwise the ARX part and
     the RBF part of :class:`~umodel.model.UModel` are differentiated here.
     """
     own = getattr(model, "feature_jacobians", None)

@@ -31,7 +31,7 @@ measured outputs are always used (the model is not yet worth anything).
 
 Three optional layers extend the loop, each in its own module and off by default:
 
-* ``structure = "select"`` (:mod:`umodel.model.structure`): at the end of the start-up
+* ``structure = "select"`` (:mod:`umodel.control.structure`): at the end of the start-up
   the degree, the lags and the ``A_0`` features (with monomials of past outputs) are
   chosen by held-out one-step prediction error on the excitation data; the estimator is
   replayed over that data with the chosen structure, and the loop closes on it.
@@ -229,7 +229,7 @@ class UModelIMC:
         self.n_excitation = (config.excitation_steps if config.excitation_steps is not None
                              else default_excitation_steps(n))
         if config.structure == "select" and config.excitation_steps is None:
-            from ..model.structure import select_length
+            from .structure import select_length
             self.n_excitation = select_length(model.p, model.m)
         if theta0 is None:
             require_excitation(config.estimator, self.n_excitation)
@@ -327,7 +327,7 @@ class UModelIMC:
         if self._supervisor is not None:
             out["reexcitations"] = int(self._supervisor.reexcitations)
         if self.config.structure == "select":
-            from ..model.structure import describe
+            from .structure import describe
             out["structure"] = describe(self.model)
         if self._horizon is not None:
             out["horizon"] = int(self.config.horizon.horizon)
@@ -339,7 +339,7 @@ class UModelIMC:
 
     def _select_structure(self, y):
         """End of the start-up: choose the structure (T1) and replay the estimator."""
-        from ..model.structure import candidate_models, replay, select_structure
+        from .structure import candidate_models, replay, select_structure
         self._structure_pending = False
         Y = np.array(self._rec_y + [y])
         U = np.array(self._rec_u)

@@ -25,7 +25,7 @@ from itertools import combinations_with_replacement
 
 import numpy as np
 
-from .umodel import A0Spec, Normalisation, UModel
+from ..model.umodel import A0Spec, Normalisation, UModel
 
 __all__ = ["OutputPolyUModel", "StructureChoice", "candidate_models", "select_structure",
            "regressor_matrix", "largest_candidate", "histories", "replay", "select_length", "VALIDATION", "TIE", "RIDGE"]
@@ -86,7 +86,7 @@ class OutputPolyUModel(UModel):
 
     def feature_jacobians(self, y_hist, u_hist, norm=None):
         """``d phi_0 / d y_hist`` and ``d phi_0 / d u_hist`` (for the horizon controller)."""
-        from ..control.horizon import base_feature_jacobians
+        from .horizon import base_feature_jacobians
         plain = UModel(self.p, self.m, self.degree, self.a0)
         Dy0, Du0 = base_feature_jacobians(plain, y_hist, u_hist, norm)
         n, K = self.n_arx, self.n_poly
