@@ -99,7 +99,7 @@ def test_rows_equal_single_runs_of_simulate(local_table, tmp_path, capsys):
     for _, row in table.iterrows():
         cfg_file = tmp_path / f"run{row['run_index']}.toml"
         cfg_file.write_text(_toml(json.loads(row["config"])))
-        assert cli(["simulate", str(cfg_file), "--json"]) == 0
+        assert cli(["simulate", str(cfg_file), "--json", "--engine", "python"]) == 0
         single = json.loads(capsys.readouterr().out)
         for key, value in single.items():
             if key in VOLATILE:
