@@ -1,4 +1,4 @@
-"""Wall time of ``umodel sweep`` on heat-exchanger runs (the issue's target: 1,000 runs of
+"""Wall time of ``umodel sweep`` on heat-exchanger runs (a target of 1,000 runs of
 3,000 steps in under 20 s on 2 cores, which needs the compiled fast path).
 
 Measures whatever engine is available (``--engine auto``: :mod:`umodel.fast` if it can be

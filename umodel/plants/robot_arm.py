@@ -122,7 +122,7 @@ class ArmParams:
     string_d0: float = 0.02
     """Pre-stretch of every string at the central position (m)."""
     adc_bits: int = 12
-    """Resolution of the potentiometer ADC (bits). 12 bits as stated in the arm issue."""
+    """Resolution of the potentiometer ADC (bits). 12 bits, the bench arm's converter (docs/robot-arm.md)."""
     pot_range1: float = math.radians(300.0)
     """Electrical travel of the primary potentiometer (rad), centred: a 300 deg single-turn
     0-50 kOhm pot, so one ADC step is 1.28 mrad (0.073 deg)."""
