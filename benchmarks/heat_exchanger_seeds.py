@@ -42,7 +42,7 @@ VARIANTS = {
 
 def one(args):
     name, seed, steps = args
-    from umodel.config import parse_config, run
+    from umodel.config import parse_config, run_config as run
     data = copy.deepcopy(BASE)
     data["seed"], data["steps"] = seed, steps
     if VARIANTS[name] is not None:

@@ -54,7 +54,7 @@ def minimum_phase(plant: dict) -> bool:
 
 def one(args):
     index, offset, steps, controller, hold, snr = args
-    from umodel.config import parse_config, run
+    from umodel.config import parse_config, run_config as run
     from umodel.errors import ConfigError
     plant = random_plant(index, offset)
     data = {"steps": steps, "seed": 0, "plant": plant,

@@ -23,7 +23,7 @@ import sys
 import numpy as np
 import pytest
 
-from umodel.config import build, parse_config, run
+from umodel.config import build, parse_config, run_config as run
 from umodel.control.imc import IMCConfig
 from umodel.errors import DimensionError
 from umodel import engine
@@ -523,7 +523,7 @@ def test_fallback_for_what_is_not_compiled():
 # -------------------------------------------------------- plain Python kernels
 _SCRIPT = """
 import json, numpy as np, copy
-from umodel.config import parse_config, run
+from umodel.config import parse_config, run_config as run
 from umodel import engine
 import umodel.fast.kernels as K
 cfg = parse_config(json.loads({cfg!r}))

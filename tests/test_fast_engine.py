@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from umodel import engine
-from umodel.config import build, parse_config, run
+from umodel.config import build, parse_config, run_config as run
 from umodel.control.pid import PIDController, PIDGains
 from umodel.tuning.pid import tune_pid
 from umodel.errors import ConfigError

@@ -17,7 +17,7 @@ pytest.importorskip("pyarrow")
 distributed = pytest.importorskip("distributed")
 
 from umodel.cli.main import main as cli  # noqa: E402
-from umodel.config import parse_config, run  # noqa: E402
+from umodel.config import parse_config, run_config as run  # noqa: E402
 from umodel.sweep import expand, load_sweep  # noqa: E402
 from umodel.sweep import runner as runner_mod  # noqa: E402
 from umodel.sweep.runner import run_sweep  # noqa: E402

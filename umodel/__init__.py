@@ -30,7 +30,8 @@ The public API by folder, in the order data flows through a loop:
 __version__ = "0.1.0"
 
 from . import signals  # noqa: E402,F401
-from .config import build, load_config, parse_config, run  # noqa: E402
+from .config import build, load_config, parse_config  # noqa: E402
+from .config import run_config as run  # noqa: E402
 from .config.controllers import default_controller  # noqa: E402
 from .control import Controller, IMCConfig, UModelIMC  # noqa: E402
 from .model import A0Spec, UModel  # noqa: E402

@@ -8,11 +8,15 @@ from dataclasses import replace
 import numpy as np
 
 from ..control.imc import UModelIMC
-from ..errors import ConfigError
+from ..control.pid import PIDController, PIDGains, static_decoupler
+from ..errors import ConfigError, UnreachableError
 from ..model import UModel
+from ..signals import steps as steps_reference
+from ..tuning.pid import tune_pid
 from .schema import Table
 
-__all__ = ["default_controller", "make_controller", "controller_rng"]
+__all__ = ["default_controller", "make_controller", "controller_rng", "make_pid",
+           "tuned_pid", "pid_tuning_reference"]
 
 
 def controller_rng(seed: int) -> np.random.Generator:
@@ -29,7 +33,7 @@ def make_controller(spec: dict, plant, hold: int, rng: np.random.Generator,
     reference the start-up excitation is sized to end within the first hold
     (:func:`~umodel.config.run.start_up_length`).
     """
-    from .run import make_pid, start_up_length
+    from .run import start_up_length
     if spec["type"] == "pid":
         return make_pid(spec, plant, reference, warmup), None
     imc = spec["imc"]
@@ -89,3 +93,72 @@ def default_controller(plant, hold: int | None = None, seed: int = 0, **override
     warmup = h
     controller, _ = make_controller(spec, plant, h, controller_rng(int(seed)), None, warmup)
     return controller
+
+
+def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDController:
+    """A PID from explicit gains, or tuned by :func:`tune_pid` (or the plant's own tuner).
+
+    ``spec["tuner"]``, if given, replaces :func:`tune_pid` (same arguments; the compiled
+    engine's :func:`umodel.fast.tune_pid_fast` through :func:`umodel.engine.pid_tuner`).
+    """
+    if "kp" in spec:
+        gains = PIDGains(spec["kp"], spec["ki"], spec["kd"], spec["derivative_filter"])
+        if spec.get("decouple", True):
+            u0 = 0.5 * (plant.u_min + plant.u_max)
+            gains = replace(gains, decoupler=static_decoupler(plant, u0), u0=u0)
+    else:
+        gains = tuned_pid(plant, reference, warmup, spec.get("decouple", True),
+                          tune=spec.get("tuner"))
+        gains = replace(gains, derivative_filter=spec.get("derivative_filter", 10.0))
+    return PIDController(gains, plant.u_min, plant.u_max)
+
+
+def tuned_pid(plant, reference, warmup, decouple=True, tune=None) -> PIDGains:
+    """The project's tuned baseline: the plant's own tuner if it has one, else ITAE over
+    :func:`pid_tuning_reference` (steps between steady states of the operating range);
+    ``tune`` (default :func:`tune_pid`) does the tuning.
+
+    Raises
+    ------
+    UnreachableError
+        The plant has no steady state at some corner of its operating range (it did not
+        settle there): fixed gains cannot be tuned over that range, and the tuner says so
+        rather than tune on something else.
+    """
+    tune = tune_pid if tune is None else tune
+    from ..tuning import PID_TUNERS
+    tuner = PID_TUNERS.get(getattr(plant, "kind", None))
+    if tuner is not None:
+        return tuner(plant)
+    hold = int(np.clip(warmup or 200, 50, 200))
+    try:
+        tuning = pid_tuning_reference(plant, hold)
+    except UnreachableError as exc:
+        raise UnreachableError(f"cannot tune the PID baseline: its tuning steps between the "
+                               f"steady states of the operating range, and {exc}")
+    return tune(plant, tuning, warmup=hold, decouple=decouple)
+
+
+def pid_tuning_reference(plant, hold: int) -> np.ndarray:
+    """Steps through the corners of the operating range, for tuning fixed gains.
+
+    The levels are the steady states of the centre of the limits and of every corner of
+    the limits shrunk by 10% at each end (at most 8 corners; more inputs take the
+    corners along each axis), in a fixed order, each held ``hold`` samples, starting and
+    ending at the centre. Fixed gains tuned over the whole range stay stable where the
+    plant's gain is highest, as an engineer tuning for the worst case would have them.
+    """
+    lo = plant.u_min + 0.1 * (plant.u_max - plant.u_min)
+    hi = plant.u_max - 0.1 * (plant.u_max - plant.u_min)
+    mid = 0.5 * (lo + hi)
+    m = plant.m
+    if m <= 3:
+        corners = [np.where([(k >> i) & 1 for i in range(m)], hi, lo) for k in range(2 ** m)]
+    else:
+        corners = [np.where(np.arange(m) == i, v, mid) for i in range(m) for v in (lo, hi)]
+    inputs = [mid]
+    for c in corners:
+        inputs += [c, mid]
+    levels = np.array([plant.steady_state(u) for u in inputs])
+    return np.vstack([np.tile(levels[0], (hold, 1)), steps_reference(levels, hold,
+                                                                     len(levels) * hold + 1)])

@@ -7,7 +7,7 @@ resumes where it stopped), sends the rest to a ``dask.distributed`` cluster in b
 finished batch as a part file, and consolidates the table at the end.
 
 The per-run simulator is pluggable (:func:`resolve_engine`): ``umodel.engine.run``
-when it can be imported, else :func:`umodel.config.run`; both return a
+when it can be imported, else :func:`umodel.config.run_config`; both return a
 :class:`~umodel.simulation.SimulationResult` with the same metrics. When the fast path
 also offers ``umodel.engine.run_many`` (many runs in one compiled call), a batch goes through it
 in one call. Rows say which engine made them (``engine``: ``fast`` means through
@@ -78,7 +78,7 @@ class SweepReport:
 
 
 def _python_run(cfg):
-    from ..config import run
+    from ..config import run_config as run
     return run(cfg, record_parameters=False)
 
 
