@@ -24,18 +24,15 @@ import importlib.util
 import json
 import platform
 import shutil
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "fmu"
 
-__all__ = ["plant_overhead", "time_plant"]
+__all__ = ["plant_overhead"]
 
 
 def _load(name: str):
@@ -44,25 +41,6 @@ def _load(name: str):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
-
-
-def time_plant(plant, steps: int, repeats: int, seed: int = 0) -> dict:
-    """Microseconds per sample of ``output`` + ``step``: best and median of ``repeats``."""
-    u = np.random.default_rng(seed).uniform(plant.u_min, plant.u_max, (steps, plant.m))
-    runs = []
-    for _ in range(repeats):
-        state = plant.initial_state()
-        try:
-            output, step = plant.output, plant.step
-            t0 = time.perf_counter()
-            for k in range(steps):
-                output(state)
-                state = step(state, u[k])
-            runs.append((time.perf_counter() - t0) / steps * 1e6)
-        finally:
-            plant.release(state)
-    return {"us_per_step": round(min(runs), 3),
-            "us_per_step_median": round(statistics.median(runs), 3)}
 
 
 def plant_overhead(steps: int = 2000, repeats: int = 5) -> dict:
@@ -75,6 +53,7 @@ def plant_overhead(steps: int = 2000, repeats: int = 5) -> dict:
         return {**out, "skipped": "FMPy is not installed (pip install 'umodel[fmu]')"}
     if not (shutil.which("cc") or shutil.which("gcc")):
         return {**out, "skipped": "no C compiler to build the FMU"}
+    from umodel.perf.plants import time_plant
     from umodel.plants.fmu import FMUPlant
 
     out["fmpy"] = fmpy.__version__

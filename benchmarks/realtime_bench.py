@@ -1,4 +1,4 @@
-"""Real-time figures: the loop against the plant server on loopback (issue 4).
+"""Real-time figures: the loop against the plant server on loopback.
 
 For each configuration and rate, starts ``umodel plant-server`` and ``umodel realtime``
 as separate processes on 127.0.0.1 and reports ``deadline_misses``, jitter p50/p99 and
