@@ -13,6 +13,7 @@ from ..simulation.closed_loop import SimulationResult
 from ..simulation.metrics import tracking_metrics
 from . import kernels as K
 from .layout import pack_controller, pack_plant, supports_controller, supports_plant
+from .prepare import compile_entry
 
 __all__ = ["FastIMC", "simulate_fast", "simulate_batch", "batch_key", "supports",
            "FLAG_NAMES"]
@@ -315,9 +316,10 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
         TH, PHI = np.empty((1, 1, 1)), np.empty((1, 1))
     bound = DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(reference))))
     t0 = time.perf_counter()
-    n_done, diverged_at = controller._K.closed_loop(controller._S, controller._I, PS, PI,
-                                                    reference, v, steps, bound,
-                                                    record_parameters, *rec, TH, PHI)
+    kernels = controller._K
+    n_done, diverged_at = compile_entry("closed_loop", kernels)(
+        kernels.imc_step, controller._S, controller._I, PS, PI, reference, v, steps, bound,
+        record_parameters, *rec, TH, PHI)
     seconds = time.perf_counter() - t0
     if record_parameters and not np.any(rec[-1][:int(n_done), 4] == 0):
         PHI = None  # phi never built (every sample rejected), as the reference
@@ -370,7 +372,8 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
     div = np.zeros(R, np.int64)
     t0 = time.perf_counter()
     kernels = ctrls[0]._K if all(c._K is ctrls[0]._K for c in ctrls) else K
-    kernels.closed_loop_batch(S, I, PS, PI, ref, v, steps, bound, *rec, n_done, div)
+    compile_entry("closed_loop_batch", kernels)(kernels.imc_step, S, I, PS, PI, ref, v, steps,
+                                                bound, *rec, n_done, div)
     seconds = time.perf_counter() - t0
     for c, k in zip(ctrls, range(R)):  # hand the final states back
         c._S[:] = S[k]

@@ -1374,9 +1374,15 @@ def _plant_advance(PS, PI, u, Y, oy):
 
 # ============================================================ closed loops
 @njit(cache=True)
-def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E, MU, ETA,
-                YP, FL, TH, PHI):
+def closed_loop(step, S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E, MU,
+                ETA, YP, FL, TH, PHI):
     """``umodel.simulation.simulate`` for a compiled plant and the compiled IMC.
+
+    ``step`` is the controller step, :func:`imc_step` (or a specialised copy of it),
+    passed as a first-class function (``numba.types.FunctionType``, the first type of
+    ``umodel.fast.prepare.SIGNATURES["closed_loop"]``): the loop calls it through its address instead of linking its
+    code in, so the step's machine code is compiled once, not again inside every loop
+    (the larger part of a cold compile of the loop, ``benchmarks/fast_path.py --cold``).
 
     Fills the record arrays (one row per sample) and returns ``(n_done, diverged_at)``,
     ``diverged_at = -1`` when the run did not diverge. After the controller declares
@@ -1403,7 +1409,7 @@ def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E,
         # after the controller declared divergence it is out of the loop and its input
         # held (umodel.simulation.simulate); its record stays NaN, its flags 0
         if diverged_at < 0:
-            imc_step(S, I, y, ref[t + 1])
+            step(S, I, y, ref[t + 1])
             for r in range(p):
                 YM[t, r] = S[oym + r]
                 E[t, r] = S[otg + r]
@@ -1429,16 +1435,16 @@ def closed_loop(S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E,
 
 
 @njit(cache=True, parallel=True)
-def closed_loop_batch(S, I, PS, PI, ref, noise, steps, bound, Y0, Y, U, YM, E, MU, ETA, YP,
-                      FL, n_done, diverged_at):
+def closed_loop_batch(step, S, I, PS, PI, ref, noise, steps, bound, Y0, Y, U, YM, E, MU,
+                      ETA, YP, FL, n_done, diverged_at):
     """Many independent closed loops (one row of ``S``/``I``/``PS``/``PI`` each), in
     parallel over runs (``prange``); no parameter record."""
     R = S.shape[0]
     for k in prange(R):
         TH = np.empty((1, 1, 1))
         PHI = np.empty((1, 1))
-        nd, da = closed_loop(S[k], I[k], PS[k], PI[k], ref[k], noise[k], steps, bound[k],
-                             False, Y0[k], Y[k], U[k], YM[k], E[k], MU[k], ETA[k], YP[k],
+        nd, da = closed_loop(step, S[k], I[k], PS[k], PI[k], ref[k], noise[k], steps,
+                             bound[k], False, Y0[k], Y[k], U[k], YM[k], E[k], MU[k], ETA[k], YP[k],
                              FL[k], TH, PHI)
         n_done[k] = nd
         diverged_at[k] = da

@@ -27,17 +27,31 @@ def _signatures():
     f1, f2, f3 = (T.Array(T.float64, k, "C") for k in (1, 2, 3))
     i1, i2, i3 = (T.Array(T.int64, k, "C") for k in (1, 2, 3))
     i8, f8, b1 = T.int64, T.float64, T.boolean
+    step = T.FunctionType(i8(f1, i1, f1, f1))     # imc_step, called through its address
     return {
         "imc_step": (f1, i1, f1, f1),
-        "closed_loop": (f1, i1, f1, i1, f2, f2, i8, f8, b1, f2, f2, f2, f2, f2, f2, f1, f2,
-                        i2, f3, f2),
-        "closed_loop_batch": (f2, i2, f2, i2, f3, f3, i8, f1, f3, f3, f3, f3, f3, f3, f2,
-                              f3, i3, i1, i1),
+        "closed_loop": (step, f1, i1, f1, i1, f2, f2, i8, f8, b1, f2, f2, f2, f2, f2, f2, f1,
+                        f2, i2, f3, f2),
+        "closed_loop_batch": (step, f2, i2, f2, i2, f3, f3, i8, f1, f3, f3, f3, f3, f3, f3,
+                              f2, f3, i3, i1, i1),
         "pid_loop": (f1, f8, f1, i1, f1, f1, f2, f2, i8, f8, f2, f2, f2),
     }
 
 
 SIGNATURES: dict = {}
+
+#: the entry points each one calls at run time (the loops take the controller step as a
+#: first-class function, so it is compiled, or loaded, on its own)
+NEEDS = {"closed_loop": ("imc_step",), "closed_loop_batch": ("imc_step",)}
+
+
+def _with_needs(names):
+    out = []
+    for n in names:
+        for k in NEEDS.get(n, ()) + (n,):
+            if k not in out:
+                out.append(k)
+    return out
 
 
 def _dispatcher(name, module=None):
@@ -83,6 +97,7 @@ def prepare(names, notify=None, module=None, stream=None) -> float:
     "compiling the controller kernels once, about N s", and a terminal ``stream``
     (stderr by default) shows the seconds elapsed until it is done.
     """
+    names = _with_needs(names)
     todo = [n for n in names if not is_cached(n, module)]
     if not todo:
         for n in names:
