@@ -2,6 +2,7 @@
 
     PYTHONPATH=$PWD python benchmarks/fast_path.py [--out bench.json] [--threads 1 2]
     PYTHONPATH=$PWD python benchmarks/fast_path.py --cold
+    PYTHONPATH=$PWD python benchmarks/fast_path.py --opt 3 2 1 0
 
 ``--cold`` measures only the first use: ``umodel simulate examples/heat_exchanger.toml``
 (the whole compiled loop), ``examples/heat_exchanger_pid.toml`` (the PID loop and its
@@ -9,6 +10,14 @@ tuning) and ``examples/robot_arm.toml`` (the compiled controller against the Pyt
 arm), each in a fresh process with a new empty ``UMODEL_CACHE_DIR``, then again with
 that cache filled, and the same command on ``--engine python`` for the cached start's
 cost.
+
+``--opt LEVEL...`` measures, for each numba optimisation level (``NUMBA_OPT``), the CPU
+seconds (user + sys of the child process: a shared machine inflates wall time, not
+this) of ``umodel simulate examples/heat_exchanger.toml`` from an empty cache and then
+from the filled one, and the compiled step's cost at that level (:func:`step_cost`, in
+a child process of its own): the closed loop's steps/s (best of five runs of the
+example) and the median ``FastIMC.step`` from Python, replaying a compiled run's
+measurements.
 
 Runs :func:`umodel.perf.suite.run_bench` (the figures of ``umodel bench --json``) and a
 batch-scaling table: aggregate steps/s of the heat-exchanger batch for each numba thread
@@ -78,13 +87,90 @@ def cold(examples=("heat_exchanger.toml", "heat_exchanger_pid.toml", "robot_arm.
     return rows
 
 
+def _cpu_run(args, env):
+    """CPU seconds (user + sys) and wall seconds of one child process."""
+    import resource
+    import subprocess
+    import sys
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, *args], env=env, capture_output=True, text=True,
+                       timeout=3600)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return cpu, wall, r
+
+
+def step_cost():
+    """The compiled step at this process's ``NUMBA_OPT``: one JSON line on stdout."""
+    import numpy as np
+    from umodel import engine
+    from umodel.config import load_config
+    from umodel.fast import FastIMC
+    cfg = load_config("examples/heat_exchanger.toml")
+    rates, res = [], None
+    for _ in range(5):
+        b = engine.build(cfg, "fast")
+        res = engine.simulate(b.plant, b.controller, b.reference, b.noise, cfg.steps,
+                              b.warmup, False, "fast")
+        rates.append(res.steps / res.seconds)
+    b = engine.build(cfg, "fast")
+    ctrl = FastIMC.from_reference(b.controller, info=False)
+    ys = np.ascontiguousarray(res.measured)
+    dts = []
+    for t in range(len(ys)):
+        t0 = time.perf_counter_ns()
+        ctrl.step(ys[t], b.reference[t + 1])
+        dts.append(time.perf_counter_ns() - t0)
+    print(json.dumps({"closed_loop_steps_per_s": max(rates),
+                      "step_us_p50": float(np.median(dts)) / 1e3,
+                      "rmse": np.asarray(res.metrics["rmse"]).tolist()}))
+
+
+def opt_levels(levels, example="heat_exchanger.toml"):
+    """Cold and cached CPU seconds of ``umodel simulate`` and the step's cost, for each
+    ``NUMBA_OPT`` level, measured back to back."""
+    import os
+    import tempfile
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    rows = []
+    for level in levels:
+        with tempfile.TemporaryDirectory() as cache:
+            env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+            env.update(UMODEL_CACHE_DIR=cache, PYTHONPATH=str(root), NUMBA_OPT=str(level))
+            args = ["-m", "umodel", "simulate", str(root / "examples" / example), "--json"]
+            cold_cpu, cold_wall, r1 = _cpu_run(args, env)
+            cached_cpu, cached_wall, r2 = _cpu_run(args, env)
+            _, _, r3 = _cpu_run([str(Path(__file__).resolve()), "--step-cost"], env)
+            cost = json.loads(r3.stdout.strip().splitlines()[-1]) if r3.returncode == 0 \
+                else {"error": r3.stderr.strip()[-300:]}
+            rows.append({"opt": level, "example": example, "cold_cpu_s": cold_cpu,
+                         "cold_wall_s": cold_wall, "cached_cpu_s": cached_cpu,
+                         "cached_wall_s": cached_wall, **cost,
+                         "cannot_cache": "Cannot cache" in r2.stderr,
+                         "ok": [r.returncode for r in (r1, r2, r3)]})
+            print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="bench.json")
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--no-compile", action="store_true")
     ap.add_argument("--cold", action="store_true", help="only the first-use figures")
+    ap.add_argument("--opt", nargs="+", metavar="LEVEL", choices=["0", "1", "2", "3"],
+                    help="cold-start CPU seconds and step cost at these NUMBA_OPT levels")
+    ap.add_argument("--step-cost", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.step_cost:
+        step_cost()
+        return
+    if args.opt:
+        opt_levels(args.opt)
+        return
     if args.cold:
         cold()
         return

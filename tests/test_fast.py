@@ -493,6 +493,23 @@ def test_simulate_fast_accepts_reference_controller():
     _compare_results(ref, fast)
 
 
+def test_closed_loops_take_the_step_as_a_function_not_a_linked_copy():
+    """The loops are compiled with the controller step as a first-class function
+    (``prepare.SIGNATURES``): a loop typed on the step's dispatcher would link a second
+    copy of the step's machine code into the loop (and cost a cold start its compile)."""
+    from numba import types
+    from umodel.fast.prepare import SIGNATURES, compile_entry
+    cfg = _cfg(HAMMERSTEIN)
+    engine.run(cfg, "fast")
+    engine.run_many([cfg, cfg.with_overrides(seed=4)], "fast")
+    compile_entry("closed_loop")
+    for kernel in (K.closed_loop, K.closed_loop_batch):
+        assert kernel.signatures, kernel
+        for sig in kernel.signatures:
+            assert isinstance(sig[0], types.FunctionType), sig[0]
+    assert isinstance(SIGNATURES["closed_loop"][0], types.FunctionType)
+
+
 # ------------------------------------------------------------------ batches
 def test_batch_equals_single_runs():
     cfgs = [_cfg(UMODEL_PLANT, estimator="nlms", learning_rate=lr).with_overrides(seed=s)

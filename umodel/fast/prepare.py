@@ -17,8 +17,9 @@ __all__ = ["prepare", "is_cached", "SIGNATURES", "COMPILE_ESTIMATE_S"]
 
 #: about how long each entry point takes to compile on the 2-core VM of
 #: docs/performance.md (a first use with an empty cache, ``benchmarks/fast_path.py
-#: --cold``); the closed loop and the controller step share most of their code
-COMPILE_ESTIMATE_S = {"closed_loop": 35, "imc_step": 30, "closed_loop_batch": 40,
+#: --cold``); the loops call the controller step (:data:`NEEDS`), compiled on its own,
+#: so their own share is small
+COMPILE_ESTIMATE_S = {"closed_loop": 4, "imc_step": 30, "closed_loop_batch": 8,
                       "pid_loop": 4}
 
 
