@@ -3,6 +3,7 @@
     PYTHONPATH=$PWD python benchmarks/fast_path.py [--out bench.json] [--threads 1 2]
     PYTHONPATH=$PWD python benchmarks/fast_path.py --cold
     PYTHONPATH=$PWD python benchmarks/fast_path.py --opt 3 2 1 0
+    UMODEL_CACHE_DIR=$(mktemp -d) PYTHONPATH=$PWD python benchmarks/fast_path.py --llvm-split
 
 ``--cold`` measures only the first use: ``umodel simulate examples/heat_exchanger.toml``
 (the whole compiled loop), ``examples/heat_exchanger_pid.toml`` (the PID loop and its
@@ -11,13 +12,19 @@ arm), each in a fresh process with a new empty ``UMODEL_CACHE_DIR``, then again 
 that cache filled, and the same command on ``--engine python`` for the cached start's
 cost.
 
-``--opt LEVEL...`` measures, for each numba optimisation level (``NUMBA_OPT``), the CPU
+``--opt LEVEL...`` measures, for each numba optimisation level (``NUMBA_OPT``; ``default``:
+not set, so umodel's :data:`umodel._jitcache.KERNEL_OPT`), the CPU
 seconds (user + sys of the child process: a shared machine inflates wall time, not
 this) of ``umodel simulate examples/heat_exchanger.toml`` from an empty cache and then
 from the filled one, and the compiled step's cost at that level (:func:`step_cost`, in
 a child process of its own): the closed loop's steps/s (best of five runs of the
 example) and the median ``FastIMC.step`` from Python, replaying a compiled run's
 measurements.
+
+``--llvm-split`` runs ``umodel simulate examples/heat_exchanger.toml`` in a child process
+with an empty cache and reports its CPU seconds and those spent in LLVM by numba's code
+libraries (function passes, module passes, machine code), in all and for the five
+libraries that cost most: where a cold start goes.
 
 Runs :func:`umodel.perf.suite.run_bench` (the figures of ``umodel bench --json``) and a
 batch-scaling table: aggregate steps/s of the heat-exchanger batch for each numba thread
@@ -138,8 +145,11 @@ def opt_levels(levels, example="heat_exchanger.toml"):
     rows = []
     for level in levels:
         with tempfile.TemporaryDirectory() as cache:
-            env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-            env.update(UMODEL_CACHE_DIR=cache, PYTHONPATH=str(root), NUMBA_OPT=str(level))
+            env = {k: v for k, v in os.environ.items()
+                   if k not in ("NUMBA_CACHE_DIR", "NUMBA_OPT")}
+            env.update(UMODEL_CACHE_DIR=cache, PYTHONPATH=str(root))
+            if level != "default":       # else umodel's own level, umodel._jitcache
+                env["NUMBA_OPT"] = str(level)
             args = ["-m", "umodel", "simulate", str(root / "examples" / example), "--json"]
             cold_cpu, cold_wall, r1 = _cpu_run(args, env)
             cached_cpu, cached_wall, r2 = _cpu_run(args, env)
@@ -155,16 +165,58 @@ def opt_levels(levels, example="heat_exchanger.toml"):
     return rows
 
 
+def llvm_split(example="heat_exchanger.toml"):
+    """In this process (call it with an empty cache): CPU seconds of ``umodel simulate
+    EXAMPLE``, and of it, those in LLVM per numba code library; one JSON line."""
+    import collections
+    import contextlib
+    import io
+    from numba.core import codegen
+    spent = collections.defaultdict(collections.Counter)
+    lib_class = codegen.JITCodeLibrary
+
+    def timed(name, key):
+        inner = getattr(lib_class, name)
+
+        def wrapper(self, *a, **k):
+            t0 = time.process_time()
+            try:
+                return inner(self, *a, **k)
+            finally:
+                spent[self.name.split(".")[-1]][key] += time.process_time() - t0
+        setattr(lib_class, name, wrapper)
+    timed("_optimize_functions", "function_passes")
+    timed("_optimize_final_module", "module_passes")
+    timed("_finalize_final_module", "machine_code")
+    from umodel.cli.main import main as cli
+    t0 = time.process_time()
+    with contextlib.redirect_stdout(io.StringIO()):
+        cli(["simulate", f"examples/{example}", "--json"])
+    total = time.process_time() - t0
+    llvm = collections.Counter()
+    for c in spent.values():
+        llvm.update(c)
+    top = sorted(spent.items(), key=lambda kv: -sum(kv[1].values()))[:5]
+    print(json.dumps({"cpu_s": total, "llvm_s": dict(llvm),
+                      "llvm_total_s": sum(llvm.values()),
+                      "top_libraries_llvm_s": {k: sum(v.values()) for k, v in top}}))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="bench.json")
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--no-compile", action="store_true")
     ap.add_argument("--cold", action="store_true", help="only the first-use figures")
-    ap.add_argument("--opt", nargs="+", metavar="LEVEL", choices=["0", "1", "2", "3"],
+    ap.add_argument("--opt", nargs="+", metavar="LEVEL", choices=["0", "1", "2", "3", "default"],
                     help="cold-start CPU seconds and step cost at these NUMBA_OPT levels")
     ap.add_argument("--step-cost", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--llvm-split", action="store_true",
+                    help="where a cold start's CPU seconds go (run with an empty cache)")
     args = ap.parse_args()
+    if args.llvm_split:
+        llvm_split()
+        return
     if args.step_cost:
         step_cost()
         return

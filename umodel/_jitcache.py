@@ -17,7 +17,14 @@ import os
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["user_cache_root", "numba_cache_dir", "numba_cache"]
+__all__ = ["user_cache_root", "numba_cache_dir", "numba_cache", "kernel_opt", "KERNEL_OPT"]
+
+#: LLVM optimisation level at which umodel compiles its kernels (numba's ``NUMBA_OPT``,
+#: whose default is 3). Level 1 compiles a cold start about 15% faster with the same
+#: step cost and the same numbers (docs/performance.md, "Compile time",
+#: ``benchmarks/fast_path.py --opt 3 2 1 0``); level 0 is not used: numba cannot cache
+#: the kernels it gives ("uses dynamic globals") and their step is 15 times slower.
+KERNEL_OPT = 1
 
 
 def user_cache_root() -> Path:
@@ -56,3 +63,28 @@ def numba_cache():
         yield
     finally:
         config.CACHE_DIR = old
+
+
+@contextmanager
+def kernel_opt():
+    """Kernels compiled inside this block are optimised at :data:`KERNEL_OPT`; numba's
+    setting is restored after it, so that other code's functions keep theirs.
+    ``$NUMBA_OPT`` set by the user wins; without numba, nothing happens.
+
+    numba's disk cache does not record the level: a kernel cached at one level is
+    loaded as it is at another (the numbers are the same at every level, tested).
+    """
+    try:
+        from numba.core import config
+    except ImportError:                     # the kernels then run as plain Python
+        yield
+        return
+    if os.environ.get("NUMBA_OPT"):
+        yield
+        return
+    old = config.OPT
+    config.OPT = type(old)(KERNEL_OPT)      # numba's _OptLevel, an int subclass
+    try:
+        yield
+    finally:
+        config.OPT = old

@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from .._jitcache import kernel_opt
 from ..control.imc import DIVERGENCE_FACTOR, StepInfo, UModelIMC
 from ..errors import ConfigError, DimensionError
 from ..simulation.closed_loop import SimulationResult
@@ -236,7 +237,8 @@ def _entry_point(module=K):
             from numba import types
             f1 = types.Array(types.float64, 1, "C")
             sig = (f1, types.Array(types.int64, 1, "C"), f1, f1)
-            kernel = dispatcher.compile(sig)
+            with kernel_opt():
+                kernel = dispatcher.compile(sig)
             keep = dispatcher.overloads[sig]   # the compiled library stays alive with it
         _ENTRY[name] = (kernel, keep)
     return _ENTRY[name][0]

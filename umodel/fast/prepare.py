@@ -13,6 +13,8 @@ import sys
 import threading
 import time
 
+from .._jitcache import kernel_opt
+
 __all__ = ["prepare", "is_cached", "SIGNATURES", "COMPILE_ESTIMATE_S"]
 
 #: about how long each entry point takes to compile on the 2-core VM of
@@ -88,7 +90,8 @@ def compile_entry(name: str, module=None):
         return disp
     if not SIGNATURES:
         SIGNATURES.update(_signatures())
-    return disp.compile(SIGNATURES[name])
+    with kernel_opt():
+        return disp.compile(SIGNATURES[name])
 
 
 def prepare(names, notify=None, module=None, stream=None) -> float:
