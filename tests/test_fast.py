@@ -132,7 +132,7 @@ def _kernel_grid(model, lo, hi, c, A, target, u_away):
     S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
     q = max(p, m)
     W = np.zeros(K.newton_work_size(p, m, deg))
-    oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+    oc, oE, oA = K._w_model(q)
     W[oc:oc + p], W[oE:oE + p] = c, target
     for j in range(deg):
         W[oA + j * p * m:oA + (j + 1) * p * m] = A[j].ravel()

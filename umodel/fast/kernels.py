@@ -348,6 +348,15 @@ def _w_offsets(q):
             9 * q + 5 * q * q, 10 * q + 5 * q * q)
 
 
+@njit(cache=True, inline="always")
+def _w_model(q):
+    """Offsets in ``W`` of the model a solve reads, ``c``, ``E`` and the ``A_j``: the
+    last three blocks of :func:`_w_offsets` (the grid search's blocks follow the
+    ``A_j``, ``deg p m`` long)."""
+    o = _w_offsets(q)
+    return o[13], o[14], o[15]
+
+
 # The inverse's constants are copies of umodel.inversion.newton's, not imports: numba
 # freezes a global into the compiled code, and its disk cache is keyed on this file alone,
 # so an imported value changed in newton.py would keep being served stale from the cache.
@@ -388,7 +397,7 @@ def newton_work_size(p, m, deg):
     probe (``q``, the last block).
     """
     q = max(p, m)
-    n = 10 * q + 5 * q * q + deg * p * m
+    n = _w_model(q)[2] + deg * p * m
     if m <= _GRID_MAX_INPUTS:
         G = _grid_size(m)
         K = 1
@@ -456,7 +465,7 @@ def _grid_search(S, I, W, q, ocand, UA, oua, count):
     p, m, deg = I[I_P], I[I_M], I[I_DEG]
     oumin, ospan = I[O_UMIN], I[O_SPAN]
     G = _grid_size(m)
-    oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+    oc, oE, oA = _w_model(q)
     n_rows = 1                            # G^(m-1) rows of G points
     for i in range(1, m):
         n_rows *= G
@@ -562,7 +571,7 @@ def _eval_res(W, q, deg, p, m, ou, oF):
     """``W[oF:] = F(U) - E`` at ``U = W[ou:]``: ``UModel.evaluate`` (Eq. 5, repeated
     products for the powers) minus the target, ``c``, ``E``, ``A_j`` read from ``W``;
     returns ``||F(U) - E||_2`` (``newton._norm``: squares summed in order)."""
-    oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+    oc, oE, oA = _w_model(q)
     for r in range(p):
         acc = W[oc + r]
         for j in range(deg):
@@ -587,7 +596,7 @@ def _jac_w(W, q, deg, p, m, ou, oJ):
     ``W[oJ:]`` (p x m, row-major) at ``U = W[ou:]``; returns
     ``||jacobian(|A|, |U|)||_F``, the size of the terms summed into ``F'(U)``
     (``NewtonSolver._newton``)."""
-    oA = 10 * q + 5 * q * q
+    oA = _w_model(q)[2]
     sq = 0.0
     for r in range(p):
         for i in range(m):
@@ -842,7 +851,7 @@ def newton_solve(S, I, c, theta, n0, target, u0, u_out, W):
     """
     p, m, deg = I[I_P], I[I_M], I[I_DEG]
     q = max(p, m)
-    oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+    oc, oE, oA = _w_model(q)
     for r in range(p):
         W[oc + r] = c[r]
         W[oE + r] = target[r]
@@ -858,8 +867,8 @@ def _solve(S, I, W, q, scale, U0, ou0, UO, ouo):
     """:func:`newton_solve` once ``c``, ``E``, ``A_j`` are in ``W``: from
     ``u0 = U0[ou0:]``, the best input into ``UO[ouo:]``."""
     p, m, deg = I[I_P], I[I_M], I[I_DEG]
-    ou, ostart = 0, 5 * q
-    ocand = 10 * q + 5 * q * q + deg * p * m          # after c, E, A_j: the candidates
+    ou, ostart = 0, _w_offsets(q)[5]
+    ocand = _w_model(q)[2] + deg * p * m               # after c, E, A_j: the candidates
     oumin, oumax, ospan = I[O_UMIN], I[O_UMAX], I[O_SPAN]
     maxit = I[I_MAXIT]
     best_res, _, best_conv, best_sing = _newton(S, I, U0, ou0, W, q, scale, maxit)
@@ -1211,7 +1220,7 @@ def imc_step(S, I, y, r_next):
             S[oc + r] = acc
         q = max(p, m)
         W = S[own:]
-        woc, woE, woA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+        woc, woE, woA = _w_model(q)
         for r in range(p):
             W[woc + r] = S[oc + r]
             W[woE + r] = S[otarget + r]
