@@ -139,6 +139,7 @@ def opt_levels(levels, example="heat_exchanger.toml"):
     """Cold and cached CPU seconds of ``umodel simulate`` and the step's cost, for each
     ``NUMBA_OPT`` level, measured back to back."""
     import os
+    import subprocess
     import tempfile
     from pathlib import Path
     root = Path(__file__).resolve().parent.parent
@@ -153,7 +154,10 @@ def opt_levels(levels, example="heat_exchanger.toml"):
             args = ["-m", "umodel", "simulate", str(root / "examples" / example), "--json"]
             cold_cpu, cold_wall, r1 = _cpu_run(args, env)
             cached_cpu, cached_wall, r2 = _cpu_run(args, env)
-            _, _, r3 = _cpu_run([str(Path(__file__).resolve()), "--step-cost"], env)
+            if example == "heat_exchanger.toml":      # the step measured on its run
+                _, _, r3 = _cpu_run([str(Path(__file__).resolve()), "--step-cost"], env)
+            else:
+                r3 = subprocess.CompletedProcess([], 0, '{"step_cost": "not measured"}', "")
             cost = json.loads(r3.stdout.strip().splitlines()[-1]) if r3.returncode == 0 \
                 else {"error": r3.stderr.strip()[-300:]}
             rows.append({"opt": level, "example": example, "cold_cpu_s": cold_cpu,
@@ -210,6 +214,8 @@ def main():
     ap.add_argument("--cold", action="store_true", help="only the first-use figures")
     ap.add_argument("--opt", nargs="+", metavar="LEVEL", choices=["0", "1", "2", "3", "default"],
                     help="cold-start CPU seconds and step cost at these NUMBA_OPT levels")
+    ap.add_argument("--example", default="heat_exchanger.toml",
+                    help="the example of --opt (the step cost: heat_exchanger.toml only)")
     ap.add_argument("--step-cost", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--llvm-split", action="store_true",
                     help="where a cold start's CPU seconds go (run with an empty cache)")
@@ -221,7 +227,7 @@ def main():
         step_cost()
         return
     if args.opt:
-        opt_levels(args.opt)
+        opt_levels(args.opt, args.example)
         return
     if args.cold:
         cold()
