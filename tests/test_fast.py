@@ -132,7 +132,7 @@ def _kernel_grid(model, lo, hi, c, A, target, u_away):
     S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
     q = max(p, m)
     W = np.zeros(K.newton_work_size(p, m, deg))
-    oc, oE, oA = 8 * q + 5 * q * q, 9 * q + 5 * q * q, 10 * q + 5 * q * q
+    oc, oE, oA = K._w_model(q)
     W[oc:oc + p], W[oE:oE + p] = c, target
     for j in range(deg):
         W[oA + j * p * m:oA + (j + 1) * p * m] = A[j].ravel()
@@ -491,6 +491,23 @@ def test_simulate_fast_accepts_reference_controller():
     fast = simulate_fast(b2.plant, b2.controller, b2.reference, b2.noise, cfg.steps,
                          b2.warmup)
     _compare_results(ref, fast)
+
+
+def test_closed_loops_take_the_step_as_a_function_not_a_linked_copy():
+    """The loops are compiled with the controller step as a first-class function
+    (``prepare.SIGNATURES``): a loop typed on the step's dispatcher would link a second
+    copy of the step's machine code into the loop (and cost a cold start its compile)."""
+    from numba import types
+    from umodel.fast.prepare import SIGNATURES, compile_entry
+    cfg = _cfg(HAMMERSTEIN)
+    engine.run(cfg, "fast")
+    engine.run_many([cfg, cfg.with_overrides(seed=4)], "fast")
+    compile_entry("closed_loop")
+    for kernel in (K.closed_loop, K.closed_loop_batch):
+        assert kernel.signatures, kernel
+        for sig in kernel.signatures:
+            assert isinstance(sig[0], types.FunctionType), sig[0]
+    assert isinstance(SIGNATURES["closed_loop"][0], types.FunctionType)
 
 
 # ------------------------------------------------------------------ batches

@@ -7,12 +7,14 @@ import time
 
 import numpy as np
 
+from .._jitcache import kernel_opt
 from ..control.imc import DIVERGENCE_FACTOR, StepInfo, UModelIMC
 from ..errors import ConfigError, DimensionError
 from ..simulation.closed_loop import SimulationResult
 from ..simulation.metrics import tracking_metrics
 from . import kernels as K
 from .layout import pack_controller, pack_plant, supports_controller, supports_plant
+from .prepare import compile_entry
 
 __all__ = ["FastIMC", "simulate_fast", "simulate_batch", "batch_key", "supports",
            "FLAG_NAMES"]
@@ -235,7 +237,8 @@ def _entry_point(module=K):
             from numba import types
             f1 = types.Array(types.float64, 1, "C")
             sig = (f1, types.Array(types.int64, 1, "C"), f1, f1)
-            kernel = dispatcher.compile(sig)
+            with kernel_opt():
+                kernel = dispatcher.compile(sig)
             keep = dispatcher.overloads[sig]   # the compiled library stays alive with it
         _ENTRY[name] = (kernel, keep)
     return _ENTRY[name][0]
@@ -315,9 +318,10 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
         TH, PHI = np.empty((1, 1, 1)), np.empty((1, 1))
     bound = DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(reference))))
     t0 = time.perf_counter()
-    n_done, diverged_at = controller._K.closed_loop(controller._S, controller._I, PS, PI,
-                                                    reference, v, steps, bound,
-                                                    record_parameters, *rec, TH, PHI)
+    kernels = controller._K
+    n_done, diverged_at = compile_entry("closed_loop", kernels)(
+        kernels.imc_step, controller._S, controller._I, PS, PI, reference, v, steps, bound,
+        record_parameters, *rec, TH, PHI)
     seconds = time.perf_counter() - t0
     if record_parameters and not np.any(rec[-1][:int(n_done), 4] == 0):
         PHI = None  # phi never built (every sample rejected), as the reference
@@ -370,7 +374,8 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
     div = np.zeros(R, np.int64)
     t0 = time.perf_counter()
     kernels = ctrls[0]._K if all(c._K is ctrls[0]._K for c in ctrls) else K
-    kernels.closed_loop_batch(S, I, PS, PI, ref, v, steps, bound, *rec, n_done, div)
+    compile_entry("closed_loop_batch", kernels)(kernels.imc_step, S, I, PS, PI, ref, v, steps,
+                                                bound, *rec, n_done, div)
     seconds = time.perf_counter() - t0
     for c, k in zip(ctrls, range(R)):  # hand the final states back
         c._S[:] = S[k]

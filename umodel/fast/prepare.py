@@ -13,12 +13,15 @@ import sys
 import threading
 import time
 
+from .._jitcache import kernel_opt
+
 __all__ = ["prepare", "is_cached", "SIGNATURES", "COMPILE_ESTIMATE_S"]
 
 #: about how long each entry point takes to compile on the 2-core VM of
 #: docs/performance.md (a first use with an empty cache, ``benchmarks/fast_path.py
-#: --cold``); the closed loop and the controller step share most of their code
-COMPILE_ESTIMATE_S = {"closed_loop": 35, "imc_step": 30, "closed_loop_batch": 40,
+#: --cold``); the loops call the controller step (:data:`NEEDS`), compiled on its own,
+#: so their own share is small
+COMPILE_ESTIMATE_S = {"closed_loop": 4, "imc_step": 30, "closed_loop_batch": 8,
                       "pid_loop": 4}
 
 
@@ -27,17 +30,31 @@ def _signatures():
     f1, f2, f3 = (T.Array(T.float64, k, "C") for k in (1, 2, 3))
     i1, i2, i3 = (T.Array(T.int64, k, "C") for k in (1, 2, 3))
     i8, f8, b1 = T.int64, T.float64, T.boolean
+    step = T.FunctionType(i8(f1, i1, f1, f1))     # imc_step, called through its address
     return {
         "imc_step": (f1, i1, f1, f1),
-        "closed_loop": (f1, i1, f1, i1, f2, f2, i8, f8, b1, f2, f2, f2, f2, f2, f2, f1, f2,
-                        i2, f3, f2),
-        "closed_loop_batch": (f2, i2, f2, i2, f3, f3, i8, f1, f3, f3, f3, f3, f3, f3, f2,
-                              f3, i3, i1, i1),
+        "closed_loop": (step, f1, i1, f1, i1, f2, f2, i8, f8, b1, f2, f2, f2, f2, f2, f2, f1,
+                        f2, i2, f3, f2),
+        "closed_loop_batch": (step, f2, i2, f2, i2, f3, f3, i8, f1, f3, f3, f3, f3, f3, f3,
+                              f2, f3, i3, i1, i1),
         "pid_loop": (f1, f8, f1, i1, f1, f1, f2, f2, i8, f8, f2, f2, f2),
     }
 
 
 SIGNATURES: dict = {}
+
+#: the entry points each one calls at run time (the loops take the controller step as a
+#: first-class function, so it is compiled, or loaded, on its own)
+NEEDS = {"closed_loop": ("imc_step",), "closed_loop_batch": ("imc_step",)}
+
+
+def _with_needs(names):
+    out = []
+    for n in names:
+        for k in NEEDS.get(n, ()) + (n,):
+            if k not in out:
+                out.append(k)
+    return out
 
 
 def _dispatcher(name, module=None):
@@ -73,7 +90,8 @@ def compile_entry(name: str, module=None):
         return disp
     if not SIGNATURES:
         SIGNATURES.update(_signatures())
-    return disp.compile(SIGNATURES[name])
+    with kernel_opt():
+        return disp.compile(SIGNATURES[name])
 
 
 def prepare(names, notify=None, module=None, stream=None) -> float:
@@ -83,6 +101,7 @@ def prepare(names, notify=None, module=None, stream=None) -> float:
     "compiling the controller kernels once, about N s", and a terminal ``stream``
     (stderr by default) shows the seconds elapsed until it is done.
     """
+    names = _with_needs(names)
     todo = [n for n in names if not is_cached(n, module)]
     if not todo:
         for n in names:
