@@ -506,3 +506,20 @@ def test_a_users_plant_in_the_real_time_loop_on_a_virtual_clock():
     assert res.samples == 300 and res.stop_reason is None
     np.testing.assert_array_equal(np.array(rig.u_applied[:299]), sim.inputs[:299])
     assert len(released) == 2          # once by simulate, once when the link closed
+
+
+def test_the_compiled_controller_keeps_the_protocol_too():
+    """FastIMC: ``reset`` repeats the run bit for bit, ``regressor`` is recorded, and the
+    inputs are the reference controller's to rounding (tests/test_fast.py has the
+    tolerances)."""
+    fast = pytest.importorskip("umodel.fast")
+    plant = heat_exchanger()
+    r = umodel.signals.steps([[1.0, 0.8], [2.0, 1.7]], 200, 601)
+    ctl = fast.FastIMC.from_reference(umodel.default_controller(plant, hold=200, seed=1))
+    a = umodel.simulate(plant, ctl, r)
+    ctl.reset()
+    b = umodel.simulate(plant, ctl, r)
+    np.testing.assert_array_equal(a.inputs, b.inputs)
+    assert a.regressors is not None and isinstance(ctl, umodel.Controller)
+    ref = umodel.simulate(plant, umodel.default_controller(plant, hold=200, seed=1), r)
+    np.testing.assert_allclose(a.inputs, ref.inputs, atol=1e-9)
