@@ -112,7 +112,7 @@ def test_nonfinite_readings_are_rejected_and_never_reach_the_parameters():
 
 
 def test_five_percent_lost_readings_keep_rmse_within_twice_the_fault_free_run():
-    # issue 4, "numbers": 5% dropped -> runs to the end, not diverged, RMSE within 2x
+    # 5% dropped -> runs to the end, not diverged, RMSE within 2x
     # (seeds 1, 2, 11 give ratios 1.01-1.21 on 900 samples)
     cfg = load_config(HX).with_overrides(steps=900)
     b0, b1 = build(cfg), build(cfg)
