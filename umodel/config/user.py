@@ -126,10 +126,8 @@ def python_plant(t: Table):
     """``[plant] type = "python"`` (keys in the module doc)."""
     base = config_dir()
     factory = load_factory(get_str(t, "factory"), base)
-    pt = get_table(t, "params", default=None)
+    pt = get_table(t, "params", default=None)        # any keys: the factory's to check
     params = {} if pt is None else dict(pt.data)
-    if pt is not None:
-        pt.finish(set(params))
     try:
         inspect.signature(factory).bind(**params)
     except TypeError as exc:
