@@ -7,6 +7,7 @@ import pytest
 
 MODULES = [
     "umodel.params",
+    "umodel.numeric",
     "umodel.plants.base",
     "umodel.plants.function",
     "umodel.config.controllers",

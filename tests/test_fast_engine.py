@@ -192,21 +192,25 @@ def test_the_cli_takes_the_engine_option(run_cli, tmp_path):
     assert status == 2 and "--engine" in err
 
 
-@pytest.mark.parametrize("lr,steps,seed,diverged_at", [(0.5, 2000, 0, None),
+@pytest.mark.parametrize("lr,steps,seed,diverged_at", [(1.0, 3000, 0, None),
+                                                       (1.0, 1000, 0, 387),
+                                                       (0.5, 2000, 0, None),
                                                        (1.5, 300, 6, 276)])
-def test_engines_agree_on_divergence_away_from_the_stability_edge(lr, steps, seed,
-                                                                  diverged_at):
-    """NLMS on the noisy heat exchanger: inside its bound (mu/eta = 0.5) neither engine
-    trips over a long run; far past it (1.5) both trip at the same sample (276, the
-    reference's own figure for this seed). At the edge (mu/eta = 1.0) the loop amplifies
-    last-bit differences about 1.4x a sample (from the ``eta`` of sample 2 on: BLAS's
-    ``dot`` against the kernels' ordered sum), so which of two runs trips first there is
-    not a property of the engine (docs/performance.md, "Divergence at the edge")."""
+def test_engines_agree_on_divergence_bit_for_bit(lr, steps, seed, diverged_at):
+    """NLMS on the noisy heat exchanger at the edge of its bound (``mu/eta = 1.0``; Eq. 36
+    with ``y' = 1`` allows up to 2), where the loop amplifies a last-bit difference at
+    every sample, inside it (0.5) and far past it (1.5). The reference sums its products
+    in the kernels' order (``umodel.numeric``), so both engines compute the same bits:
+    outputs, inputs and parameters identical, and the same trip sample. ``diverged_at``
+    is the reference's own figure for each run, so that both outcomes are exercised
+    (``benchmarks/engines_agree.py``: 10 runs of 20,000 samples)."""
     d = {"steps": steps, "seed": seed,
          "plant": {"type": "heat-exchanger", "noise_snr_db": 20},
          "reference": {"type": "reachable-steps", "hold": 300},
          "controller": {"type": "umodel-imc", "estimator": "nlms", "learning_rate": lr}}
     cfg = parse_config(d)
-    ref, fast = run(cfg, record_parameters=False), engine.run(cfg, "fast", False)
+    ref, fast = run(cfg, record_parameters=True), engine.run(cfg, "fast", True)
     assert ref.diverged_at == diverged_at
     assert fast.diverged == ref.diverged and fast.diverged_at == ref.diverged_at
+    for name in ("output", "inputs", "parameters", "model_output"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)

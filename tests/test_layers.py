@@ -7,7 +7,7 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[1] / "umodel"
 
 #: the folders (and top-level modules) from the bottom up, as the README draws them
-ORDER = ["errors", "params", "model", "estimation", "inversion", "analysis", "plants",
+ORDER = ["errors", "params", "numeric", "model", "estimation", "inversion", "analysis", "plants",
          "signals", "control", "simulation", "tuning", "fast", "config", "engine",
          "experiments", "sweep", "realtime", "perf", "cli"]
 RANK = {name: i for i, name in enumerate(ORDER)}

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DimensionError, UModelError
+from ..numeric import dot
 
 __all__ = ["PIDGains", "PIDController", "steady_state_gain", "static_decoupler"]
 
@@ -91,16 +92,16 @@ class PIDController:
         self._y_prev = y
         I_new = self._I + g.ki * e
         w = g.kp * e + I_new + self._D
-        u_raw = self.u0 + self.K @ w
+        u_raw = self.u0 + dot(self.K, w)     # in the kernels' order (umodel.numeric)
         u = np.clip(u_raw, self.u_min, self.u_max)
         # anti-windup by conditional integration: keep the integral only while it does not
         # push an input further into its limit
         if np.any(u != u_raw):
-            push = self.K.T @ (u_raw - u)            # direction of the excess, per channel
+            push = dot(self.K.T, u_raw - u)            # direction of the excess, per channel
             grow = np.sign(g.ki * e) == np.sign(push)
             I_new = np.where(grow & (push != 0), self._I, I_new)
             w = g.kp * e + I_new + self._D
-            u = np.clip(self.u0 + self.K @ w, self.u_min, self.u_max)
+            u = np.clip(self.u0 + dot(self.K, w), self.u_min, self.u_max)
         self._I = I_new
         self._u = u
         return u, None

@@ -30,6 +30,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import ParameterError
+from ..numeric import dot
 
 __all__ = ["constant", "normalized", "eq38", "eq36", "make_rate", "eta_of", "RATE_RULES"]
 
@@ -39,7 +40,7 @@ _YPRIME_FLOOR = 1e-6
 
 def eta_of(phi: np.ndarray) -> float:
     """``eta(t) = 1 / ||phi||^2`` (Eq. 25, ERRATA item 4); ``inf`` for a zero regressor."""
-    n2 = float(np.dot(phi, phi))
+    n2 = dot(phi, phi)
     return 1.0 / n2 if n2 > 0.0 else np.inf
 
 

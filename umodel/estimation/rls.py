@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..numeric import dot
+
 __all__ = ["RLSState", "rls_update"]
 
 
@@ -35,8 +37,8 @@ def rls_update(state: RLSState, phi: np.ndarray, error: np.ndarray, lam: float) 
     ``P <- (P - k phi' P) / lam``, then ``P`` is rescaled if its trace exceeds the cap.
     """
     P = state.P
-    Pphi = P @ phi
-    denom = lam + float(phi @ Pphi)
+    Pphi = dot(P, phi)                    # in the compiled kernels' order (umodel.numeric)
+    denom = lam + dot(phi, Pphi)
     k = Pphi / denom
     theta = state.theta + np.outer(error, k)
     P = P - np.outer(k, Pphi)

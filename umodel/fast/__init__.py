@@ -21,15 +21,14 @@ the disk cache) only the entry points a run needs, with one line while it compil
 
 Agreement with the reference
 ----------------------------
-The kernels follow the reference's algorithm step by step, and its order of
-floating-point operations where that order is visible in Python. It is not visible
-inside numpy's BLAS matrix-vector products, its SIMD ``power`` and ``exp``, or LAPACK's
-SVD and LU, so single operations can differ in the last bit; the start-up excitation
-staircase is bit for bit identical. These last-bit differences stay at the level of
-``1e-12`` relative over whole runs for stable loops (see ``tests/test_fast.py`` for the
-tolerances tested and why), but a discrete decision taken exactly at a threshold (a
-Newton residual at its tolerance, a smallest singular value at the singular cut) may go
-the other way, so agreement is a tolerance, not an identity.
+The kernels follow the reference's algorithm step by step, in its order of
+floating-point operations; the reference sums its small products and solves its small
+systems in that same order (:mod:`umodel.numeric`), not through BLAS and LAPACK. Whole
+runs of the default controller on the built-in plants are then identical bit for bit.
+What stays in LAPACK or in numpy's SIMD routines (the ``pinv`` and ``previous``
+remedies, the singular-value test, ``power`` and ``exp`` on CPUs with AVX-512) can
+differ in the last bit, and a discrete decision taken exactly at a threshold may then go
+the other way: there agreement is a tolerance (``tests/test_fast.py``), not an identity.
 
 The kernels (:mod:`umodel.fast.kernels`) are written once and also run as plain Python
 with ``NUMBA_DISABLE_JIT=1``; they are compiled on first use and cached on disk

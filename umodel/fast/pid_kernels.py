@@ -3,9 +3,7 @@ compiled plant (:mod:`umodel.fast.kernels`), line by line the reference's step.
 
 The PID state and gains live in one float array ``G`` (``G_*`` offsets, ``p`` entries
 each, the decoupler ``K`` row-major m x p); the plant in ``PS`` / ``PI`` as for the IMC
-loop. ``u0 + K w`` is summed in index order (numpy's ``K @ w`` goes through BLAS, whose
-order for two terms is the same, but which may fuse a multiply-add: a last-bit
-difference at most, see ``tests/test_fast.py``).
+loop. ``u0 + K w`` is summed in index order, as the reference's ``umodel.numeric.dot``.
 """
 
 from __future__ import annotations

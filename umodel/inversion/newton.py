@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..params import MAX_NEWTON_ITER, MAX_STEPS, check_fields, param
+from ..numeric import dot, solve
 from ..model.umodel import UModel
 
 __all__ = ["NewtonOptions", "NewtonResult", "NewtonSolver", "REMEDIES", "grid_size",
@@ -286,7 +287,8 @@ class NewtonSolver:
             it += 1
             J = UModel.jacobian(A, u)
             # size of the terms summed into J: J ~ 0 by cancellation is singular too
-            J_scale = float(np.linalg.norm(UModel.jacobian(np.abs(A), np.abs(u))))
+            Jabs = UModel.jacobian(np.abs(A), np.abs(u)).ravel()
+            J_scale = math.sqrt(dot(Jabs, Jabs))
             step, was_singular = self._step(J, F, J_scale, boost)
             singular |= was_singular
             # trust region: no input moves more than max_step of its range
@@ -337,12 +339,12 @@ class NewtonSolver:
         singular = not np.isfinite(ref) or float(s[-1]) <= cut
         rcond = min(cut / s[0], 1.0) if np.isfinite(ref) and s[0] > 0 else 1.0
         if opt.remedy == "regularize":
-            JtJ = J.T @ J
+            JtJ = dot(J.T[:, None, :], J.T[None, :, :])     # J'J, in the kernels' order
             lam = opt.regularization * max(np.trace(JtJ) / J.shape[1], 1e-300)
             if singular:
                 lam = max(lam, 1e-3 * np.trace(JtJ) / J.shape[1], 1e-12)
             lam = max(lam, boost * np.trace(JtJ) / J.shape[1])
-            return -np.linalg.solve(JtJ + lam * np.eye(J.shape[1]), J.T @ F), singular
+            return -solve(JtJ + lam * np.eye(J.shape[1]), dot(J.T, F)), singular
         if opt.remedy == "pinv" or not square:
             return -np.linalg.pinv(J, rcond=rcond) @ F, singular
         # "previous": invert J while it is well conditioned, else reuse the last inverse

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DimensionError
+from ..numeric import dot
 from ..params import MAX_LAGS, MAX_RBF_NEURONS, check_fields, param
 
 __all__ = ["A0Spec", "Normalisation", "UModel"]
@@ -221,7 +222,7 @@ class UModel:
             raise DimensionError(f"theta: expected shape {(self.p, self.n_features)}, "
                                  f"got {theta.shape}")
         n0 = self.n_features0
-        c = theta[:, :n0] @ phi0
+        c = dot(theta[:, :n0], phi0)
         A = theta[:, n0:].reshape(self.p, self.degree, self.m).transpose(1, 0, 2)
         return c, A
 
@@ -232,7 +233,7 @@ class UModel:
         uj = np.ones_like(u, dtype=float)
         for Aj in A:
             uj = uj * u
-            y += Aj @ uj
+            y += dot(Aj, uj)
         return y
 
     @staticmethod
@@ -247,7 +248,7 @@ class UModel:
 
     def output(self, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """``Y_m = Theta phi`` (Eq. 16)."""
-        return np.asarray(theta) @ phi
+        return dot(np.asarray(theta, float), phi)
 
     # ------------------------------------------------------ known parameters
     def theta_from_blocks(self, c0=None, a=(), b_powers=(), coefficients=(), rbf=None):

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError
+from ..numeric import dot
 from .base import Plant, recursion_stable, recursion_steady_state
 
 __all__ = ["HammersteinPlant", "heat_exchanger", "HEAT_EXCHANGER_POLY",
@@ -61,9 +62,9 @@ class HammersteinPlant(Plant):
     def _y(self, y_past, x_hist):
         y = np.zeros(self.p)
         for k, ak in enumerate(self.a):
-            y += ak @ y_past[k]
+            y += dot(ak, y_past[k])
         for k, bk in enumerate(self.b):
-            y += bk @ x_hist[k]
+            y += dot(bk, x_hist[k])
         return y
 
     def output(self, state):
