@@ -8,12 +8,17 @@ the key path, no traceback, nothing on stdout. Most cases run in-process through
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 import math
 
 import numpy as np
 import pytest
 
-from conftest import run_cli_subprocess, write_toml
+from conftest import REPO, run_cli_subprocess, write_toml
 
 BASE = """\
 steps = 60
@@ -359,3 +364,53 @@ def test_a_missing_optional_dependency_names_the_extra(tmp_path, monkeypatch, ca
     assert _missing_extra(ModuleNotFoundError("x", name="serial.tools")) == ("serial",
                                                                             "realtime")
     assert _missing_extra(ModuleNotFoundError("x", name="numpy")) is None
+
+
+def test_ctrl_c_while_the_commands_load_is_an_interruption(run_cli, monkeypatch):
+    """A Ctrl-C while the sub-commands import numpy, numba and the library: one line,
+    exit 130, no traceback."""
+    import importlib
+
+    import umodel.cli.main  # noqa: F401
+    cli_main = sys.modules["umodel.cli.main"]      # (umodel.cli.main is also the function)
+    real = importlib.import_module
+
+    def slow_import(name, *args, **kwargs):
+        if name == "umodel.cli.simulate":
+            raise KeyboardInterrupt
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(cli_main.importlib, "import_module", slow_import)
+    status, out, err = run_cli("simulate", "examples/heat_exchanger.toml")
+    assert status == 130 and err.strip() == "umodel: interrupted"
+
+
+def test_import_umodel_loads_nothing_heavy():
+    """``import umodel`` and the command's module load no numpy, numba or library code
+    (PEP 562 names), so a Ctrl-C at start lands in the command's handler."""
+    code = ("import sys, umodel.cli.main, umodel; "
+            "print(sorted(m for m in ('numpy', 'numba', 'umodel.config', 'umodel.simulation')"
+            " if m in sys.modules)); print(umodel.simulate.__module__)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split("\n")[:2] == ["[]", "umodel.simulation.closed_loop"]
+
+
+@pytest.mark.parametrize("delay", [0.2, 0.6, 1.5])
+def test_sigint_at_start_never_prints_a_traceback(delay):
+    """SIGINT at several points of a command's start (imports, compile or cache load, the
+    run): exit 130 with one line, or, before Python's own handler is in place, the
+    default death by the signal. Never a traceback."""
+    env = dict(os.environ, PYTHONPATH=str(REPO), MPLBACKEND="Agg")
+    proc = subprocess.Popen([sys.executable, "-m", "umodel", "simulate",
+                             "examples/heat_exchanger.toml", "--steps", "200000"],
+                            cwd=REPO, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert "Traceback" not in err, err
+    assert proc.returncode in (130, -signal.SIGINT), (proc.returncode, err)
+    if proc.returncode == 130:
+        assert err.strip().splitlines()[-1].endswith("interrupted")

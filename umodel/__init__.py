@@ -29,14 +29,32 @@ The public API by folder, in the order data flows through a loop:
 
 __version__ = "0.1.0"
 
-from . import signals  # noqa: E402,F401
-from .config import build, load_config, parse_config  # noqa: E402
-from .config import run_config as run  # noqa: E402
-from .config.controllers import default_controller  # noqa: E402
-from .control import Controller, IMCConfig, UModelIMC  # noqa: E402
-from .model import A0Spec, UModel  # noqa: E402
-from .plants import Plant  # noqa: E402
-from .simulation import SimulationResult, simulate  # noqa: E402
+#: the public names, each loaded on first use (PEP 562): ``import umodel`` itself costs
+#: nothing, so the ``umodel`` command starts, and answers Ctrl-C, before numpy and numba
+#: are loaded
+_LAZY = {"build": ".config", "load_config": ".config", "parse_config": ".config",
+         "run": (".config", "run_config"), "default_controller": ".config.controllers",
+         "Controller": ".control", "IMCConfig": ".control", "UModelIMC": ".control",
+         "A0Spec": ".model", "UModel": ".model", "Plant": ".plants",
+         "SimulationResult": ".simulation", "simulate": ".simulation"}
+
+
+def __getattr__(name):
+    import importlib
+    if name == "signals":
+        return importlib.import_module(".signals", __name__)
+    if name not in _LAZY:
+        raise AttributeError(f"module 'umodel' has no attribute {name!r}")
+    where = _LAZY[name]
+    module, attr = where if isinstance(where, tuple) else (where, name)
+    value = getattr(importlib.import_module(module, __name__), attr)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
+
 
 __all__ = ["__version__", "Plant", "Controller", "default_controller", "simulate",
            "SimulationResult", "A0Spec", "UModel", "IMCConfig", "UModelIMC", "build",

@@ -14,11 +14,8 @@ import signal
 import sys
 import threading
 
-import numpy as np
-
 from .. import __version__
 from ..errors import ConfigError, UModelError
-from .common import raise_keyboard_interrupt
 
 __all__ = ["main", "COMMANDS"]
 
@@ -59,8 +56,14 @@ def _parser():
 
 
 def main(argv=None) -> int:
-    parser, handlers = _parser()
-    args = parser.parse_args(argv)
+    try:
+        # the sub-commands import numpy, numba and the library: a Ctrl-C while they
+        # load is an interruption like any other, not a traceback
+        parser, handlers = _parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        print("umodel: interrupted", file=sys.stderr)
+        return 130
     if not args.command:
         parser.print_help()
         return 2
@@ -68,6 +71,7 @@ def main(argv=None) -> int:
     # SIGTERM (kill, a batch system's stop) ends a command as Ctrl-C does: finished work
     # is kept (a sweep's parts, a log's whole rows), one line, exit 130; the real-time
     # commands install their own handler, which also applies the safe state
+    from .common import raise_keyboard_interrupt
     old_term = None
     if (threading.current_thread() is threading.main_thread()
             and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL):
@@ -82,6 +86,7 @@ def main(argv=None) -> int:
 def _dispatch(handlers, args, debug) -> int:
     """Run the command under the error policy of the module docstring."""
     try:
+        import numpy as np
         # a diverging run overflows on purpose until it is declared diverged; that is
         # reported in the results, not as numpy warnings
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
