@@ -9,7 +9,7 @@ import pytest
 from umodel.cli.main import main as cli_main
 from umodel.config import build, parse_config
 from umodel.control.pid import PIDController
-from umodel.errors import ConfigError, UnreachableError
+from umodel.errors import ConfigError, ParameterError, UnreachableError
 from umodel.plants.robot_arm import ARM_DEFAULTS, RobotArm, arm_energy
 from umodel.tuning import PID_TUNERS
 from umodel.tuning.arm import _pid_arm_run, pid_tuning_reference, tune_arm_pid
@@ -124,6 +124,37 @@ def test_bad_plant_keys_name_the_key(plant, key):
     with pytest.raises(ConfigError) as exc:
         parse_config(_cfg(plant))
     assert exc.value.path == key
+
+
+@pytest.mark.parametrize("plant,message", [
+    ({"m1": -0.1}, "plant.m1: expected a number > 0, got -0.1"),
+    ({"b1": 2e6}, "plant.b1: expected a number <= 1e+06, got 2000000.0"),
+    ({"q1_limit_deg": 0.0}, "plant.q1_limit_deg: expected 0 < limit <= 180 deg"),
+    ({"q2_limit_deg": 200.0}, "plant.q2_limit_deg: expected 0 < limit <= 180 deg"),
+    ({"pot_range1": 1.0}, "plant.pot_range1: the potentiometer must cover the joint range"),
+    ({"load": "strings", "string_k1": 1e6}, "plant.string_k1: sample time 0.1 s with 8 RK4"),
+    ({"load": "strings", "string_stiffness_scale": 1e4},
+     "plant.string_stiffness_scale: sample time 0.1 s"),
+    ({"dt": 0.5}, "plant.dt: sample time 0.5 s with 8 RK4 substeps"),
+])
+def test_parameter_errors_of_the_arm_become_key_paths(plant, message):
+    """The arm raises ParameterError("ArmParams.m1", ...); the configuration layer names
+    the key of the run file (the degree keys for the joint limits)."""
+    with pytest.raises(ConfigError) as exc:
+        parse_config(_cfg(plant))
+    assert str(exc.value).startswith(message), str(exc.value)
+
+
+@pytest.mark.parametrize("kw,name", [
+    (dict(params=replace(ARM_DEFAULTS, l1=0.0)), "ArmParams.l1"),
+    (dict(params=replace(ARM_DEFAULTS, q1_limit=4.0)), "ArmParams.q1_limit"),
+    (dict(load="rope"), "RobotArm.load"),
+    (dict(dt=0.5), "RobotArm.dt"),
+])
+def test_python_callers_get_the_parameter_error(kw, name):
+    with pytest.raises(ParameterError) as exc:
+        RobotArm(**kw)
+    assert exc.value.name == name and not isinstance(exc.value, ConfigError)
 
 
 def test_bad_targets_name_the_key():

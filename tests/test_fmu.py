@@ -26,7 +26,7 @@ import pytest
 
 import umodel
 from umodel.config.schema import Table
-from umodel.errors import ConfigError, UModelError
+from umodel.errors import ConfigError, ParameterError, UModelError
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLE = REPO / "examples" / "fmu"
@@ -277,9 +277,12 @@ def test_a_copy_of_the_plant_runs_on_its_own(tank_fmu):
     (dict(dt=0.0), "dt", "expected a communication step > 0"),
 ])
 def test_bad_arguments_name_the_argument(tank_fmu, kw, where, text):
-    with pytest.raises(ConfigError) as info:
+    # a Python caller gets the library's error, named for the argument (umodel.config
+    # puts the same name under the table: test_bad_toml_names_the_key)
+    with pytest.raises(ParameterError) as info:
         fmu_plant(tank_fmu, **kw)
-    assert info.value.path == where and text in str(info.value)
+    assert not isinstance(info.value, ConfigError)
+    assert info.value.name == f"FMUPlant.{where}" and text in str(info.value)
 
 
 def _rewrite(src: Path, dst: Path, edit_xml=None, drop=None) -> Path:
@@ -310,9 +313,9 @@ def _rewrite(src: Path, dst: Path, edit_xml=None, drop=None) -> Path:
      "has no binary for this platform"),
 ])
 def test_a_file_that_is_not_an_fmi2_cs_fmu_is_a_clear_error(tank_fmu, tmp_path, make, text):
-    with pytest.raises(ConfigError) as info:
+    with pytest.raises(ParameterError) as info:
         fmu_plant(make(tank_fmu, tmp_path))
-    assert info.value.path == "path" and text in str(info.value)
+    assert info.value.name == "FMUPlant.path" and text in str(info.value)
     assert "\n" not in str(info.value)
 
 
@@ -361,6 +364,10 @@ def test_example_toml_plant_table(tank_fmu, tmp_path):
     (dict(u_max=[10]), "plant.u_max", "expected a list of 2 numbers"),
     (dict(dt=-5.0), "plant.dt", "expected a number > 0"),
     (dict(solver="cvode"), "plant.solver", "unknown key"),
+    # checked by FMUPlant (a ParameterError), named by the configuration layer
+    (dict(inputs=["v1", "v1"]), "plant.inputs[1]", "variable 'v1' is listed twice"),
+    (dict(inputs=["h1", "v2"]), "plant.inputs[0]", "causality 'output'"),
+    (dict(u_max=[10, 0]), "plant.u_min", "u_min[1] = 0 must be < u_max[1] = 0"),
 ])
 def test_bad_toml_names_the_key(tank_fmu, tmp_path, edit, where, text):
     from umodel.config.fmu_plant import parse_fmu_plant

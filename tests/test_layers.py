@@ -41,3 +41,19 @@ def test_every_folder_is_placed():
     """A new folder must take its place in ORDER (and in the README's drawing)."""
     folders = {p.name for p in PKG.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
     assert folders <= set(RANK), folders - set(RANK)
+
+
+def test_only_the_config_layer_and_above_speak_of_key_paths():
+    """Below ``config`` the library raises domain errors (ParameterError("ArmParams.l1",
+    ...), DimensionError, UnreachableError ...); ``umodel.config`` turns them into the key
+    paths of a run file (ConfigError("plant.l1", ...)), and the layers above it raise
+    ConfigError for their own options. ``errors.py`` only defines the class."""
+    wrong = []
+    for path in PKG.rglob("*.py"):
+        own = path.relative_to(PKG).parts[0].removesuffix(".py")
+        if own not in RANK or own == "errors" or RANK[own] >= RANK["config"]:
+            continue
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if re.search(r"\bConfigError\b", line):
+                wrong.append(f"{path.relative_to(PKG)}:{n}: {line.strip()}")
+    assert not wrong, "\n".join(sorted(wrong))

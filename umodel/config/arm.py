@@ -29,7 +29,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from ..errors import ConfigError, UnreachableError
+from ..errors import ConfigError, ParameterError, UnreachableError
 from ..plants.kinematics import inverse, random_targets
 from ..plants.robot_arm import ARM_DEFAULTS, ArmParams, RobotArm
 from ..signals.references import hold_levels
@@ -74,8 +74,18 @@ def arm_plant(t: Table) -> RobotArm:
     params = ArmParams(**{**{f.name: getattr(ARM_DEFAULTS, f.name) for f in fields(ArmParams)},
                           **over})
     t.finish()
-    return RobotArm(params=params, load=load, string_stiffness_scale=scale, dt=dt,
-                    substeps=substeps)
+    try:
+        return RobotArm(params=params, load=load, string_stiffness_scale=scale, dt=dt,
+                        substeps=substeps)
+    except ParameterError as exc:
+        raise ConfigError(arm_key(exc.name, t.path), exc.detail) from None
+
+
+def arm_key(name: str, table: str = "plant") -> str:
+    """The key of a parameter of the arm (``ArmParams.q1_limit`` -> ``plant.q1_limit_deg``,
+    ``RobotArm.dt`` -> ``plant.dt``)."""
+    field = name.partition(".")[2]
+    return f"{table}.{field}_deg" if field in ("q1_limit", "q2_limit") else f"{table}.{field}"
 
 
 @register_reference("workspace-steps")

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import ConfigError, ParameterError
 from .schema import Table, describe, get_float, get_str, get_table, get_vector, join
 
 __all__ = ["parse_fmu_plant", "FMU_KEYS"]
@@ -89,7 +89,8 @@ def parse_fmu_plant(t: Table, base_dir: Path):
     t.finish(t._used | {"type", "noise_snr_db"})
     try:
         return FMUPlant(path, inputs, outputs, u_min, u_max, dt, start=start)
-    except ConfigError as exc:
-        # FMUPlant names its arguments ("outputs[0]", "start.h1"): under the table's path
-        raise ConfigError(join(t.path, exc.path) if exc.path else t.path,
+    except ParameterError as exc:
+        # FMUPlant names its arguments ("FMUPlant.outputs[0]", "FMUPlant.start.h1"): the
+        # same names under the table's path
+        raise ConfigError(join(t.path, exc.name.removeprefix("FMUPlant.")),
                           exc.detail) from None

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..control.imc import (IMCConfig, default_excitation_steps,
                            require_excitation)
-from ..errors import ConfigError, ParameterError
+from ..errors import ConfigError, ParameterError, UnreachableError
 from ..model import UModel
 from ..plants import UModelPlant
 from ..signals import random_steps, reachable_steps, steps as steps_reference, white_noise
@@ -224,7 +224,10 @@ def make_reference(spec: dict, plant, n: int, rng: np.random.Generator) -> np.nd
     if kind == "random-steps":
         return random_steps(spec["low"], spec["high"], spec["hold"], n, rng)
     if kind == "reachable-steps":
-        return reachable_steps(plant, spec["hold"], n, rng, spec["margin"])
+        try:
+            return reachable_steps(plant, spec["hold"], n, rng, spec["margin"])
+        except UnreachableError as exc:
+            raise ConfigError("reference.type", str(exc)) from None
     maker = REFERENCE_MAKERS.get(kind)
     if maker is None:
         raise ConfigError("reference.type", f"unknown reference type {kind!r}")

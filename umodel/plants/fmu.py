@@ -34,10 +34,13 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from ..errors import ConfigError, UModelError
+from ..errors import ParameterError, UModelError
 from .base import Plant
 
 __all__ = ["FMUPlant", "FMUInstance", "FMUError"]
+
+#: the name an error about the FMU file carries (``umodel.config`` maps it to ``plant.path``)
+_PATH = "FMUPlant.path"
 
 
 class FMUError(UModelError, RuntimeError):
@@ -187,10 +190,11 @@ class FMUPlant(Plant):
 
     Raises
     ------
-    ConfigError
-        The file is missing or is not an FMI 2.0 co-simulation FMU (path ``path``); a
-        name the FMU does not have or that cannot be used (``inputs[i]``,
-        ``outputs[i]``, ``start.NAME``); bad limits or ``dt``.
+    ParameterError
+        Named for the argument: the file is missing or is not an FMI 2.0 co-simulation
+        FMU (``FMUPlant.path``); a name the FMU does not have or that cannot be used
+        (``FMUPlant.inputs[i]``, ``FMUPlant.outputs[i]``, ``FMUPlant.start.NAME``); bad
+        limits (``FMUPlant.u_min``) or ``FMUPlant.dt``.
     UModelError
         FMPy is not installed.
 
@@ -220,27 +224,27 @@ class FMUPlant(Plant):
         self._model_identifier = md.coSimulation.modelIdentifier
         variables = {v.name: v for v in md.modelVariables}
 
-        self.input_names = _names(inputs, "inputs")
-        self.output_names = _names(outputs, "outputs")
+        self.input_names = _names(inputs, "FMUPlant.inputs")
+        self.output_names = _names(outputs, "FMUPlant.outputs")
         for i, name in enumerate(self.input_names):
-            _check_variable(variables, name, f"inputs[{i}]", as_input=True)
+            _check_variable(variables, name, f"FMUPlant.inputs[{i}]", as_input=True)
         for i, name in enumerate(self.output_names):
-            _check_variable(variables, name, f"outputs[{i}]", as_input=False)
+            _check_variable(variables, name, f"FMUPlant.outputs[{i}]", as_input=False)
         self._input_refs = [variables[n].valueReference for n in self.input_names]
         self._output_refs = [variables[n].valueReference for n in self.output_names]
         self.m, self.p = len(self.input_names), len(self.output_names)
 
-        self.u_min = _limit(u_min, "u_min", self.m)
-        self.u_max = _limit(u_max, "u_max", self.m)
+        self.u_min = _limit(u_min, "FMUPlant.u_min", self.m)
+        self.u_max = _limit(u_max, "FMUPlant.u_max", self.m)
         bad = np.flatnonzero(self.u_min >= self.u_max)
         if bad.size:
             i = int(bad[0])
-            raise ConfigError("u_min", f"u_min[{i}] = {self.u_min[i]:g} must be < "
-                                       f"u_max[{i}] = {self.u_max[i]:g}")
+            raise ParameterError("FMUPlant.u_min", f"u_min[{i}] = {self.u_min[i]:g} must be < "
+                                                   f"u_max[{i}] = {self.u_max[i]:g}")
         if (isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating))
                 or not math.isfinite(dt) or dt <= 0):
-            raise ConfigError("dt", f"expected a communication step > 0 in seconds, "
-                                    f"got {dt!r}")
+            raise ParameterError("FMUPlant.dt", f"expected a communication step > 0 in seconds, "
+                                                f"got {dt!r}")
         self.dt = float(dt)
         self.start = _start_values(start, variables)
 
@@ -250,7 +254,7 @@ class FMUPlant(Plant):
             fmpy.extract(str(self.path), str(unzipdir))
         except Exception as exc:  # noqa: BLE001 - a broken archive
             self._cleanup()
-            raise ConfigError("path", f"cannot extract the FMU {self.path}: {exc}")
+            raise ParameterError(_PATH, f"cannot extract the FMU {self.path}: {exc}")
         self._unzipdir = unzipdir
 
     # ------------------------------------------------------------ the plant protocol
@@ -337,36 +341,36 @@ class FMUPlant(Plant):
 def _read_description(path: Path, fmpy):
     """The model description of an FMI 2.0 co-simulation FMU with a binary for here."""
     if not path.is_file():
-        raise ConfigError("path", f"no FMU file at {path}" if not path.exists()
+        raise ParameterError(_PATH, f"no FMU file at {path}" if not path.exists()
                           else f"{path} is not a file")
     try:
         with zipfile.ZipFile(path) as zf:
             names = set(zf.namelist())
     except (zipfile.BadZipFile, OSError) as exc:
-        raise ConfigError("path", f"{path} is not an FMU (an FMU is a ZIP archive: {exc})")
+        raise ParameterError(_PATH, f"{path} is not an FMU (an FMU is a ZIP archive: {exc})")
     if "modelDescription.xml" not in names:
-        raise ConfigError("path", f"{path} is not an FMU (no modelDescription.xml)")
+        raise ParameterError(_PATH, f"{path} is not an FMU (no modelDescription.xml)")
     version = _fmi_version(path)
     if version != "2.0":
-        raise ConfigError("path", f"{path} is an FMI {version or '(unknown)'} FMU; umodel "
-                                  f"runs FMI 2.0 co-simulation FMUs (export as FMI 2.0 "
-                                  f"Co-Simulation)")
+        raise ParameterError(_PATH, f"{path} is an FMI {version or '(unknown)'} FMU; umodel "
+                                    f"runs FMI 2.0 co-simulation FMUs (export as FMI 2.0 "
+                                    f"Co-Simulation)")
     try:
         md = fmpy.read_model_description(str(path), validate=False)
     except Exception as exc:  # noqa: BLE001 - FMPy raises plain exceptions
-        raise ConfigError("path", f"cannot read the model description of {path}: {exc}")
+        raise ParameterError(_PATH, f"cannot read the model description of {path}: {exc}")
     if md.coSimulation is None:
-        raise ConfigError("path", f"{path} is a model-exchange FMU; umodel runs "
-                                  f"co-simulation FMUs (export as FMI 2.0 Co-Simulation, "
-                                  f"which ships the tool's solver)")
+        raise ParameterError(_PATH, f"{path} is a model-exchange FMU; umodel runs "
+                                    f"co-simulation FMUs (export as FMI 2.0 Co-Simulation, "
+                                    f"which ships the tool's solver)")
     lib = f"binaries/{fmpy.platform}/{md.coSimulation.modelIdentifier}" \
           f"{fmpy.sharedLibraryExtension}"
     if lib not in names:
         have = sorted({n.split("/")[1] for n in names
                        if n.startswith("binaries/") and n.count("/") >= 2})
-        raise ConfigError("path", f"{path} has no binary for this platform ({lib} is "
-                                  f"missing; it has binaries for: "
-                                  f"{', '.join(have) or 'none'})")
+        raise ParameterError(_PATH, f"{path} has no binary for this platform ({lib} is "
+                                    f"missing; it has binaries for: "
+                                    f"{', '.join(have) or 'none'})")
     return md
 
 
@@ -379,21 +383,21 @@ def _fmi_version(path: Path) -> str | None:
             for _, elem in ET.iterparse(f, events=("start",)):
                 return elem.get("fmiVersion")
     except ET.ParseError as exc:
-        raise ConfigError("path", f"{path}: modelDescription.xml is not valid XML ({exc})")
+        raise ParameterError(_PATH, f"{path}: modelDescription.xml is not valid XML ({exc})")
     return None
 
 
 def _names(value, key: str) -> tuple[str, ...]:
     if isinstance(value, str) or not isinstance(value, Iterable):
-        raise ConfigError(key, f"expected a list of variable names, got {value!r}")
+        raise ParameterError(key, f"expected a list of variable names, got {value!r}")
     names = list(value)
     if not names:
-        raise ConfigError(key, "expected at least one variable name")
+        raise ParameterError(key, "expected at least one variable name")
     for i, n in enumerate(names):
         if not isinstance(n, str) or not n:
-            raise ConfigError(f"{key}[{i}]", f"expected a variable name, got {n!r}")
+            raise ParameterError(f"{key}[{i}]", f"expected a variable name, got {n!r}")
         if n in names[:i]:
-            raise ConfigError(f"{key}[{i}]", f"variable '{n}' is listed twice")
+            raise ParameterError(f"{key}[{i}]", f"variable '{n}' is listed twice")
     return tuple(names)
 
 
@@ -402,27 +406,27 @@ def _check_variable(variables: dict, name: str, where: str, as_input: bool) -> N
     if v is None:
         role = "input" if as_input else "output"
         same = sorted(k for k, x in variables.items() if x.causality == role)
-        raise ConfigError(where, f"the FMU has no variable '{name}' (its {role}s: "
-                                 f"{', '.join(same) or 'none'})")
+        raise ParameterError(where, f"the FMU has no variable '{name}' (its {role}s: "
+                                    f"{', '.join(same) or 'none'})")
     if v.type != "Real":
-        raise ConfigError(where, f"variable '{name}' is of type {v.type}; umodel reads "
-                                 f"and writes Real variables")
+        raise ParameterError(where, f"variable '{name}' is of type {v.type}; umodel reads "
+                                    f"and writes Real variables")
     if as_input and not (v.causality == "input"
                          or (v.causality == "parameter" and v.variability == "tunable")):
-        raise ConfigError(where, f"variable '{name}' has causality '{v.causality}' "
-                                 f"({v.variability}); an input must have causality "
-                                 f"'input' (or be a tunable parameter)")
+        raise ParameterError(where, f"variable '{name}' has causality '{v.causality}' "
+                                    f"({v.variability}); an input must have causality "
+                                    f"'input' (or be a tunable parameter)")
 
 
 def _limit(value, key: str, m: int) -> np.ndarray:
     try:
         a = np.asarray(value, float).reshape(-1)
     except (TypeError, ValueError):
-        raise ConfigError(key, f"expected {m} numbers, got {value!r}") from None
+        raise ParameterError(key, f"expected {m} numbers, got {value!r}") from None
     if a.size != m:
-        raise ConfigError(key, f"expected {m} numbers (one per input), got {a.size}")
+        raise ParameterError(key, f"expected {m} numbers (one per input), got {a.size}")
     if not np.all(np.isfinite(a)):
-        raise ConfigError(key, "expected finite numbers")
+        raise ParameterError(key, "expected finite numbers")
     return a
 
 
@@ -431,30 +435,30 @@ def _start_values(start, variables: dict) -> dict[str, tuple[str, int, Any]]:
     if start is None:
         return {}
     if not isinstance(start, Mapping):
-        raise ConfigError("start", f"expected a mapping of variable names to values, got "
-                                   f"{start!r}")
+        raise ParameterError("FMUPlant.start", f"expected a mapping of variable names to "
+                                               f"values, got {start!r}")
     out = {}
     for name, value in start.items():
-        where = f"start.{name}"
+        where = f"FMUPlant.start.{name}"
         v = variables.get(name)
         if v is None:
-            raise ConfigError(where, f"the FMU has no variable '{name}'")
+            raise ParameterError(where, f"the FMU has no variable '{name}'")
         if v.variability == "constant" or not (
                 v.causality in ("parameter", "input")
                 or v.initial in ("exact", "approx")):
-            raise ConfigError(where, f"variable '{name}' ({v.causality}, "
-                                     f"{v.variability}, initial = {v.initial}) takes no "
-                                     f"start value")
+            raise ParameterError(where, f"variable '{name}' ({v.causality}, "
+                                        f"{v.variability}, initial = {v.initial}) takes no "
+                                        f"start value")
         if v.type not in ("Real", "Integer", "Boolean"):
-            raise ConfigError(where, f"variable '{name}' is of type {v.type}; start "
-                                     f"values are numbers")
+            raise ParameterError(where, f"variable '{name}' is of type {v.type}; start "
+                                        f"values are numbers")
         if isinstance(value, bool) != (v.type == "Boolean") or not isinstance(
                 value, (bool, int, float, np.integer, np.floating)):
-            raise ConfigError(where, f"expected a {v.type.lower()} value for '{name}', "
-                                     f"got {value!r}")
+            raise ParameterError(where, f"expected a {v.type.lower()} value for '{name}', "
+                                        f"got {value!r}")
         if v.type == "Integer" and float(value) != int(value):
-            raise ConfigError(where, f"expected an integer for '{name}', got {value!r}")
+            raise ParameterError(where, f"expected an integer for '{name}', got {value!r}")
         if not math.isfinite(float(value)):
-            raise ConfigError(where, f"expected a finite number, got {value!r}")
+            raise ParameterError(where, f"expected a finite number, got {value!r}")
         out[name] = (v.type, v.valueReference, float(value) if v.type == "Real" else value)
     return out

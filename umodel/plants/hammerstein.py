@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ParameterError
 from .base import Plant, recursion_stable, recursion_steady_state
 
 __all__ = ["HammersteinPlant", "heat_exchanger", "HEAT_EXCHANGER_POLY",
@@ -91,10 +91,18 @@ class HammersteinPlant(Plant):
 
     @classmethod
     def from_arrays(cls, poly, a, b, u_min, u_max, kind="hammerstein"):
-        """Build from nested lists, checking shapes (errors name the config key)."""
+        """Build from nested lists, checking shapes.
+
+        Raises
+        ------
+        ParameterError
+            ``HammersteinPlant.b`` when ``b`` is not a non-empty list of ``p x m``
+            matrices.
+        """
         b = np.asarray(b, float)
         if b.ndim != 3 or b.shape[0] < 1:
-            raise ConfigError("plant.b", "expected a non-empty list of p x m matrices")
+            raise ParameterError("HammersteinPlant.b",
+                                 "expected a non-empty list of p x m matrices")
         p, m = b.shape[1:]
         a = np.asarray(a, float).reshape(-1, p, p) if len(a) else np.zeros((0, p, p))
         poly = np.asarray(poly, float)

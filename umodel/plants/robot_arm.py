@@ -52,7 +52,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .._jitcache import numba_cache
-from ..errors import ConfigError, UnreachableError
+from ..errors import ParameterError, UnreachableError
 from .base import Plant
 from .kinematics import ArmGeometry
 
@@ -174,33 +174,38 @@ _NONNEG = ("m_elbow", "m_tip", "b1", "b2", "fc1", "fc2", "gravity", "string_k1",
 MAX_PARAM = 1e6
 
 
-def check_params(p: ArmParams, path: str = "plant") -> None:
-    """Raise :class:`ConfigError` naming the key of any non-physical parameter."""
+def check_params(p: ArmParams) -> None:
+    """Raise :class:`ParameterError` naming (``ArmParams.<field>``) any non-physical
+    parameter."""
     for name in _POSITIVE:
         v = getattr(p, name)
         if not (math.isfinite(v) and v > 0):
-            raise ConfigError(f"{path}.{name}", f"expected a number > 0, got {v}")
+            raise ParameterError(f"ArmParams.{name}", f"expected a number > 0, got {v}")
         if v > MAX_PARAM:
-            raise ConfigError(f"{path}.{name}", f"expected a number <= {MAX_PARAM:g}, got {v}")
+            raise ParameterError(f"ArmParams.{name}", f"expected a number <= {MAX_PARAM:g}, "
+                                                      f"got {v}")
     for name in _NONNEG:
         v = getattr(p, name)
         if not (math.isfinite(v) and v >= 0):
-            raise ConfigError(f"{path}.{name}", f"expected a number >= 0, got {v}")
+            raise ParameterError(f"ArmParams.{name}", f"expected a number >= 0, got {v}")
         if v > MAX_PARAM:
-            raise ConfigError(f"{path}.{name}", f"expected a number <= {MAX_PARAM:g}, got {v}")
+            raise ParameterError(f"ArmParams.{name}", f"expected a number <= {MAX_PARAM:g}, "
+                                                      f"got {v}")
     if not 0 <= p.sensor_seed < 2 ** 63:
-        raise ConfigError(f"{path}.sensor_seed", f"expected an integer 0 .. 2**63-1, got "
-                                                 f"{p.sensor_seed}")
+        raise ParameterError("ArmParams.sensor_seed", f"expected an integer 0 .. 2**63-1, got "
+                                                      f"{p.sensor_seed}")
     if not 0 < p.q1_limit <= math.pi:
-        raise ConfigError(f"{path}.q1_limit_deg", "expected 0 < limit <= 180 deg")
+        raise ParameterError("ArmParams.q1_limit", "expected 0 < limit <= 180 deg")
     if not 0 < p.q2_limit <= math.pi:
-        raise ConfigError(f"{path}.q2_limit_deg", "expected 0 < limit <= 180 deg")
+        raise ParameterError("ArmParams.q2_limit", "expected 0 < limit <= 180 deg")
     if not 2 <= p.adc_bits <= 24:
-        raise ConfigError(f"{path}.adc_bits", f"expected 2 .. 24 bits, got {p.adc_bits}")
+        raise ParameterError("ArmParams.adc_bits", f"expected 2 .. 24 bits, got {p.adc_bits}")
     if p.pot_range1 < 2 * p.q1_limit:
-        raise ConfigError(f"{path}.pot_range1", "the potentiometer must cover the joint range")
+        raise ParameterError("ArmParams.pot_range1", "the potentiometer must cover the joint "
+                                                     "range")
     if p.pot_range2 < 2 * p.q2_limit:
-        raise ConfigError(f"{path}.pot_range2", "the potentiometer must cover the joint range")
+        raise ParameterError("ArmParams.pot_range2", "the potentiometer must cover the joint "
+                                                     "range")
 
 
 # ------------------------------------------------------------- pure dynamics
@@ -364,13 +369,13 @@ class RobotArm(Plant):
 
     def __post_init__(self):
         if self.load not in ("none", "strings"):
-            raise ConfigError("plant.load", f"expected 'none' or 'strings', got {self.load!r}")
+            raise ParameterError("RobotArm.load", f"expected 'none' or 'strings', got {self.load!r}")
         if not (math.isfinite(self.string_stiffness_scale) and self.string_stiffness_scale >= 0):
-            raise ConfigError("plant.string_stiffness_scale", "expected a number >= 0")
+            raise ParameterError("RobotArm.string_stiffness_scale", "expected a number >= 0")
         if not (math.isfinite(self.dt) and self.dt > 0):
-            raise ConfigError("plant.dt", f"expected a number > 0, got {self.dt}")
+            raise ParameterError("RobotArm.dt", f"expected a number > 0, got {self.dt}")
         if self.substeps < 1:
-            raise ConfigError("plant.substeps", "expected an integer >= 1")
+            raise ParameterError("RobotArm.substeps", "expected an integer >= 1")
         check_params(self.params)
         eff = self.params.with_string_scale(self.string_stiffness_scale)
         object.__setattr__(self, "p", 2)
@@ -387,7 +392,7 @@ class RobotArm(Plant):
         # resolve oscillations (h omega <= 1) so that the sample is honestly integrated
         if h * lam > 1.0:
             key, why = self._too_fast_key(h)
-            raise ConfigError(key, f"sample time {self.dt:g} s with {self.substeps} "
+            raise ParameterError(key, f"sample time {self.dt:g} s with {self.substeps} "
                                    f"RK4 substeps gives h = {h:.3g} s, too long for the "
                                    f"arm's fastest rate {lam:.3g} 1/s{why} (need h <= "
                                    f"{1.0 / lam:.3g} s: lower dt or raise substeps)")
@@ -403,14 +408,14 @@ class RobotArm(Plant):
         """The key to name when the sample is too long for the fastest rate: the strings'
         stiffness when the arm without strings would be fine at ``h``, else ``dt``."""
         if self.load != "strings":
-            return "plant.dt", ""
+            return "RobotArm.dt", ""
         bare = _consts(self._eff, False, motors=not self.motor_torque_off)
         if h * self._fastest_rate(bare) > 1.0:
-            return "plant.dt", ""
+            return "RobotArm.dt", ""
         given = [k for k in ("string_k1", "string_k2", "string_r1", "string_r2")
                  if getattr(self.params, k) != getattr(ARM_DEFAULTS, k)]
-        key = ("plant.string_stiffness_scale" if self.string_stiffness_scale != 1.0
-               or not given else f"plant.{given[0]}")
+        key = ("RobotArm.string_stiffness_scale" if self.string_stiffness_scale != 1.0
+               or not given else f"ArmParams.{given[0]}")
         return key, " set by the strings' stiffness"
 
     # ---------------------------------------------------------------- facts

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ConfigError, DimensionError
+from ..errors import DimensionError, UnreachableError
 from ..plants.base import Plant
 
 __all__ = ["steps", "random_steps", "reachable_steps", "hold_levels", "sine", "multisine",
@@ -39,13 +39,19 @@ def reachable_steps(plant: Plant, hold: int, n: int, rng: np.random.Generator,
 
     A constant input is drawn uniformly inside the limits (shrunk by ``margin`` of the
     range at each end) for each hold, and its steady-state output is the level.
+
+    Raises
+    ------
+    UnreachableError
+        The plant has no steady state to draw levels from (its ``reachable_levels``
+        failed).
     """
     k = -(-n // hold)
     try:
         levels = plant.reachable_levels(rng, k, margin)
-    except Exception as exc:  # noqa: BLE001 - any plant failure is a config problem here
-        raise ConfigError("reference.type",
-                          f"'reachable-steps' needs a plant with a steady state: {exc}")
+    except Exception as exc:  # noqa: BLE001 - any plant failure means: no steady state
+        raise UnreachableError(f"'reachable-steps' needs a plant with a steady state: "
+                               f"{exc}") from exc
     return hold_levels(levels, hold, n)
 
 
