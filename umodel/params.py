@@ -23,7 +23,7 @@ from typing import Any
 from .errors import ParameterError
 
 __all__ = ["param", "ParamSpec", "spec_of", "check_fields", "check_value", "MAX_STEPS",
-           "MAX_LAGS", "MAX_RBF_NEURONS", "MAX_NEWTON_ITER"]
+           "MAX_LAGS", "MAX_RBF_NEURONS", "MAX_NEWTON_ITER", "MAX_PHYSICAL"]
 
 #: upper bounds that keep a run's memory and time sane (docs/contract.md, bounds):
 #: samples of one run (steps, every hold, start-up and probing counts) ...
@@ -34,6 +34,10 @@ MAX_LAGS = 100
 MAX_RBF_NEURONS = 1000
 #: ... and Newton iterations per sample
 MAX_NEWTON_ITER = 1000
+#: largest value of a physical parameter of a plant model (SI units): far past any bench
+#: rig, and small enough that inertias and energies (products of four parameters) stay
+#: finite
+MAX_PHYSICAL = 1e6
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UnreachableError
+from ..params import MAX_PHYSICAL, param
 
 __all__ = ["ArmGeometry", "forward", "inverse", "inverse_all", "random_targets",
            "JointLimitError"]
@@ -38,16 +39,18 @@ class JointLimitError(UnreachableError):
 
 @dataclass(frozen=True)
 class ArmGeometry:
-    """Link lengths and joint limits of the two-link arm."""
+    """Link lengths and joint limits of the two-link arm (paper Section 6.1)."""
 
-    l1: float = 0.30
-    """Primary link length (m), paper Section 6.1."""
-    l2: float = 0.19
-    """Secondary link length (m), paper Section 6.1."""
-    q1_limit: float = math.radians(60.0)
-    """Primary joint limit ``|theta1| <= q1_limit`` (rad): +/-60 deg, paper Section 6.1."""
-    q2_limit: float = math.pi
-    """Secondary joint limit ``|theta2| <= q2_limit`` (rad): +/-180 deg, paper Section 6.1."""
+    l1: float = param(0.30, doc="primary link length (m), paper Section 6.1", min=0,
+                      strict_min=True, max=MAX_PHYSICAL)
+    l2: float = param(0.19, doc="secondary link length (m), paper Section 6.1", min=0,
+                      strict_min=True, max=MAX_PHYSICAL)
+    q1_limit: float = param(math.radians(60.0), doc="primary joint limit "
+                            "`|theta1| <= q1_limit` (rad): +/-60 deg, paper Section 6.1",
+                            min=0, strict_min=True, max=math.pi)
+    q2_limit: float = param(math.pi, doc="secondary joint limit `|theta2| <= q2_limit` "
+                            "(rad): +/-180 deg, paper Section 6.1", min=0, strict_min=True,
+                            max=math.pi)
 
     @property
     def reach(self) -> tuple[float, float]:
