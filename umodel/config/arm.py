@@ -1,25 +1,13 @@
 """Configuration of the robot arm (``[plant] type = "robot-arm"``) and its references
 (``[reference] type = "workspace-steps"``).
 
-Plant keys (all optional)::
-
-    load = "none" | "strings"          the elastic-string load of Section 6.1
-    string_stiffness_scale = 1.0       multiplies the documented string stiffnesses
-    dt = 0.1                           sample time (s), see RobotArm; 1e-6 .. 10
-    substeps = 8                       RK4 steps per sample
-    q1_limit_deg = 60, q2_limit_deg = 180
-    any other field of :class:`~umodel.plants.robot_arm.ArmParams` by its name
-    (l1, l2, m1, m2, m_elbow, m_tip, jr1, jr2, km1, km2, r1, r2, v_supply, b1, b2, fc1,
-    fc2, coulomb_velocity, gravity, string_k1, string_k2, string_r1, string_r2,
-    string_d0, adc_bits, pot_range1, pot_range2, pot_noise, sensor_seed)
-
-Reference keys::
-
-    hold_s = 4.0            seconds each target is held (the paper's 4 s); at most
-                            MAX_STEPS sample times
-    margin_deg = 5.0        random targets keep this far inside the joint limits
-    targets = [[x, y], ...] optional explicit tip targets (m), cycled; else random
-    elbow = "nearest"       "nearest" (to the previous set point), "up" (+1) or "down" (-1)
+The plant keys are the fields of :class:`~umodel.plants.robot_arm.RobotArm` (``load``,
+``string_stiffness_scale``, ``dt``, ``substeps``) and of
+:class:`~umodel.plants.arm_params.ArmParams` by name (the joint limits in degrees:
+``q1_limit_deg``, ``q2_limit_deg``), all optional: :data:`ARM_KEYS`, made from the
+fields' declarations, so the arm's own checks, this reader and the docs' table agree. A
+:class:`~umodel.errors.ParameterError` of the arm (``ArmParams.m1``) is reported on its
+key (``plant.m1``). The reference keys are :data:`WORKSPACE_KEYS`.
 """
 
 from __future__ import annotations
@@ -33,81 +21,93 @@ from ..errors import ConfigError, ParameterError, UnreachableError
 from ..plants.kinematics import inverse, random_targets
 from ..plants.robot_arm import ARM_DEFAULTS, ArmParams, RobotArm
 from ..signals.references import hold_levels
+from .keys import field_key, key, path_of, read
 from .run import MAX_STEPS, REFERENCE_MAKERS, register_plant, register_reference
-from .schema import MAX_INT, Table, get_float, get_int, get_matrix, get_str
+from .schema import Table, get_matrix
 
-__all__ = ["arm_plant", "workspace_reference", "workspace_targets"]
+__all__ = ["arm_plant", "workspace_reference", "workspace_targets", "ARM_KEYS",
+           "WORKSPACE_KEYS"]
 
-_INT_FIELDS = {"adc_bits": (2, 24), "sensor_seed": (0, MAX_INT)}
-#: sample times of the arm (s): a 1 MHz loop to one sample per 10 s
-DT_RANGE = (1e-6, 10.0)
-#: largest ``string_stiffness_scale`` (strings a million times the documented ones)
-MAX_STRING_SCALE = 1e6
 _ELBOWS = {"nearest": None, "up": 1, "down": -1}
+_LIMIT_DOC = {"q1_limit": "primary joint limit `|theta1|` (deg): +/-60, paper Section 6.1",
+              "q2_limit": "secondary joint limit `|theta2|` (deg): +/-180, paper Section 6.1"}
 
 
-@register_plant("robot-arm")
+def _param_key(name: str):
+    if name in _LIMIT_DOC:
+        return field_key(ArmParams, name, f"{name}_deg", checked=False, degrees=True,
+                         doc=_LIMIT_DOC[name])
+    # the arm checks its numbers (ArmParams.<field>, named for the key); the integers are
+    # checked as they are read
+    spec = next(f.metadata["param"] for f in fields(ArmParams) if f.name == name)
+    return field_key(ArmParams, name, checked=spec.kind is int)
+
+
+#: ``[plant] type = "robot-arm"``: the arm's options, then its physical parameters
+ARM_KEYS = (*(field_key(RobotArm, n) for n in ("load", "string_stiffness_scale", "dt",
+                                               "substeps")),
+            *(_param_key(f.name) for f in fields(ArmParams)))
+
+#: ``[reference] type = "workspace-steps"``
+WORKSPACE_KEYS = (
+    key("hold_s", 4.0, min=0.0, strict_min=True,
+        doc="seconds each target is held (the paper's 4 s): at least one sample time, at "
+            "most 1e6 sample times"),
+    key("margin_deg", 5.0, min=0.0,
+        doc="random targets keep this far (deg) inside the joint limits; below the "
+            "smallest limit"),
+    key("elbow", "nearest", choices=list(_ELBOWS),
+        doc="the inverse kinematics' solution: `nearest` to the previous set point, `up` "
+            "(+1) or `down` (-1)"),
+    key("targets", None, kind=None, form="a matrix, one row `[x, y]` (m) per target",
+        shown="random",
+        doc="explicit tip targets, cycled; without them, random targets in the reachable "
+            "workspace"),
+)
+_W = {k.name: k for k in WORKSPACE_KEYS}
+
+
+@register_plant("robot-arm", ARM_KEYS)
 def arm_plant(t: Table) -> RobotArm:
-    """Build the arm from its ``[plant]`` table (keys in the module doc)."""
-    load = get_str(t, "load", default="none", choices=["none", "strings"])
-    scale = get_float(t, "string_stiffness_scale", default=1.0, min_value=0.0,
-                      max_value=MAX_STRING_SCALE)
-    dt = get_float(t, "dt", default=0.1, min_value=DT_RANGE[0], max_value=DT_RANGE[1])
-    substeps = get_int(t, "substeps", default=8, min_value=1, max_value=1000)
-    over = {}
-    for f in fields(ArmParams):
-        name = f.name
-        if name in ("q1_limit", "q2_limit"):
-            key = name + "_deg"
-            if key in t:
-                over[name] = math.radians(get_float(t, key))
-            t.raw(key, None)
-            continue
-        if name not in t:
-            t.raw(name, None)
-            continue
-        if name in _INT_FIELDS:
-            lo, hi = _INT_FIELDS[name]
-            over[name] = get_int(t, name, min_value=lo, max_value=hi)
+    """Build the arm from its ``[plant]`` table (:data:`ARM_KEYS`)."""
+    options, over = {}, {}
+    for k in ARM_KEYS:
+        owner, _, name = k.sets.partition(".")
+        if owner == "RobotArm":
+            options[name] = read(t, k)
+        elif k.name in t:
+            over[name] = read(t, k)
         else:
-            over[name] = get_float(t, name)
+            t.raw(k.name, None)                        # read: not an unknown key
     params = ArmParams(**{**{f.name: getattr(ARM_DEFAULTS, f.name) for f in fields(ArmParams)},
                           **over})
     t.finish()
     try:
-        return RobotArm(params=params, load=load, string_stiffness_scale=scale, dt=dt,
-                        substeps=substeps)
+        return RobotArm(params=params, **options)
     except ParameterError as exc:
-        raise ConfigError(arm_key(exc.name, t.path), exc.detail) from None
+        raise ConfigError(path_of(exc.name, ARM_KEYS, t.path), exc.detail) from None
 
 
-def arm_key(name: str, table: str = "plant") -> str:
-    """The key of a parameter of the arm (``ArmParams.q1_limit`` -> ``plant.q1_limit_deg``,
-    ``RobotArm.dt`` -> ``plant.dt``)."""
-    field = name.partition(".")[2]
-    return f"{table}.{field}_deg" if field in ("q1_limit", "q2_limit") else f"{table}.{field}"
-
-
-@register_reference("workspace-steps")
+@register_reference("workspace-steps", WORKSPACE_KEYS)
 def workspace_reference(t: Table, plant) -> dict:
     """Check a ``workspace-steps`` table; explicit targets are solved here, so a bad one
     fails at load time with its key."""
     if not isinstance(plant, RobotArm):
         raise ConfigError(t.key("type"), f"'workspace-steps' is for plant type 'robot-arm', "
                                          f"not {plant.kind!r}")
-    hold_s = get_float(t, "hold_s", default=4.0, min_value=0.0, strict_min=True)
+    hold_s = read(t, _W["hold_s"])
     if hold_s < plant.dt:
         raise ConfigError(t.key("hold_s"), f"expected at least one sample time "
                                            f"({plant.dt:g} s), got {hold_s:g}")
     if hold_s / plant.dt > MAX_STEPS:
         raise ConfigError(t.key("hold_s"), f"expected at most {MAX_STEPS} sample times "
                                            f"({MAX_STEPS * plant.dt:g} s), got {hold_s:g}")
-    margin = math.radians(get_float(t, "margin_deg", default=5.0, min_value=0.0))
+    margin = math.radians(read(t, _W["margin_deg"]))
     lim = plant.geometry.limits
     if margin >= lim.min():
         raise ConfigError(t.key("margin_deg"), f"must be below the smallest joint limit "
                                                f"({math.degrees(lim.min()):.1f} deg)")
-    elbow = _ELBOWS[get_str(t, "elbow", default="nearest", choices=list(_ELBOWS))]
+    elbow = _ELBOWS[read(t, _W["elbow"])]
     targets = get_matrix(t, "targets", shape=(None, 2), default=None)
     joints = None
     if targets is not None:
@@ -119,7 +119,7 @@ def workspace_reference(t: Table, plant) -> dict:
             except UnreachableError as exc:
                 raise ConfigError(f"{t.key('targets')}[{i}]", str(exc))
             prev = joints[i]
-    t.finish({"type", "hold_s", "margin_deg", "elbow", "targets"})
+    t.finish({"type", *_W})
     return {"hold_s": hold_s, "margin": margin, "elbow": elbow, "targets": targets,
             "joints": joints}
 

@@ -12,17 +12,101 @@ from ..errors import ConfigError, UModelError
 from ..model import UModel
 from ..plants import HammersteinPlant, UModelPlant, heat_exchanger
 from ..plants.base import recursion_steady_state
+from .keys import key, read
 from .run import MAX_RECORDED_VALUES, MAX_STEPS, register_plant, register_reference
-from .schema import (Table, get_bool, get_float, get_int, get_matrix, get_matrix_list,
-                     get_padded_rows, get_vector)
+from .schema import Table, get_matrix, get_matrix_list, get_padded_rows
 
-__all__ = ["steady_state_range"]
+__all__ = ["steady_state_range", "HEAT_EXCHANGER_KEYS", "HAMMERSTEIN_KEYS", "UMODEL_KEYS",
+           "STEPS_KEYS", "RANDOM_STEPS_KEYS", "REACHABLE_STEPS_KEYS"]
+
+
+def _names(keys) -> set[str]:
+    return {"type", *(k.name for k in keys)}
+
+
+# ------------------------------------------------------------- the key tables
+_U_MIN = key("u_min", kind=np.ndarray, form="`m` numbers", doc="lower actuator limits")
+_U_MAX = key("u_max", kind=np.ndarray, form="`m` numbers, each > `u_min`",
+             doc="upper actuator limits")
+
+
+#: ``[plant] type = "heat-exchanger"`` (:func:`umodel.plants.heat_exchanger`)
+HEAT_EXCHANGER_KEYS = (
+    key("u_min", None, kind=np.ndarray, form="2 numbers", shown="`[0, 0]`",
+        doc="lower valve limits: normalised openings; the range contains the "
+            "nonlinearity's minimum near 0.26, so the inverse meets both branches and a "
+            "zero derivative as the paper's plant does"),
+    key("u_max", None, kind=np.ndarray, form="2 numbers, each > `u_min`", shown="`[1, 1]`",
+        doc="upper valve limits"),
+    key("cubic", 24.201, doc="the `u^3` coefficient of the static nonlinearity (paper "
+                             "Section 6.2; some sources quote -24.201)"),
+)
+
+_A = key("a", [], kind=None, shown="none", form="a list of `p x p` matrices",
+         doc="output coefficients: `y(t) = sum_k a[k] @ y(t-1-k) + ...`; the recursion "
+             "must be stable (spectral radius < 1)")
+
+#: ``[plant] type = "hammerstein"`` (docs/contract.md, section 1)
+HAMMERSTEIN_KEYS = (
+    key("poly", kind=None, form="`m` lists of at least 2 numbers",
+        doc="one polynomial per input, constant first: `x_i(t) = sum_k c_k u_i(t-1)**k`"),
+    _A,
+    key("b", kind=None, form="a non-empty list of `p x m` matrices",
+        doc="input coefficients: `y(t) = ... + sum_k b[k] @ x(t-k) + v(t)`"),
+    _U_MIN,
+    _U_MAX,
+)
+
+#: ``[plant] type = "umodel"`` (docs/contract.md, section 1)
+UMODEL_KEYS = (
+    key("c0", kind=np.ndarray, form="`p` numbers", doc="the constant of the U-model"),
+    _A,
+    key("coefficients", kind=None, form="a non-empty list of `p x m` matrices",
+        doc="`C_1 ... C_M`: `y(t) = c0 + sum_k a[k] @ y(t-1-k) + sum_j C_j @ (u(t-1) ** j)"
+            " + v(t)`"),
+    _U_MIN,
+    _U_MAX,
+)
+
+_HOLD = key("hold", kind=int, min=1, max=MAX_STEPS, doc="samples each level is held")
+_ALLOW = key("allow_unreachable", False,
+             doc="accept levels outside the plant's steady-state range (else refused: no "
+                 "input holds them)")
+
+#: ``[reference] type = "steps"``
+STEPS_KEYS = (
+    key("levels", kind=None, form="a matrix, one row of `p` numbers per level",
+        doc="the levels, repeated cyclically"),
+    _HOLD,
+    _ALLOW,
+)
+
+#: ``[reference] type = "random-steps"``
+RANDOM_STEPS_KEYS = (
+    key("low", kind=np.ndarray, form="`p` numbers", doc="least level, per output"),
+    key("high", kind=np.ndarray, form="`p` numbers, each >= `low`",
+        doc="greatest level, per output: levels uniform in `[low, high]`"),
+    _HOLD,
+    _ALLOW,
+)
+
+#: ``[reference] type = "reachable-steps"``
+REACHABLE_STEPS_KEYS = (
+    _HOLD,
+    key("margin", 0.1, min=0.0, max=0.49,
+        doc="the constant inputs are drawn in the limits shrunk by this fraction of the "
+            "range at each end; the levels are the steady states they hold"),
+)
+_K = {t: {k.name: k for k in keys} for t, keys in (
+    ("heat-exchanger", HEAT_EXCHANGER_KEYS), ("hammerstein", HAMMERSTEIN_KEYS),
+    ("umodel", UMODEL_KEYS), ("steps", STEPS_KEYS), ("random-steps", RANDOM_STEPS_KEYS),
+    ("reachable-steps", REACHABLE_STEPS_KEYS))}
 
 
 # ------------------------------------------------------------------ plants
 def _limits(t: Table, m: int | None):
-    u_min = get_vector(t, "u_min", length=m)
-    u_max = get_vector(t, "u_max", length=u_min.size)
+    u_min = read(t, _U_MIN, length=m)
+    u_max = read(t, _U_MAX, length=u_min.size)
     bad = np.flatnonzero(u_min >= u_max)
     if bad.size:
         i = int(bad[0])
@@ -47,7 +131,7 @@ def _rows_hint(v):
     return _len_hint(v[0]) if _len_hint(v) else None
 
 
-@register_plant("hammerstein")
+@register_plant("hammerstein", HAMMERSTEIN_KEYS)
 def _hammerstein(t: Table):
     # the shape b must have, from the other keys: p from a[0], m from the limits / poly;
     # so a 2x2 plant with a 2x3 b[0] is reported on b[0] (docs/contract.md section 3)
@@ -66,18 +150,19 @@ def _hammerstein(t: Table):
     return plant
 
 
-@register_plant("heat-exchanger")
+@register_plant("heat-exchanger", HEAT_EXCHANGER_KEYS)
 def _heat_exchanger(t: Table):
-    u_min = get_vector(t, "u_min", length=2, default=None)
-    u_max = get_vector(t, "u_max", length=2, default=None)
-    cubic = get_float(t, "cubic", default=24.201)
+    k = _K["heat-exchanger"]
+    u_min = read(t, k["u_min"], length=2)
+    u_max = read(t, k["u_max"], length=2)
+    cubic = read(t, k["cubic"])
     plant = heat_exchanger(u_min, u_max, cubic)
     if np.any(plant.u_min >= plant.u_max):
         raise ConfigError(t.key("u_min"), "u_min must be < u_max")
     return plant
 
 
-@register_plant("umodel")
+@register_plant("umodel", UMODEL_KEYS)
 def _umodel(t: Table):
     # shape hints as for "hammerstein": p from c0 and a[0], m from the limits
     d = t.data
@@ -85,7 +170,7 @@ def _umodel(t: Table):
         _agreed(_len_hint(d.get("c0")), _rows_hint(d.get("a"))),
         _agreed(_len_hint(d.get("u_min")), _len_hint(d.get("u_max")))))
     p, m = coeffs[0].shape
-    c0 = get_vector(t, "c0", length=p)
+    c0 = read(t, _K["umodel"]["c0"], length=p)
     a = get_matrix_list(t, "a", shape=(p, p), default=[], allow_empty=True)
     u_min, u_max = _limits(t, m)
     plant = UModelPlant(c0=c0, a=np.asarray(a, float).reshape(-1, p, p),
@@ -97,14 +182,14 @@ def _umodel(t: Table):
 
 
 # -------------------------------------------------------------- references
-@register_reference("steps")
+@register_reference("steps", STEPS_KEYS)
 def _steps(t: Table, plant):
     levels = get_matrix(t, "levels", shape=(None, plant.p))
     _within_output_range(t, "levels", levels, plant)
-    if not get_bool(t, "allow_unreachable", default=False):
+    if not read(t, _ALLOW):
         _within_steady_state_range(t, "levels", levels, plant)
-    hold = get_int(t, "hold", min_value=1, max_value=MAX_STEPS)
-    t.finish({"type", "levels", "hold", "allow_unreachable"})
+    hold = read(t, _HOLD)
+    t.finish(_names(STEPS_KEYS))
     return {"levels": levels, "hold": hold}
 
 
@@ -254,27 +339,28 @@ def _check_recorded_size(steps: int, plant, controller):
                                    f"or a smaller model (degree, lags, rbf_neurons)")
 
 
-@register_reference("random-steps")
+@register_reference("random-steps", RANDOM_STEPS_KEYS)
 def _random_steps(t: Table, plant):
-    low = get_vector(t, "low", length=plant.p)
-    high = get_vector(t, "high", length=plant.p)
+    k = _K["random-steps"]
+    low = read(t, k["low"], length=plant.p)
+    high = read(t, k["high"], length=plant.p)
     if np.any(low > high):
         raise ConfigError(t.key("low"), "low must be <= high")
     _within_output_range(t, "low", low, plant)
     _within_output_range(t, "high", high, plant)
-    if not get_bool(t, "allow_unreachable", default=False):
+    if not read(t, _ALLOW):
         _within_steady_state_range(t, "low", low, plant)
         _within_steady_state_range(t, "high", high, plant)
-    hold = get_int(t, "hold", min_value=1, max_value=MAX_STEPS)
-    t.finish({"type", "low", "high", "hold", "allow_unreachable"})
+    hold = read(t, _HOLD)
+    t.finish(_names(RANDOM_STEPS_KEYS))
     return {"low": low, "high": high, "hold": hold}
 
 
-@register_reference("reachable-steps")
+@register_reference("reachable-steps", REACHABLE_STEPS_KEYS)
 def _reachable(t: Table, plant):
-    hold = get_int(t, "hold", min_value=1, max_value=MAX_STEPS)
-    margin = get_float(t, "margin", default=0.1, min_value=0.0, max_value=0.49)
-    t.finish({"type", "hold", "margin"})
+    hold = read(t, _HOLD)
+    margin = read(t, _K["reachable-steps"]["margin"])
+    t.finish(_names(REACHABLE_STEPS_KEYS))
     try:
         plant.steady_state(plant.rest_input())
     except Exception as exc:  # noqa: BLE001

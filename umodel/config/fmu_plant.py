@@ -22,13 +22,35 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import ConfigError, ParameterError
-from .schema import Table, describe, get_float, get_str, get_table, get_vector, join
+from .keys import key, path_of, read
+from .schema import Table, describe, get_float, join
 
 __all__ = ["parse_fmu_plant", "FMU_KEYS"]
 
-#: the keys of an FMU plant table (besides the ``type`` and ``noise_snr_db`` of every plant)
-FMU_KEYS = ("path", "inputs", "outputs", "u_min", "u_max", "dt", "start")
+#: the keys of an FMU plant table (besides the ``type`` and ``noise_snr_db`` of every
+#: plant); each sets the argument of :class:`~umodel.plants.fmu.FMUPlant` of its name
+FMU_KEYS = (
+    key("path", kind=str, form="a `.fmu` file", sets="FMUPlant.path",
+        doc="an FMI 2.0 co-simulation FMU with a binary for this platform, relative to the "
+            "config file"),
+    key("inputs", kind=None, form="a non-empty list of names", sets="FMUPlant.inputs",
+        doc="the FMU's Real input variables (or tunable parameters) driven by `u`, in "
+            "order"),
+    key("outputs", kind=None, form="a non-empty list of names", sets="FMUPlant.outputs",
+        doc="the FMU's Real variables read as `y`, in order"),
+    key("u_min", kind=np.ndarray, form="one number per input", sets="FMUPlant.u_min",
+        doc="lower actuator limits"),
+    key("u_max", kind=np.ndarray, form="one number per input, each > `u_min`",
+        sets="FMUPlant.u_max", doc="upper actuator limits"),
+    key("dt", kind=float, min=0.0, strict_min=True, sets="FMUPlant.dt",
+        doc="communication step (s): one sample of the plant"),
+    key("start", None, kind=dict, form="a table `{ name = value }`", sets="FMUPlant.start",
+        doc="start values set before initialisation (parameters, initial states, inputs)"),
+)
+_F = {k.name: k for k in FMU_KEYS}
 
 
 def _names(t: Table, key: str) -> list[str]:
@@ -63,7 +85,7 @@ def parse_fmu_plant(t: Table, base_dir: Path):
     """
     from ..plants.fmu import FMUPlant
 
-    raw = get_str(t, "path")
+    raw = read(t, _F["path"])
     path = Path(raw).expanduser()
     if not path.is_absolute():
         path = Path(base_dir) / path
@@ -73,10 +95,10 @@ def parse_fmu_plant(t: Table, base_dir: Path):
                              if not Path(raw).is_absolute() else ""))
     inputs = _names(t, "inputs")
     outputs = _names(t, "outputs")
-    u_min = get_vector(t, "u_min", length=len(inputs))
-    u_max = get_vector(t, "u_max", length=len(inputs))
-    dt = get_float(t, "dt", min_value=0.0, strict_min=True)
-    st = get_table(t, "start", default=None)
+    u_min = read(t, _F["u_min"], length=len(inputs))
+    u_max = read(t, _F["u_max"], length=len(inputs))
+    dt = read(t, _F["dt"])
+    st = read(t, _F["start"])
     start = None
     if st is not None:
         start = {}
@@ -86,11 +108,10 @@ def parse_fmu_plant(t: Table, base_dir: Path):
                 start[name] = v
             else:
                 start[name] = get_float(st, name)
-    t.finish(t._used | {"type", "noise_snr_db"})
+    t.finish({"type", "noise_snr_db", *_F})
     try:
         return FMUPlant(path, inputs, outputs, u_min, u_max, dt, start=start)
     except ParameterError as exc:
         # FMUPlant names its arguments ("FMUPlant.outputs[0]", "FMUPlant.start.h1"): the
         # same names under the table's path
-        raise ConfigError(join(t.path, exc.name.removeprefix("FMUPlant.")),
-                          exc.detail) from None
+        raise ConfigError(path_of(exc.name, FMU_KEYS, t.path), exc.detail) from None

@@ -26,6 +26,7 @@ from ..model import UModel
 from ..plants import UModelPlant
 from ..signals import random_steps, reachable_steps, steps as steps_reference, white_noise
 from .controllers import make_controller
+from .keys import PLANT_KEYS, REFERENCE_KEYS, key, read
 from .schema import (MAX_DEPTH, Table, check_depth, get_bool, get_float, get_int,
                      get_str, get_table,
                      get_vector)
@@ -62,18 +63,36 @@ def config_dir() -> Path | None:
     return _CONFIG_DIR.get()
 
 
-def register_plant(name):
+def register_plant(name, keys=None):
+    """Register ``fn(table) -> Plant`` as ``[plant] type = name``; ``keys`` (a tuple of
+    :class:`~umodel.config.keys.Key`) are the keys it reads: their table in the docs, and
+    every other key of the table is refused with a did-you-mean. Without ``keys`` the
+    keys the builder read are the allowed ones."""
     def deco(fn):
         PLANTS[name] = fn
+        if keys is not None:
+            PLANT_KEYS[name] = tuple(keys)
         return fn
     return deco
 
 
-def register_reference(name):
+def register_reference(name, keys=None):
+    """Register ``fn(table, plant) -> dict`` as ``[reference] type = name`` (``keys`` as
+    for :func:`register_plant`)."""
     def deco(fn):
         REFERENCES[name] = fn
+        if keys is not None:
+            REFERENCE_KEYS[name] = tuple(keys)
         return fn
     return deco
+
+
+#: the keys every ``[plant]`` table takes, besides ``type`` and its type's own
+COMMON_PLANT_KEYS = (
+    key("noise_snr_db", None, kind=float, min=-100.0, max=300.0, shown="none (no noise)",
+        doc="white Gaussian output noise `v(t)`, its power `noise_snr_db` dB below the "
+            "reference's mean square (docs/contract.md, section 1)"),
+)
 
 
 @dataclass(frozen=True)
@@ -191,12 +210,16 @@ def _parse_config(raw: dict) -> RunConfig:
     seed = get_int(top, "seed", default=0, min_value=0)
     pt = get_table(top, "plant")
     ptype = get_str(pt, "type", choices=sorted(PLANTS))
-    snr = get_float(pt, "noise_snr_db", default=None, min_value=-100.0, max_value=300.0)
+    snr = read(pt, COMMON_PLANT_KEYS[0])
     plant = PLANTS[ptype](pt)
-    pt.finish(pt._used | {"type", "noise_snr_db"})
+    common = {"type", *(k.name for k in COMMON_PLANT_KEYS)}
+    own = PLANT_KEYS.get(ptype)
+    pt.finish(common | ({k.name for k in own} if own is not None else pt._used))
     rt = get_table(top, "reference")
     rtype = get_str(rt, "type", choices=sorted(REFERENCES))
     reference = REFERENCES[rtype](rt, plant)
+    own = REFERENCE_KEYS.get(rtype)
+    rt.finish({"type", *(k.name for k in own)} if own is not None else None)
     ct = get_table(top, "controller", default=None)
     controller = None
     if ct is not None:

@@ -42,10 +42,57 @@ import numpy as np
 from ..errors import ConfigError, DimensionError, UModelError
 from ..plants.base import Plant
 from ..signals.references import from_table, multisine, sine
+from .fmu_plant import FMU_KEYS
+from .keys import key, read
 from .run import REFERENCE_MAKERS, config_dir, register_plant, register_reference
-from .schema import Table, describe, get_float, get_str, get_table, get_vector
+from .schema import Table, describe
 
-__all__ = ["python_plant", "load_factory", "read_columns"]
+__all__ = ["python_plant", "load_factory", "read_columns", "PYTHON_KEYS", "FILE_KEYS",
+           "SINE_KEYS", "MULTISINE_KEYS"]
+
+#: ``[plant] type = "python"`` (docs/api.md)
+PYTHON_KEYS = (
+    key("factory", kind=str, form="`\"module:callable\"` or `\"file.py:callable\"`",
+        doc="makes the plant; the config file's folder is searched first, a file is "
+            "relative to it"),
+    key("params", None, kind=dict, form="a table", doc="keyword arguments of the factory"),
+    key("u_min", None, kind=np.ndarray, form="`m` numbers",
+        doc="lower actuator limits: required for a python-control system; for a "
+            "umodel.Plant, an override"),
+    key("u_max", None, kind=np.ndarray, form="`m` numbers, each > `u_min`",
+        doc="upper actuator limits (as `u_min`)"),
+    key("dt", None, kind=float, min=0.0, strict_min=True,
+        doc="sample time (s): required for a continuous-time python-control system; for a "
+            "umodel.Plant, an override"),
+    key("x0", None, kind=np.ndarray, form="one number per state",
+        doc="initial state of a python-control system"),
+)
+_P = {k.name: k for k in PYTHON_KEYS}
+
+#: ``[reference] type = "file"``
+FILE_KEYS = (
+    key("path", kind=str, form="a `.csv` or `.parquet` file",
+        doc="relative to the config file; one column per output in order, or columns named "
+            "as the outputs; an optional column `t` (s) is resampled to the plant's dt"),
+    key("interpolation", "hold", choices=["hold", "linear"],
+        doc="between the samples of `t`: the last value at or before each sample, or "
+            "linear; past the end the last value is held"),
+)
+_OFFSET = key("offset", kind=np.ndarray, form="`p` numbers", doc="mean level, per output")
+_PERIODIC = {k.name: k for k in (
+    _OFFSET,
+    key("amplitude", kind=np.ndarray, form="`p` numbers >= 0",
+        doc="amplitude (the peak deviation of a multisine), per output"),
+    key("period", kind=float, min=2.0, doc="period (samples)"),
+    key("phase", None, kind=np.ndarray, form="`p` numbers", shown="0",
+        doc="phase (radians), per output"),
+    key("periods", kind=np.ndarray, form="numbers >= 2",
+        doc="periods (samples) of the sines, summed with Schroeder phases"),
+)}
+#: ``[reference] type = "sine"``
+SINE_KEYS = tuple(_PERIODIC[n] for n in ("offset", "amplitude", "period", "phase"))
+#: ``[reference] type = "multisine"``
+MULTISINE_KEYS = tuple(_PERIODIC[n] for n in ("offset", "amplitude", "periods"))
 
 
 # ------------------------------------------------------------------ plants
@@ -121,12 +168,12 @@ def check_plant(plant, key: str = "plant.factory") -> Plant:
     return plant
 
 
-@register_plant("python")
+@register_plant("python", PYTHON_KEYS)
 def python_plant(t: Table):
     """``[plant] type = "python"`` (keys in the module doc)."""
     base = config_dir()
-    factory = load_factory(get_str(t, "factory"), base)
-    pt = get_table(t, "params", default=None)        # any keys: the factory's to check
+    factory = load_factory(read(t, _P["factory"]), base)
+    pt = read(t, _P["params"])                       # any keys: the factory's to check
     params = {} if pt is None else dict(pt.data)
     try:
         inspect.signature(factory).bind(**params)
@@ -140,10 +187,7 @@ def python_plant(t: Table):
         raise ConfigError(t.key("factory"), f"the factory raised: {exc}")
     except Exception as exc:  # noqa: BLE001 - the user's code
         raise ConfigError(t.key("factory"), f"the factory raised {type(exc).__name__}: {exc}")
-    u_min = get_vector(t, "u_min", default=None)
-    u_max = get_vector(t, "u_max", default=None)
-    dt = get_float(t, "dt", default=None, min_value=0.0, strict_min=True)
-    x0 = get_vector(t, "x0", default=None)
+    u_min, u_max, dt, x0 = (read(t, _P[n]) for n in ("u_min", "u_max", "dt", "x0"))
     if isinstance(obj, Plant):
         if x0 is not None:
             raise ConfigError(t.key("x0"), "x0 is for python-control systems; a umodel.Plant "
@@ -187,7 +231,7 @@ def python_plant(t: Table):
                                         f"{type(obj).__name__}")
 
 
-@register_plant("fmu")
+@register_plant("fmu", FMU_KEYS)
 def fmu_plant(t: Table):
     """``[plant] type = "fmu"`` (:mod:`umodel.config.fmu_plant`)."""
     from .fmu_plant import parse_fmu_plant
@@ -248,14 +292,14 @@ def read_columns(path: Path, key: str) -> dict:
     return {n: data[:, i] for i, n in enumerate(names)}
 
 
-@register_reference("file")
+@register_reference("file", FILE_KEYS)
 def _file(t: Table, plant):
-    raw = get_str(t, "path")
+    raw = read(t, FILE_KEYS[0])
     path = Path(raw)
     if not path.is_absolute():
         path = (config_dir() or Path.cwd()) / path
-    interp = get_str(t, "interpolation", default="hold", choices=["hold", "linear"])
-    t.finish({"type", "path", "interpolation"})
+    interp = read(t, FILE_KEYS[1])
+    t.finish({"type", *(k.name for k in FILE_KEYS)})
     columns = read_columns(path, t.key("path"))
     # checked here, with the names of the outputs, so a wrong file is a config error
     try:
@@ -271,29 +315,29 @@ def _make_file(spec, plant, n, rng):
 
 
 def _offset_amplitude(t: Table, plant):
-    offset = get_vector(t, "offset", length=plant.p)
-    amplitude = get_vector(t, "amplitude", length=plant.p)
+    offset = read(t, _PERIODIC["offset"], length=plant.p)
+    amplitude = read(t, _PERIODIC["amplitude"], length=plant.p)
     if np.any(amplitude < 0):
         raise ConfigError(t.key("amplitude"), "expected amplitudes >= 0")
     return offset, amplitude
 
 
-@register_reference("sine")
+@register_reference("sine", SINE_KEYS)
 def _sine(t: Table, plant):
     offset, amplitude = _offset_amplitude(t, plant)
-    period = get_float(t, "period", min_value=2.0)
-    phase = get_vector(t, "phase", length=plant.p, default=np.zeros(plant.p))
-    t.finish({"type", "offset", "amplitude", "period", "phase"})
+    period = read(t, _PERIODIC["period"])
+    phase = read(t, _PERIODIC["phase"], length=plant.p, default=np.zeros(plant.p))
+    t.finish({"type", *(k.name for k in SINE_KEYS)})
     return {"offset": offset, "amplitude": amplitude, "period": period, "phase": phase}
 
 
-@register_reference("multisine")
+@register_reference("multisine", MULTISINE_KEYS)
 def _multisine(t: Table, plant):
     offset, amplitude = _offset_amplitude(t, plant)
-    periods = get_vector(t, "periods")
+    periods = read(t, _PERIODIC["periods"])
     if np.any(periods < 2):
         raise ConfigError(t.key("periods"), "expected periods >= 2 samples")
-    t.finish({"type", "offset", "amplitude", "periods"})
+    t.finish({"type", *(k.name for k in MULTISINE_KEYS)})
     return {"offset": offset, "amplitude": amplitude, "periods": periods}
 
 
