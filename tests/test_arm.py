@@ -12,7 +12,7 @@ from umodel.control.pid import PIDController
 from umodel.errors import ConfigError, ParameterError, UnreachableError
 from umodel.plants.robot_arm import ARM_DEFAULTS, RobotArm, arm_energy
 from umodel.tuning import PID_TUNERS
-from umodel.tuning.arm import _pid_arm_run, pid_tuning_reference, tune_arm_pid
+from umodel.tuning.arm import pid_arm_errors, pid_tuning_reference, tune_arm_pid
 from umodel.simulation import simulate
 
 
@@ -99,11 +99,12 @@ def test_hard_stop_holds_the_joint():
 def test_sensor_reading_is_quantised_and_close():
     arm = RobotArm()
     rng = np.random.default_rng(0)
-    lsb = arm._lsb
+    lsb = arm.output_resolution
+    adc_lo = arm.kernel_args()[4]
     for k in range(200):
         q = rng.uniform(-1, 1, 2)
         y = arm.output((q[0], q[1], 0.0, 0.0, k))
-        codes = (y - arm._adc_lo) / lsb
+        codes = (y - adc_lo) / lsb
         np.testing.assert_allclose(codes, np.round(codes), atol=1e-6)
         assert np.all(np.abs(y - q) < lsb / 2 + 5 * arm.params.pot_noise)
 
@@ -193,10 +194,8 @@ def test_pid_kernel_equals_the_pid_controller():
     gains = tune_arm_pid(arm)
     ref = pid_tuning_reference(arm)
     res = simulate(arm, PIDController(gains, arm.u_min, arm.u_max), ref, None, len(ref) - 1)
-    err = np.empty((len(ref) - 1, 2))
-    cv, h, nsub, noise, lo, lsb, top = arm.kernel_args()
-    _pid_arm_run(np.r_[gains.kp, gains.ki, gains.kd], gains.derivative_filter, cv, h, nsub,
-                 ref, noise, lo, lsb, top, err)
+    err = pid_arm_errors(arm, np.r_[gains.kp, gains.ki, gains.kd], ref,
+                         gains.derivative_filter)
     np.testing.assert_allclose(res.reference - res.output, err, atol=1e-12)
 
 

@@ -15,7 +15,7 @@ from ..model import A0Spec
 from ..plants.robot_arm import RobotArm, _njit, arm_rk4, read_sensor
 
 __all__ = ["default_arm_controller", "paper_arm_controller", "tune_arm_pid", "pid_itae",
-           "pid_tuning_reference", "PID_TUNING"]
+           "pid_arm_errors", "pid_tuning_reference", "PID_TUNING"]
 
 
 def default_arm_controller(arm=None) -> IMCConfig:
@@ -92,16 +92,43 @@ def pid_tuning_reference(arm: "RobotArm") -> np.ndarray:
     return joints[idx]
 
 
+def pid_arm_errors(arm: "RobotArm", gains, reference: np.ndarray,
+                   derivative_filter: float = 10.0) -> np.ndarray:
+    """The tracking errors ``r(t) - y°(t)`` of one noise-free closed loop of the arm with
+    :class:`~umodel.control.pid.PIDController` (identity decoupler, ``u0 = 0``), compiled:
+    the run :func:`pid_itae` scores and :func:`tune_arm_pid` repeats.
+
+    Parameters
+    ----------
+    arm : RobotArm
+    gains : array_like, (6,)
+        ``(kp1, kp2, ki1, ki2, kd1, kd2)``.
+    reference : (n + 1, 2) array
+        Joint set points ``r(0..n)``.
+    derivative_filter : float
+        ``N`` of the derivative filter.
+
+    Returns
+    -------
+    (n, 2) array
+        All NaN when the run left the finite numbers.
+    """
+    err = np.empty((len(reference) - 1, 2))
+    cv, h, nsub, noise, lo, lsb, top = arm.kernel_args()
+    ok = _pid_arm_run(np.asarray(gains, float), float(derivative_filter), cv, h, nsub,
+                      np.asarray(reference, float), noise, lo, lsb, top, err)
+    if not ok:
+        err[:] = np.nan
+    return err
+
+
 def pid_itae(arm: "RobotArm", gains: np.ndarray, reference: np.ndarray,
              derivative_filter: float = 10.0) -> float:
     """ITAE of the PID on ``arm``: per joint, ``sum |e| t_k dt`` with ``t_k`` the time since
     the last set-point change, divided by the joint's mean step size; summed over joints."""
     n = len(reference) - 1
-    err = np.empty((n, 2))
-    cv, h, nsub, noise, lo, lsb, top = arm.kernel_args()
-    ok = _pid_arm_run(np.asarray(gains, float), float(derivative_filter), cv, h, nsub,
-                      reference, noise, lo, lsb, top, err)
-    if not ok or not np.all(np.isfinite(err)):
+    err = pid_arm_errors(arm, gains, reference, derivative_filter)
+    if not np.all(np.isfinite(err)):
         return 1e30
     r = reference[:n]
     change = np.r_[0, np.flatnonzero(np.any(np.diff(r, axis=0) != 0, axis=1)) + 1]
