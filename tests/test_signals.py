@@ -81,3 +81,20 @@ def test_reachable_steps_are_steady_states_of_inputs_in_the_limits():
         u = rng.uniform(0.1, 0.9, size=2)
         np.testing.assert_allclose(level, plant.steady_state(u), rtol=1e-12)
     np.testing.assert_array_equal(r.reshape(6, 10, 2), np.repeat(r[::10][:, None], 10, 1))
+
+
+def test_reachable_steps_without_a_steady_state_is_a_domain_error():
+    """The library says why (UnreachableError); a run file's build names the key."""
+    from umodel.config.run import make_reference
+    from umodel.errors import ConfigError, UnreachableError
+    from umodel.plants.robot_arm import RobotArm
+    arm = RobotArm()                 # no load, no gravity: no equilibrium off the centre
+    with pytest.raises(UnreachableError) as exc:
+        reachable_steps(arm, 5, 20, np.random.default_rng(0))
+    assert not isinstance(exc.value, ConfigError)
+    assert str(exc.value).startswith("'reachable-steps' needs a plant with a steady state")
+    spec = {"type": "reachable-steps", "hold": 5, "margin": 0.1}
+    with pytest.raises(ConfigError) as exc:
+        make_reference(spec, arm, 20, np.random.default_rng(0))
+    assert exc.value.path == "reference.type"
+    assert "needs a plant with a steady state: robot-arm: without load" in str(exc.value)
