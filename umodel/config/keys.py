@@ -18,7 +18,7 @@ key of a library :class:`~umodel.errors.ParameterError`, :func:`keys_table` writ
 table, and the keys a table does not declare are refused with a did-you-mean
 (:meth:`~umodel.config.schema.Table.finish`).
 
-    python -m umodel.config.keys          # print the tables of docs/configuration.md
+    python -m umodel.config.tables        # print the tables of docs/configuration.md
 """
 
 from __future__ import annotations
@@ -375,10 +375,3 @@ def markdown_tables() -> dict[str, str]:
     out.update({f"plant.{t}": keys_table(k) for t, k in sorted(PLANT_KEYS.items())})
     out.update({f"reference.{t}": keys_table(k) for t, k in sorted(REFERENCE_KEYS.items())})
     return out
-
-
-if __name__ == "__main__":   # pragma: no cover - a documentation helper
-    # the registries are those of the imported module, not of this __main__ copy
-    from umodel.config import keys as _keys
-    for marker, table in _keys.markdown_tables().items():
-        print(f"<!-- keys: {marker} -->\n{table}\n<!-- /keys -->\n")
