@@ -28,8 +28,10 @@ from umodel.control.imc import IMCConfig
 from umodel.errors import DimensionError
 from umodel import engine
 from umodel.fast import FastIMC, simulate_fast
+from umodel.fast import constants as C
 from umodel.fast import kernels as K
 from umodel.fast.layout import pack_controller
+from umodel.fast.record import I_HAS_LINV
 from umodel.inversion import NewtonOptions, NewtonSolver
 from umodel.model import A0Spec, UModel
 from umodel.simulation import simulate
@@ -91,7 +93,6 @@ def test_newton_matches_reference_solver(remedy):
                     newton=NewtonOptions(remedy=remedy))
     lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
     S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
-    W = np.zeros(K.newton_work_size(2, 2, model.degree))
     n_conv = 0
     for _ in range(200):
         theta = rng.normal(size=(2, model.n_features))
@@ -102,8 +103,8 @@ def test_newton_matches_reference_solver(remedy):
         solver = NewtonSolver(lo, hi, cfg.newton)
         res = solver.solve(c, A, target, u0)
         u = np.zeros(2)
-        r_fast, conv, sing = K.newton_solve(S, I, c, theta, 1, target, u0, u, W)
-        I[K.I_HAS_LINV] = 0                          # a fresh solver for every problem
+        r_fast, conv, sing = K.newton_solve(S, I, c, theta, target, u0, u)
+        I[I_HAS_LINV] = 0                            # a fresh solver for every problem
         assert conv == res.converged
         assert sing == res.singular
         n_conv += conv
@@ -115,30 +116,26 @@ def test_newton_matches_reference_solver(remedy):
 
 
 def test_kernel_copies_of_the_inverse_constants_equal_the_reference():
-    """kernels.py copies newton.py's constants (an import would go stale in numba's disk
-    cache, which is keyed on kernels.py alone): the copies must stay equal."""
+    """umodel.fast.constants copies the reference's constants (numba freezes a global
+    into the compiled code): the copies must stay equal to the originals."""
+    from umodel.estimation import rates
     from umodel.inversion import newton as N
-    assert (K._BOOST_MIN, K._BOOST_FLOOR, K._STALL) == (N.BOOST_MIN, N.BOOST_FLOOR, N.STALL)
-    assert (K._GRID_MAX_INPUTS, K._GRID_CANDIDATES, K._PROBE_ITER) == (
+    assert (C.BOOST_MIN, C.BOOST_FLOOR, C.STALL) == (N.BOOST_MIN, N.BOOST_FLOOR, N.STALL)
+    assert (C.GRID_MAX_INPUTS, C.GRID_CANDIDATES, C.PROBE_ITER) == (
         N.GRID_MAX_INPUTS, N.GRID_CANDIDATES, N.PROBE_ITER)
+    assert C.YPRIME_FLOOR == rates._YPRIME_FLOOR
     for m in range(1, N.GRID_MAX_INPUTS + 1):
-        assert K._grid_size(m) == N.grid_size(m)
+        assert C.grid_size(m) == N.grid_size(m)
 
 
 def _kernel_grid(model, lo, hi, c, A, target, u_away):
-    """The compiled grid search on the blocks ``newton_solve`` fills in."""
-    p, m, deg = model.p, model.m, model.degree
-    cfg = IMCConfig(degree=deg, a0=model.a0, estimator="nlms")
+    """The compiled grid search on the limits and scratch of a packed controller."""
+    cfg = IMCConfig(degree=model.degree, a0=model.a0, estimator="nlms")
     S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
-    q = max(p, m)
-    W = np.zeros(K.newton_work_size(p, m, deg))
-    oc, oE, oA = K._w_model(q)
-    W[oc:oc + p], W[oE:oE + p] = c, target
-    for j in range(deg):
-        W[oA + j * p * m:oA + (j + 1) * p * m] = A[j].ravel()
-    ocand = oA + deg * p * m
-    n = K._grid_search(S, I, W, q, ocand, np.asarray(u_away, float), 0, 3)
-    return [W[ocand + k * m:ocand + (k + 1) * m] for k in range(n)]
+    out = np.full((3, model.m), np.nan)
+    n = K.grid_search(S, I, c, np.ascontiguousarray(A), target, np.asarray(u_away, float),
+                      3, out)
+    return list(out[:n])
 
 
 @pytest.mark.parametrize("m", [1, 2, 3, 4])
@@ -177,7 +174,6 @@ def test_newton_vanishing_jacobian_is_singular(remedy):
                     newton=NewtonOptions(remedy=remedy))
     lo, hi = np.array([-2.0]), np.array([2.0])
     S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
-    W = np.zeros(K.newton_work_size(1, 1, model.degree))
     theta = np.array([[0.0, 1.0, -0.5]])
     c, A = model.split(theta, np.ones(1))
     seen = 0
@@ -186,8 +182,8 @@ def test_newton_vanishing_jacobian_is_singular(remedy):
         u0 = np.array([u0])
         res = NewtonSolver(lo, hi, cfg.newton).solve(c, A, np.array([target]), u0)
         u = np.zeros(1)
-        I[K.I_HAS_LINV] = 0
-        r_fast, conv, sing = K.newton_solve(S, I, c, theta, 1, np.array([target]), u0, u, W)
+        I[I_HAS_LINV] = 0
+        r_fast, conv, sing = K.newton_solve(S, I, c, theta, np.array([target]), u0, u)
         assert (conv, sing) == (res.converged, res.singular)
         seen += sing
         np.testing.assert_allclose(u, res.u, rtol=1e-9, atol=1e-9)
@@ -204,7 +200,6 @@ def test_newton_3x3_matches_reference_solver(remedy):
                     newton=NewtonOptions(remedy=remedy))
     lo, hi = -np.ones(3), np.ones(3)
     S, I = pack_controller(model, cfg, lo, hi, np.random.default_rng(0))
-    W = np.zeros(K.newton_work_size(3, 3, model.degree))
     n_conv = 0
     for _ in range(100):
         theta = rng.normal(size=(3, model.n_features))
@@ -213,8 +208,8 @@ def test_newton_3x3_matches_reference_solver(remedy):
         u0 = rng.uniform(-1, 1, 3)
         res = NewtonSolver(lo, hi, cfg.newton).solve(c, A, target, u0)
         u = np.zeros(3)
-        I[K.I_HAS_LINV] = 0
-        r_fast, conv, sing = K.newton_solve(S, I, c, theta, 1, target, u0, u, W)
+        I[I_HAS_LINV] = 0
+        r_fast, conv, sing = K.newton_solve(S, I, c, theta, target, u0, u)
         assert (conv, sing) == (res.converged, res.singular)
         n_conv += conv
         if res.converged:
@@ -437,7 +432,7 @@ def test_specialised_kernels_match_the_generic_ones_bit_for_bit():
         b = build(cfg)
         ctrl = FastIMC.from_reference(b.controller, specialise=specialise)
         runs.append(simulate_fast(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup))
-        assert (ctrl._K is K) != specialise
+        assert (ctrl._step is K.imc_step) != specialise
     gen, spec = runs
     for name in ("output", "inputs", "model_output", "target", "parameters", "eta"):
         assert np.array_equal(getattr(gen, name), getattr(spec, name), equal_nan=True), name
@@ -453,26 +448,39 @@ def test_specialised_kernels_match_the_generic_ones_bit_for_bit():
     assert np.array_equal(batch[0].inputs, gen.inputs)
 
 
-def test_specialised_source_reads_no_size_at_run_time():
-    from umodel.fast import specialise
-    src = specialise.specialised_source((2, 3, 4, 9, 21))
-    for key in specialise.SIZE_KEYS:
-        assert f"I[{key}]" not in src
-    assert "I[I_NA]" in src            # the other header entries stay run-time reads
-    compile(src, "specialised", "exec")
+def test_specialised_step_compiles_the_kernels_below_it_on_literal_sizes():
+    """The specialised step calls the step core with its shape as numbers, which numba
+    types as literals all the way down: the core and the inverse below it are compiled
+    once more for that shape (the sizes are compile-time constants there), and not
+    again for another controller of the same shape."""
+    from numba import types
+    from umodel.fast import newton, specialise, step
+    b = build(_cfg(HEAT_EXCHANGER))
+    ctrl = FastIMC.from_reference(b.controller, specialise=True)
+    ctrl.step(b.plant.output(b.plant.initial_state()), b.reference[1])
+    model = b.controller.model
+    shape = (model.p, model.m, model.degree, model.n_features0, model.n_features)
+    lit = tuple(types.literal(v) for v in shape)
+    assert any(tuple(sig[4:]) == lit for sig in step.step_s.signatures)
+    assert any(tuple(sig[2:5]) == lit[:3] for sig in newton._newton.signatures)
+    assert specialise.step_for(*shape) is ctrl._step
+    assert FastIMC.from_reference(build(_cfg(HEAT_EXCHANGER)).controller,
+                                  specialise=True)._step is ctrl._step
 
 
 def test_specialise_falls_back_to_the_generic_kernels_when_the_cache_is_unusable(
         tmp_path, monkeypatch):
     """A cache directory that cannot be created: a RuntimeWarning, and the generic
     kernels run (nothing else breaks)."""
+    from numba.core import config
     from umodel.fast import specialise
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
-    monkeypatch.setattr(specialise, "cache_dir", lambda: blocker / "kernels")
-    monkeypatch.setattr(specialise, "_LOADED", {})
+    monkeypatch.setenv("UMODEL_CACHE_DIR", str(blocker / "cache"))
+    monkeypatch.setattr(config, "CACHE_DIR", "")
+    monkeypatch.setattr(specialise, "_MADE", {})
     with pytest.warns(RuntimeWarning, match="generic kernels"):
-        assert specialise.kernels_for(1, 1, 2, 3, 5) is K
+        assert specialise.step_for(1, 1, 2, 3, 5) is K.imc_step
 
 
 def test_pickled_specialised_controller_keeps_its_kernels():
@@ -480,7 +488,7 @@ def test_pickled_specialised_controller_keeps_its_kernels():
     b = build(_cfg(HEAT_EXCHANGER))
     c = FastIMC.from_reference(b.controller, specialise=True)
     d = pickle.loads(pickle.dumps(c))
-    assert d.specialised and d._K is c._K and d._K is not K
+    assert d.specialised and d._step is c._step and d._step is not K.imc_step
 
 
 def test_simulate_fast_accepts_reference_controller():

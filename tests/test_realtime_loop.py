@@ -351,7 +351,7 @@ def test_realtime_engines_pick_the_compiled_step_and_its_specialised_form():
     fast = _controller_for(build(cfg), "fast")
     spec = _controller_for(build(cfg), "fast-specialised")
     assert isinstance(fast, FastIMC) and isinstance(spec, FastIMC)
-    assert fast._K is K and spec.specialised and spec._K is not K
+    assert fast._step is K.imc_step and spec.specialised and spec._step is not K.imc_step
     assert fast.t == spec.t == 0
     b = build(cfg)
     y = b.plant.output(b.plant.initial_state())

@@ -13,11 +13,14 @@ package that hides the new install (``ImportError: cannot import name '__version
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["user_cache_root", "numba_cache_dir", "numba_cache", "kernel_opt", "KERNEL_OPT"]
+__all__ = ["user_cache_root", "numba_cache_dir", "numba_cache", "kernel_opt", "KERNEL_OPT",
+           "install_kernel_locator", "sources_stamp"]
 
 #: LLVM optimisation level at which umodel compiles its kernels (numba's ``NUMBA_OPT``,
 #: whose default is 3). Level 1 compiles a cold start about 15% faster with the same
@@ -88,3 +91,68 @@ def kernel_opt():
         yield
     finally:
         config.OPT = old
+
+
+@functools.lru_cache(maxsize=None)
+def _file_digest(path: str, mtime: float, size: int) -> bytes:
+    with open(path, "rb") as fh:
+        return hashlib.sha256(fh.read()).digest()
+
+
+def sources_stamp(paths) -> str:
+    """A digest of the contents of all ``paths`` (each file read again only when its
+    modification time or size changed)."""
+    h = hashlib.sha256()
+    for path in paths:
+        st = os.stat(path)
+        h.update(os.path.basename(path).encode())
+        h.update(_file_digest(path, st.st_mtime, st.st_size))
+    return h.hexdigest()
+
+
+def install_kernel_locator(folder, files) -> None:
+    """Make numba cache the functions of ``folder/files`` in :func:`numba_cache_dir`
+    (or ``$NUMBA_CACHE_DIR``), keyed on the contents of all those files together.
+
+    numba keys a cached function on its own source file, but its cached code includes
+    the code of every compiled function it calls and the value of every global constant
+    it reads, which may come from other files: with the kernels split over several
+    modules, an edit of one would leave its callers' cached code stale. This locator
+    (numba's ``UserProvidedCacheLocator`` with another source stamp, placed first in
+    numba's list of locators) claims only the functions of those files, so other code
+    is cached as numba would. Installing it twice does nothing; without numba, nothing
+    happens."""
+    try:
+        from numba.core import caching, config
+    except ImportError:                     # the kernels then run as plain Python
+        return
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")
+    base = (getattr(caching, "UserProvidedCacheLocator", None)
+            or getattr(caching, "_UserProvidedCacheLocator"))
+    folder = os.path.abspath(str(folder))
+    names = frozenset(files)
+    if any(getattr(c, "umodel_folder", None) == folder for c in impl._locator_classes):
+        return
+    paths = tuple(os.path.join(folder, f) for f in sorted(names))
+
+    class KernelLocator(base):
+        umodel_folder = folder
+
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            root = config.CACHE_DIR or str(numba_cache_dir())
+            self._cache_path = os.path.join(root, self.get_suitable_cache_subpath(py_file))
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            path = os.path.abspath(py_file)
+            if os.path.dirname(path) != folder or os.path.basename(path) not in names:
+                return None
+            # the source-file mixin's constructor (numba's own ignores CACHE_DIR unset)
+            return super(base, cls).from_function(py_func, py_file)
+
+        def get_source_stamp(self):
+            return sources_stamp(paths)
+
+    impl._locator_classes.insert(0, KernelLocator)

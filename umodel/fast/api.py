@@ -9,17 +9,19 @@ import numpy as np
 
 from .._jitcache import kernel_opt
 from ..control.imc import DIVERGENCE_FACTOR, StepInfo, UModelIMC
-from ..errors import ConfigError, DimensionError
+from ..errors import DimensionError, ParameterError
 from ..simulation.closed_loop import SimulationResult
 from ..simulation.metrics import tracking_metrics
-from . import kernels as K
+from . import record as R
 from .layout import pack_controller, pack_plant, supports_controller, supports_plant
 from .prepare import compile_entry
+from .specialise import SIZE_FIELDS, step_for
+from .step import imc_step
 
 __all__ = ["FastIMC", "simulate_fast", "simulate_batch", "batch_key", "supports",
            "FLAG_NAMES"]
 
-#: order of the flag columns written by :func:`umodel.fast.kernels.closed_loop`
+#: order of the flag columns written by :func:`umodel.fast.loops.closed_loop`
 FLAG_NAMES = ("exciting", "singular", "unreachable", "at_limit", "rejected", "updated")
 
 
@@ -28,7 +30,7 @@ class FastIMC:
 
     Same constructor and the same ``step(y, r_next) -> (u, info)``; the state lives in
     two preallocated arrays and one step is one call of the compiled
-    :func:`~umodel.fast.kernels.imc_step`.
+    :func:`~umodel.fast.step.imc_step`.
 
     Parameters
     ----------
@@ -40,7 +42,7 @@ class FastIMC:
         ``False``: it returns ``None`` (for fixed-rate loops; the same values stay
         readable in :attr:`last`).
     specialise : bool
-        Run the kernels specialised on this model's shape (:mod:`umodel.fast.specialise`:
+        Run the step specialised on this model's shape (:mod:`umodel.fast.specialise`:
         the sizes as compile-time constants, a third faster, the same numbers bit for
         bit; a compile of about 20 s on the first use of a shape, cached on disk).
     """
@@ -55,7 +57,7 @@ class FastIMC:
         self._S, self._I = pack_controller(model, config, u_min, u_max, rng, u_rest, theta0)
         self._with_info = bool(info)
         self.specialised = bool(specialise)
-        self.n_excitation = int(self._I[K.I_NEXC])
+        self.n_excitation = int(self._I[R.I_NEXC])
         self._kernels()
         self._views()
         self._bind()
@@ -70,14 +72,12 @@ class FastIMC:
         self._S[:], self._I[:] = S, I
 
     def _kernels(self):
-        """The kernel module this controller runs: the generic one, or the one
-        specialised on its shape."""
+        """The step this controller runs: the generic one, or the one specialised on its
+        shape."""
         if self.specialised:
-            from .specialise import SIZE_KEYS, kernels_for
-            self._K = kernels_for(*(int(self._I[getattr(K, k)]) for k in SIZE_KEYS))
+            self._step = step_for(*(int(self._I[R.INT_INDEX[k]]) for k in SIZE_FIELDS))
         else:
-            self._K = K
-        self._step = self._K.imc_step
+            self._step = imc_step
 
     _VIEWS = ("_theta", "_phi", "_u", "_uprev", "_ym", "_e", "_mu", "_yp", "_tg")
 
@@ -86,28 +86,23 @@ class FastIMC:
         its own, of its own ``S``)."""
         S, I = self._S, self._I
         p, m, n = self.model.p, self.model.m, self.model.n_features
-
-        def view(o, size, shape=None):
-            v = S[I[o]:I[o] + size]
-            return v if shape is None else v.reshape(shape)
-
-        self._theta = view(K.O_THETA, p * n, (p, n))
-        self._phi = view(K.O_PHI, n)
-        self._u = view(K.O_OUT_U, m)
-        self._uprev = view(K.O_UPREV, m)
-        self._ym = view(K.O_OUT_YM, p)
-        self._e = view(K.O_OUT_E, p)
-        self._mu = view(K.O_OUT_MU, p)
-        self._yp = view(K.O_OUT_YP, p)
-        self._tg = view(K.O_OUT_TG, p)
+        self._theta = R.block(S, I, "theta", p * n, (p, n))
+        self._phi = R.block(S, I, "phi", n)
+        self._u = R.block(S, I, "out_u", m)
+        self._uprev = R.block(S, I, "uprev", m)
+        self._ym = R.block(S, I, "out_ym", p)
+        self._e = R.block(S, I, "out_e", p)
+        self._mu = R.block(S, I, "out_mu", p)
+        self._yp = R.block(S, I, "out_yp", p)
+        self._tg = R.block(S, I, "out_tg", p)
 
     def _bind(self):
         """Put a closure over the state arrays in front of :meth:`step`: the same call
         without the attribute and global look-ups, straight into the compiled entry
-        point of :func:`~umodel.fast.kernels.imc_step` (:func:`_entry_point`), about
+        point of :func:`~umodel.fast.step.imc_step` (:func:`_entry_point`), about
         0.2 us of a step."""
         # (a dtype instance: numpy converts np.float64, a type, on every call)
-        kernel, S, I, out, asc, f64 = (_entry_point(self._K), self._S, self._I, self._u,
+        kernel, S, I, out, asc, f64 = (_entry_point(self._step), self._S, self._I, self._u,
                                        np.ascontiguousarray, np.dtype(np.float64))
         copy, shape_error = out.copy, self._shape_error
         # the entry point unboxes any array as 1-D: more dimensions would overrun it
@@ -134,10 +129,10 @@ class FastIMC:
 
     def __getstate__(self):
         state = self.__dict__.copy()
-        # the closure, the kernels and the views are rebuilt over the copied state (pickle
-        # would copy the views apart from S; a specialised module is not importable by
-        # name in another process)
-        for name in ("step", "_K", "_step") + self._VIEWS:
+        # the closure, the step and the views are rebuilt over the copied state (pickle
+        # would copy the views apart from S; a specialised step is made anew, or loaded
+        # from the disk cache, in another process)
+        for name in ("step", "_step") + self._VIEWS:
             state.pop(name, None)
         return state
 
@@ -164,7 +159,9 @@ class FastIMC:
                        specialise: bool = False) -> "FastIMC":
         """The compiled twin of a fresh :class:`UModelIMC` (same model, settings, rng)."""
         if ctrl.t != 0:
-            raise ConfigError("controller", "only a fresh controller (t = 0) can be copied")
+            raise ParameterError("FastIMC.from_reference.ctrl",
+                                 f"only a fresh controller (t = 0) can be copied, got t = "
+                                 f"{ctrl.t}")
         return cls(ctrl.model, ctrl.config, ctrl.u_min, ctrl.u_max, ctrl.rng,
                    u_rest=ctrl.u_prev, theta0=ctrl.theta, info=info, specialise=specialise)
 
@@ -176,11 +173,11 @@ class FastIMC:
 
     @property
     def t(self) -> int:
-        return int(self._I[K.I_T])
+        return int(self._I[R.I_T])
 
     @property
     def diverged(self) -> bool:
-        return bool(self._I[K.I_DIVERGED])
+        return bool(self._I[R.I_DIVERGED])
 
     @property
     def exciting(self) -> bool:
@@ -193,17 +190,17 @@ class FastIMC:
     @property
     def regressor(self):
         """``phi(t)`` built at the last step (None before the first), as UModelIMC."""
-        return self._phi if self._I[K.I_HAS_PHI] else None
+        return self._phi if self._I[R.I_HAS_PHI] else None
 
     @property
     def last(self) -> StepInfo:
         """What the last step saw and did."""
         I = self._I
         return StepInfo(self._ym.copy(), self._e.copy(), self._mu.copy(),
-                        float(self._S[K.F_OUT_ETA]), self._yp.copy(), self._tg.copy(),
-                        bool(I[K.I_UPDATED]), bool(I[K.I_EXCITING]), bool(I[K.I_SINGULAR]),
-                        bool(I[K.I_UNREACHABLE]), bool(I[K.I_AT_LIMIT]),
-                        bool(I[K.I_REJECTED]))
+                        float(self._S[R.F_OUT_ETA]), self._yp.copy(), self._tg.copy(),
+                        bool(I[R.I_UPDATED]), bool(I[R.I_EXCITING]), bool(I[R.I_SINGULAR]),
+                        bool(I[R.I_UNREACHABLE]), bool(I[R.I_AT_LIMIT]),
+                        bool(I[R.I_REJECTED]))
 
     # ------------------------------------------------------------------- step
     def step(self, y, r_next):
@@ -221,17 +218,15 @@ class FastIMC:
 _ENTRY: dict = {}
 
 
-def _entry_point(module=K):
-    """``module.imc_step`` (:func:`~umodel.fast.kernels.imc_step` or a specialised copy)
-    compiled for C-contiguous 1-D arrays (float64 ``S``, ``y``, ``r_next``; int64
+def _entry_point(dispatcher=imc_step):
+    """The step ``dispatcher`` (:func:`~umodel.fast.step.imc_step` or one specialised on
+    a shape, :func:`~umodel.fast.specialise.step_for`) compiled for C-contiguous 1-D arrays (float64 ``S``, ``y``, ``r_next``; int64
     ``I``): its native entry point, which skips the dispatcher's matching of argument
     types (about 0.1 us). The entry point does not check types, so every caller passes
     arrays made by ``np.ascontiguousarray(x, np.float64)`` (1-D for a scalar or a vector;
     the kernel checks the length). Under ``NUMBA_DISABLE_JIT=1`` it is the plain
     function."""
-    name = module.__name__
-    if name not in _ENTRY:
-        dispatcher = module.imc_step
+    if dispatcher not in _ENTRY:
         kernel, keep = dispatcher, None
         if hasattr(dispatcher, "compile"):
             from numba import types
@@ -240,8 +235,8 @@ def _entry_point(module=K):
             with kernel_opt():
                 kernel = dispatcher.compile(sig)
             keep = dispatcher.overloads[sig]   # the compiled library stays alive with it
-        _ENTRY[name] = (kernel, keep)
-    return _ENTRY[name][0]
+        _ENTRY[dispatcher] = (kernel, keep)
+    return _ENTRY[dispatcher][0]
 
 
 def supports(plant, controller_config) -> bool:
@@ -299,11 +294,14 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
         As :func:`~umodel.simulation.simulate`.
     """
     if not supports_plant(plant):
-        raise ConfigError("plant.type", f"no compiled form of {type(plant).__name__}")
+        raise ParameterError("simulate_fast.plant",
+                             f"no compiled form of {type(plant).__name__}")
     if isinstance(controller, UModelIMC):
         controller = FastIMC.from_reference(controller)
     if not isinstance(controller, FastIMC):
-        raise ConfigError("controller", "simulate_fast needs a FastIMC or UModelIMC")
+        raise ParameterError("simulate_fast.controller",
+                             f"expected a FastIMC or UModelIMC, got "
+                             f"{type(controller).__name__}")
     reference, steps = _extend_reference(reference, steps)
     p, m = plant.p, plant.m
     v = (np.zeros((steps, p)) if noise is None
@@ -318,9 +316,8 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
         TH, PHI = np.empty((1, 1, 1)), np.empty((1, 1))
     bound = DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(reference))))
     t0 = time.perf_counter()
-    kernels = controller._K
-    n_done, diverged_at = compile_entry("closed_loop", kernels)(
-        kernels.imc_step, controller._S, controller._I, PS, PI, reference, v, steps, bound,
+    n_done, diverged_at = compile_entry("closed_loop")(
+        controller._step, controller._S, controller._I, PS, PI, reference, v, steps, bound,
         record_parameters, *rec, TH, PHI)
     seconds = time.perf_counter() - t0
     if record_parameters and not np.any(rec[-1][:int(n_done), 4] == 0):
@@ -357,7 +354,8 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
     shapes = {(c._S.size, ps.size, pl.p, pl.m) for c, (ps, _), pl in zip(ctrls, packed,
                                                                         plants)}
     if len(shapes) != 1:
-        raise ConfigError("batch", "runs of one batch must share plant and model structure")
+        raise DimensionError("simulate_batch: runs of one batch must share plant and model "
+                             "structure")
     S = np.stack([c._S for c in ctrls])
     I = np.stack([c._I for c in ctrls])
     PS = np.stack([ps for ps, _ in packed])
@@ -373,9 +371,9 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
     n_done = np.zeros(R, np.int64)
     div = np.zeros(R, np.int64)
     t0 = time.perf_counter()
-    kernels = ctrls[0]._K if all(c._K is ctrls[0]._K for c in ctrls) else K
-    compile_entry("closed_loop_batch", kernels)(kernels.imc_step, S, I, PS, PI, ref, v, steps,
-                                                bound, *rec, n_done, div)
+    step = ctrls[0]._step if all(c._step is ctrls[0]._step for c in ctrls) else imc_step
+    compile_entry("closed_loop_batch")(step, S, I, PS, PI, ref, v, steps, bound, *rec, n_done,
+                                       div)
     seconds = time.perf_counter() - t0
     for c, k in zip(ctrls, range(R)):  # hand the final states back
         c._S[:] = S[k]

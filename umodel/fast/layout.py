@@ -1,9 +1,10 @@
-"""Packing of a U-model IMC controller and of a plant into the flat arrays of the kernels.
+"""Packing of a U-model IMC controller and of a plant into the records of the kernels.
 
-:func:`pack_controller` builds the ``(S, I)`` pair of :mod:`umodel.fast.kernels` from the
+:func:`pack_controller` builds the ``(S, I)`` pair of :mod:`umodel.fast.record` from the
 same arguments as :class:`~umodel.control.imc.UModelIMC`; :func:`pack_plant` the
 ``(PS, PI)`` pair of a :class:`~umodel.plants.HammersteinPlant` or
-:class:`~umodel.plants.UModelPlant` at its initial state.
+:class:`~umodel.plants.UModelPlant` at its initial state. Every field and block is put
+by its declared name; the offsets come from :func:`umodel.fast.record.offsets`.
 
 The start-up excitation levels are drawn here, at construction, with the calls
 ``UModelIMC._excitation`` makes (``rng.uniform(mid - half, mid + half)``, one ``(m,)``
@@ -16,25 +17,40 @@ from __future__ import annotations
 import numpy as np
 
 from ..control.imc import DIVERGENCE_FACTOR, IMCConfig, default_excitation_steps
-from ..errors import ConfigError
+from ..errors import DimensionError, ParameterError
 from ..model import UModel
 from ..plants import HammersteinPlant, UModelPlant
-from . import kernels as K
+from . import record as R
 
 __all__ = ["pack_controller", "pack_plant", "supports_controller", "supports_plant",
-           "EST_CODES", "REMEDY_CODES"]
+           "controller_dims", "EST_CODES", "REMEDY_CODES"]
 
-EST_CODES = {"lms": K.EST_LMS, "nlms": K.EST_NLMS, "eq38": K.EST_EQ38, "eq36": K.EST_EQ36,
-             "rls": K.EST_RLS}
-REMEDY_CODES = {"pinv": K.REM_PINV, "previous": K.REM_PREVIOUS,
-                "regularize": K.REM_REGULARIZE}
+EST_CODES = {"lms": R.EST_LMS, "nlms": R.EST_NLMS, "eq38": R.EST_EQ38, "eq36": R.EST_EQ36,
+             "rls": R.EST_RLS}
+REMEDY_CODES = {"pinv": R.REM_PINV, "previous": R.REM_PREVIOUS,
+                "regularize": R.REM_REGULARIZE}
+
+
+def _not_covered(config: IMCConfig):
+    """``(IMCConfig field, why)`` of the first setting the kernels do not cover, or None."""
+    if config.inverse != "newton":
+        return "IMCConfig.inverse", f"the compiled path supports 'newton' only, got " \
+                                    f"{config.inverse!r}"
+    if config.horizon.horizon != 1:
+        return "IMCConfig.horizon", f"the compiled path supports a horizon of 1 only, " \
+                                    f"got {config.horizon.horizon}"
+    if config.supervisor.enabled:
+        return "IMCConfig.supervisor", "the compiled path has no supervisor"
+    if config.structure != "fixed":
+        return "IMCConfig.structure", f"the compiled path supports 'fixed' only, got " \
+                                      f"{config.structure!r}"
+    return None
 
 
 def supports_controller(config: IMCConfig) -> bool:
     """The compiled path covers every IMC setting except the SISO ``roots`` inverse and
     the optional layers (a horizon above 1, the supervisor, structure selection)."""
-    return (config.inverse == "newton" and config.horizon.horizon == 1
-            and not config.supervisor.enabled and config.structure == "fixed")
+    return _not_covered(config) is None
 
 
 def supports_plant(plant) -> bool:
@@ -42,92 +58,84 @@ def supports_plant(plant) -> bool:
     return type(plant) in (HammersteinPlant, UModelPlant)
 
 
-def _blocks(sizes):
-    offsets, o = {}, K.F_SIZE
-    for name, size in sizes:
-        offsets[name] = o
-        o += int(size)
-    return offsets, o
+def _excitation(model: UModel, config: IMCConfig):
+    n_exc = (config.excitation_steps if config.excitation_steps is not None
+             else default_excitation_steps(model.n_features))
+    return n_exc, -(-n_exc // config.excitation_hold)
+
+
+def controller_dims(model: UModel, config: IMCConfig) -> R.Dims:
+    """The dimensions of the record of a controller of ``model`` under ``config``."""
+    _, n_lev = _excitation(model, config)
+    return R.Dims(p=model.p, m=model.m, deg=model.degree, n0=model.n_features0,
+                  n=model.n_features, nah=max(model.a0.na, 1), nbh=max(model.a0.nb, 1),
+                  k=model.n_rbf, nlev=max(n_lev, 1), rls=config.estimator == "rls")
 
 
 def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
                     rng: np.random.Generator, u_rest=None, theta0=None):
     """``(S, I)`` of a fresh controller, equal in state to ``UModelIMC(...)`` at ``t = 0``."""
-    if not supports_controller(config):
-        raise ConfigError("controller.inverse", "the compiled path supports 'newton' only")
-    p, m, deg = model.p, model.m, model.degree
+    why = _not_covered(config)
+    if why is not None:
+        raise ParameterError(*why)
+    p, m = model.p, model.m
     u_min = np.asarray(u_min, float)
     u_max = np.asarray(u_max, float)
     if u_min.shape != (m,) or u_max.shape != (m,):
-        raise ConfigError("plant.u_min", f"expected {m} limits")
-    n0, n = model.n_features0, model.n_features
-    nah, nbh = max(model.a0.na, 1), max(model.a0.nb, 1)
-    kk = model.n_rbf
-    n_exc = (config.excitation_steps if config.excitation_steps is not None
-             else default_excitation_steps(n))
-    hold = config.excitation_hold
-    n_lev = -(-n_exc // hold)
-    n_work = (p * n + 2 * n + p * m + n0 + 2 * p + m) + K.newton_work_size(p, m, deg)
-    sizes = [("theta", p * n), ("P", n * n if config.estimator == "rls" else 1),
-             ("phi", n), ("phi0", n0), ("ymn", p), ("df", p), ("ylo", p), ("yhi", p),
-             ("noff", p), ("nscl", p), ("yh", nah * p), ("uh", nbh * m), ("uprev", m),
-             ("linv", m * p), ("lev", max(n_lev, 1) * m), ("exccur", m), ("umin", m),
-             ("umax", m), ("span", m), ("cent", max(kk, 1) * p), ("out_u", m),
-             ("out_ym", p), ("out_e", p), ("out_mu", p), ("out_yp", p), ("out_tg", p),
-             ("work", n_work)]
-    off, total = _blocks(sizes)
+        raise DimensionError(f"u_min and u_max: expected {m} limits each (one per input), "
+                             f"got shapes {u_min.shape} and {u_max.shape}")
+    d = controller_dims(model, config)
+    n_exc, n_lev = _excitation(model, config)
+    blocks, total = R.offsets(d)
     S = np.zeros(total)
-    I = np.zeros(K.I_SIZE, np.int64)
+    I = np.zeros(R.I_SIZE, np.int64)
 
     def put(name, value):
+        o, size = blocks[name]
         v = np.asarray(value, float).reshape(-1)
-        S[off[name]:off[name] + v.size] = v
+        if v.size > size:  # pragma: no cover - a declaration out of step with the packing
+            raise RuntimeError(f"block {name}: {v.size} values for {size} places")
+        S[o:o + v.size] = v
 
-    theta = model.zeros() if theta0 is None else np.array(theta0, float)
-    put("theta", theta)
-    if config.estimator == "rls":
-        put("P", config.rls_p0 * np.eye(n))
-        S[K.F_TRACE_CAP] = config.rls_p0 * n
-    S[K.F_LR] = config.learning_rate
-    S[K.F_TOL] = config.newton.tol
-    S[K.F_REG] = config.newton.regularization
-    S[K.F_SCOND] = config.newton.singular_cond
-    S[K.F_MAXSTEP] = config.newton.max_step
-    S[K.F_ALPHA] = config.feedback_filter
-    S[K.F_RBFW] = model.a0.rbf_width
-    S[K.F_BAND] = config.excitation_band
-    S[K.F_PROBE_AMP] = config.probe_amplitude
-    S[K.F_DIVF] = DIVERGENCE_FACTOR
+    put("theta", model.zeros() if theta0 is None else np.array(theta0, float))
+    floats = {"lr": config.learning_rate, "tol": config.newton.tol,
+              "reg": config.newton.regularization, "scond": config.newton.singular_cond,
+              "maxstep": config.newton.max_step, "alpha": config.feedback_filter,
+              "rbfw": model.a0.rbf_width, "band": config.excitation_band,
+              "probe_amp": config.probe_amplitude, "divf": DIVERGENCE_FACTOR}
+    if d.rls:
+        put("P", config.rls_p0 * np.eye(d.n))
+        floats["trace_cap"] = config.rls_p0 * d.n
+    for name, value in floats.items():
+        S[R.FLOAT_INDEX[name]] = value
     u_prev = (0.5 * (u_min + u_max) if u_rest is None
               else np.clip(np.asarray(u_rest, float), u_min, u_max))
     put("uprev", u_prev)
-    put("uh", np.tile(u_prev, (nbh, 1)))
+    put("uh", np.tile(u_prev, (d.nbh, 1)))
     put("ylo", np.full(p, np.inf))
     put("yhi", np.full(p, -np.inf))
     put("nscl", np.ones(p))
     put("umin", u_min)
     put("umax", u_max)
     put("span", u_max - u_min)
-    if kk:
+    if d.k:
         put("cent", model.rbf_centres)
     if n_lev:
         mid = 0.5 * (u_min + u_max)
         half = 0.5 * config.excitation_band * (u_max - u_min)
         put("lev", rng.uniform(mid - half, mid + half, size=(n_lev, m)))
-    hdr = {K.I_P: p, K.I_M: m, K.I_DEG: deg, K.I_N0: n0, K.I_N: n, K.I_NA: model.a0.na,
-           K.I_NB: model.a0.nb, K.I_NAH: nah, K.I_NBH: nbh,
-           K.I_HAS_ARX: int(model.a0.has_arx), K.I_HAS_RBF: int(model.a0.has_rbf),
-           K.I_K: kk, K.I_EST: EST_CODES[config.estimator],
-           K.I_REMEDY: REMEDY_CODES[config.newton.remedy], K.I_MAXIT: config.newton.max_iter,
-           K.I_RESTARTS: int(config.newton.restarts), K.I_NEXC: n_exc, K.I_EXCHOLD: hold,
-           K.I_MEASURED: int(config.regressor_outputs == "measured"),
-           K.I_NLEV: max(n_lev, 1), K.I_RCOOL: config.newton.restart_cooldown,
-           K.I_PROBE_AFTER: config.probe_after}
-    for k, v in hdr.items():
-        I[k] = v
-    names = [name for name, _ in sizes]
-    for k, name in zip(range(K.O_THETA, K.O_WORK + 1), names):
-        I[k] = off[name]
+    ints = {"p": p, "m": m, "deg": d.deg, "n0": d.n0, "n": d.n, "na": model.a0.na,
+            "nb": model.a0.nb, "nah": d.nah, "nbh": d.nbh,
+            "has_arx": int(model.a0.has_arx), "has_rbf": int(model.a0.has_rbf), "k": d.k,
+            "est": EST_CODES[config.estimator], "remedy": REMEDY_CODES[config.newton.remedy],
+            "maxit": config.newton.max_iter, "restarts": int(config.newton.restarts),
+            "nexc": n_exc, "exchold": config.excitation_hold,
+            "measured": int(config.regressor_outputs == "measured"), "nlev": d.nlev,
+            "rcool": config.newton.restart_cooldown, "probe_after": config.probe_after}
+    for name, value in ints.items():
+        I[R.INT_INDEX[name]] = value
+    for name, (o, _) in blocks.items():
+        I[R.BLOCK_SLOT[name]] = o
     return S, I
 
 
@@ -141,28 +149,30 @@ def pack_plant(plant):
         na, nb, kk = len(a), len(b), poly.shape[1]
         y_past, x_hist = state
         y_past = y_past if na else np.zeros((1, p))
-        blocks = [("a", a), ("b", b), ("poly", poly), ("c0", np.zeros(1)),
-                  ("C", np.zeros(1)), ("umin", umin), ("umax", umax), ("ypast", y_past),
-                  ("xh", x_hist), ("work", np.zeros(p + kk))]
-        kind, deg = K.PLANT_HAMMERSTEIN, 0
+        blocks = {"a": a, "b": b, "poly": poly, "c0": np.zeros(1), "C": np.zeros(1),
+                  "umin": umin, "umax": umax, "ypast": y_past, "xh": x_hist,
+                  "work": np.zeros(p + kk)}
+        kind, deg = R.PLANT_HAMMERSTEIN, 0
     elif type(plant) is UModelPlant:
         a, C = np.asarray(plant.a, float), np.asarray(plant.coefficients, float)
         na, nb, kk, deg = len(a), 0, 0, C.shape[0]
         y_past, u_prev = state
-        blocks = [("a", a), ("b", np.zeros(1)), ("poly", np.zeros(1)), ("c0", plant.c0),
-                  ("C", C), ("umin", umin), ("umax", umax), ("ypast", y_past),
-                  ("xh", u_prev), ("work", np.zeros(p + 1))]
-        kind = K.PLANT_UMODEL
+        blocks = {"a": a, "b": np.zeros(1), "poly": np.zeros(1), "c0": plant.c0, "C": C,
+                  "umin": umin, "umax": umax, "ypast": y_past, "xh": u_prev,
+                  "work": np.zeros(p + 1)}
+        kind = R.PLANT_UMODEL
     else:
-        raise ConfigError("plant.type", f"no compiled form of {type(plant).__name__}")
-    PI = np.zeros(K.Q_SIZE, np.int64)
+        raise ParameterError("pack_plant.plant",
+                             f"no compiled form of {type(plant).__name__}")
+    PI = np.zeros(R.Q_SIZE, np.int64)
     parts, o = [], 0
-    for k, (name, arr) in zip(range(K.Q_O_A, K.Q_O_WORK + 1), blocks):
-        v = np.asarray(arr, float).reshape(-1)
-        PI[k] = o
+    for name, _ in R.PLANT_BLOCKS:
+        v = np.asarray(blocks[name], float).reshape(-1)
+        PI[R.PLANT_BLOCK_SLOT[name]] = o
         parts.append(v)
         o += v.size
-    PS = np.concatenate(parts) if parts else np.zeros(0)
-    PI[K.Q_KIND], PI[K.Q_P], PI[K.Q_M], PI[K.Q_NA], PI[K.Q_NB] = kind, p, m, na, nb
-    PI[K.Q_K], PI[K.Q_DEG] = kk, deg
+    PS = np.concatenate(parts)
+    for name, value in {"kind": kind, "p": p, "m": m, "na": na, "nb": nb, "k": kk,
+                        "deg": deg}.items():
+        PI[R.PLANT_INT_INDEX[name]] = value
     return PS, PI

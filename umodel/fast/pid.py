@@ -162,8 +162,9 @@ def tune_pid_fast(plant, reference, warmup: int = 0, decouple: bool = True, u0=N
         Receives one line before a tuning that is not cached.
     """
     if not supports_plant(plant):
-        from ..errors import ConfigError
-        raise ConfigError("plant.type", f"no compiled form of {type(plant).__name__}")
+        from ..errors import ParameterError
+        raise ParameterError("tune_pid_fast.plant",
+                             f"no compiled form of {type(plant).__name__}")
     reference = np.asarray(reference, float)
     key = _key(plant, reference, warmup, decouple, u0, max_evals)
     if cache:

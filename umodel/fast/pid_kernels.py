@@ -1,5 +1,5 @@
 """The compiled PID closed loop: :class:`umodel.control.pid.PIDController` against a
-compiled plant (:mod:`umodel.fast.kernels`), line by line the reference's step.
+compiled plant (:mod:`umodel.fast.plant`), line by line the reference's step.
 
 The PID state and gains live in one float array ``G`` (``G_*`` offsets, ``p`` entries
 each, the decoupler ``K`` row-major m x p); the plant in ``PS`` / ``PI`` as for the IMC
@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels import _all_finite, _clip1, _maxabs, _plant_advance, njit, plant_output
+from .jit import all_finite, clip1, maxabs, njit
+from .plant import plant_advance, plant_output
 
 __all__ = ["pid_loop", "G_KP", "G_KI", "G_KD", "G_INT", "G_DER", "G_YPREV", "G_U0",
            "G_K", "G_ULAST", "g_size"]
@@ -61,7 +62,7 @@ def _pid_step(G, p, m, nfilt, has_prev, umin, umax, y, r_next, u):
             acc += G[o_k + j * p + i] * G[o_w + i]
         raw = G[o_u0 + j] + acc
         G[o_raw + j] = raw
-        u[j] = _clip1(raw, umin[j], umax[j])
+        u[j] = clip1(raw, umin[j], umax[j])
         if u[j] != raw:
             clipped = True
     if clipped:
@@ -83,7 +84,7 @@ def _pid_step(G, p, m, nfilt, has_prev, umin, umax, y, r_next, u):
             acc = 0.0
             for i in range(p):
                 acc += G[o_k + j * p + i] * G[o_w + i]
-            u[j] = _clip1(G[o_u0 + j] + acc, umin[j], umax[j])
+            u[j] = clip1(G[o_u0 + j] + acc, umin[j], umax[j])
     else:
         for i in range(p):
             G[G_INT * p + i] = G[G_INT * p + i] + G[G_KI * p + i] * (r_next[i] - y[i])
@@ -106,13 +107,13 @@ def pid_loop(G, nfilt, PS, PI, umin, umax, ref, noise, steps, bound, Y0, Y, U):
     has_prev = False
     for t in range(steps):
         plant_output(PS, PI, y0)
-        if (not _all_finite(y0, p)) or _maxabs(y0, p) > bound:
+        if (not all_finite(y0, p)) or maxabs(y0, p) > bound:
             return t
         for i in range(p):
             y[i] = y0[i] + noise[t, i]
             Y0[t, i] = y0[i]
             Y[t, i] = y[i]
-        if _all_finite(y, p):
+        if all_finite(y, p):
             _pid_step(G, p, m, nfilt, has_prev, umin, umax, y, ref[t + 1], u)
             has_prev = True
         else:                        # a non-finite reading: the last input (or u0)
@@ -120,6 +121,6 @@ def pid_loop(G, nfilt, PS, PI, umin, umax, ref, noise, steps, bound, Y0, Y, U):
                 u[j] = G[o_last + j] if has_prev else G[o_u0 + j]
         for j in range(m):
             U[t, j] = u[j]
-        _plant_advance(PS, PI, u, y0, 0)
+        plant_advance(PS, PI, u, y0, 0)
     return steps
 

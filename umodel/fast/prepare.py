@@ -57,17 +57,18 @@ def _with_needs(names):
     return out
 
 
-def _dispatcher(name, module=None):
-    if module is None:
-        from . import kernels, pid_kernels
-        module = pid_kernels if name == "pid_loop" else kernels
-    return getattr(module, name)
+def _dispatcher(name):
+    if name == "pid_loop":
+        from .pid_kernels import pid_loop
+        return pid_loop
+    from . import kernels
+    return getattr(kernels, name)
 
 
-def is_cached(name: str, module=None) -> bool:
+def is_cached(name: str) -> bool:
     """Whether numba's disk cache (or this process) already holds the entry point
     ``name`` for its signature (:data:`SIGNATURES`)."""
-    disp = _dispatcher(name, module)
+    disp = _dispatcher(name)
     if not hasattr(disp, "compile"):          # NUMBA_DISABLE_JIT=1: plain Python
         return True
     if not SIGNATURES:
@@ -83,9 +84,9 @@ def is_cached(name: str, module=None) -> bool:
         return False
 
 
-def compile_entry(name: str, module=None):
+def compile_entry(name: str):
     """The compiled entry point ``name`` for its signature (from the cache if there)."""
-    disp = _dispatcher(name, module)
+    disp = _dispatcher(name)
     if not hasattr(disp, "compile"):
         return disp
     if not SIGNATURES:
@@ -94,7 +95,7 @@ def compile_entry(name: str, module=None):
         return disp.compile(SIGNATURES[name])
 
 
-def prepare(names, notify=None, module=None, stream=None) -> float:
+def prepare(names, notify=None, stream=None) -> float:
     """Compile or load the entry points ``names``; returns the seconds spent compiling.
 
     When one of them is not in the disk cache, ``notify`` (if given) gets the line
@@ -102,10 +103,10 @@ def prepare(names, notify=None, module=None, stream=None) -> float:
     (stderr by default) shows the seconds elapsed until it is done.
     """
     names = _with_needs(names)
-    todo = [n for n in names if not is_cached(n, module)]
+    todo = [n for n in names if not is_cached(n)]
     if not todo:
         for n in names:
-            compile_entry(n, module)
+            compile_entry(n)
         return 0.0
     about = sum(COMPILE_ESTIMATE_S.get(n, 10) for n in todo)
     if notify:
@@ -116,7 +117,7 @@ def prepare(names, notify=None, module=None, stream=None) -> float:
     t0 = time.perf_counter()
     try:
         for n in names:
-            compile_entry(n, module)
+            compile_entry(n)
     finally:
         if ticker:
             ticker.stop()
