@@ -144,6 +144,15 @@ class FastIMC:
         self._bind()
 
     @property
+    def kernel(self) -> str:
+        """Which step runs: ``"imc_step"``, or ``"imc_step specialised on (p, m, deg, n0,
+        n) = (...)"``."""
+        if self._step is imc_step:
+            return "imc_step"
+        shape = tuple(int(self._I[R.INT_INDEX[k]]) for k in SIZE_FIELDS)
+        return f"imc_step specialised on ({', '.join(SIZE_FIELDS)}) = {shape}"
+
+    @property
     def with_info(self) -> bool:
         """Whether :meth:`step` builds a :class:`~umodel.control.imc.StepInfo`."""
         return self._with_info

@@ -187,7 +187,7 @@ def _specialised_first_use():
     ctrl = FastIMC.from_reference(b.controller, specialise=True)
     simulate_fast(b.plant, ctrl, b.reference, b.noise, 20, b.warmup)
     _specialised_batch(20, 2)
-    return time.perf_counter() - t0, ctrl._K.__name__
+    return time.perf_counter() - t0, ctrl.kernel
 
 
 def _specialised_batch(n, k):

@@ -1,0 +1,132 @@
+"""The state record of the kernels (umodel.fast.record) and the disk cache keyed on all
+kernel files (umodel._jitcache.install_kernel_locator)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from umodel.control.imc import IMCConfig
+from umodel.errors import DimensionError, ParameterError
+from umodel.fast import record as R
+from umodel.fast.jit import KERNEL_FILES
+from umodel.fast.layout import controller_dims, pack_controller
+from umodel.model import A0Spec, UModel
+
+FAST = Path(__file__).resolve().parents[1] / "umodel" / "fast"
+
+
+def test_every_file_with_kernels_is_in_the_cache_key():
+    """A module that defines compiled functions, or that the kernels import constants
+    from, must be in KERNEL_FILES: else an edit of it is served stale from the cache."""
+    files = {p.name for p in FAST.glob("*.py")}
+    assert set(KERNEL_FILES) <= files
+    with_kernels = {p.name for p in FAST.glob("*.py") if "@njit" in p.read_text()}
+    assert with_kernels <= set(KERNEL_FILES), with_kernels - set(KERNEL_FILES)
+    for name in KERNEL_FILES:                   # and every module a kernel file imports
+        for mod in re.findall(r"^from \.(\w+) import", (FAST / name).read_text(), re.M):
+            assert f"{mod}.py" in KERNEL_FILES, (name, mod)
+
+
+def test_derived_names_are_distinct_and_follow_the_declarations():
+    n_names = (len(R.CONTROLLER_INTS) + len(R.CONTROLLER_BLOCKS) + len(R.CONTROLLER_FLOATS)
+               + len(R.PLANT_INTS) + len(R.PLANT_BLOCKS) + 3)         # and the three sizes
+    assert len(R.INDICES) == n_names
+    assert R.I_SIZE == len(R.CONTROLLER_INTS) + len(R.CONTROLLER_BLOCKS)
+    assert [R.INDICES["I_" + n.upper()] for n, _ in R.CONTROLLER_INTS] == list(
+        range(len(R.CONTROLLER_INTS)))
+    assert sorted(R.BLOCK_SLOT.values()) == list(range(len(R.CONTROLLER_INTS), R.I_SIZE))
+
+
+@pytest.mark.parametrize("p,m,deg,estimator,a0", [(2, 2, 3, "rls", "arx"),
+                                                  (1, 1, 2, "nlms", "arx+rbf"),
+                                                  (3, 5, 2, "lms", "constant")])
+def test_packed_blocks_tile_the_state_in_declared_order(p, m, deg, estimator, a0):
+    """Each block starts where the one before it ends, with the size its declaration
+    gives; the state array is exactly as long as the blocks."""
+    model = UModel(p, m, deg, A0Spec(kind=a0))
+    cfg = IMCConfig(degree=deg, a0=model.a0, estimator=estimator)
+    S, I = pack_controller(model, cfg, -np.ones(m), np.ones(m), np.random.default_rng(0))
+    d = controller_dims(model, cfg)
+    o = R.F_SIZE
+    for name, size, _ in R.CONTROLLER_BLOCKS:
+        assert I[R.BLOCK_SLOT[name]] == o, name
+        o += size(d)
+    assert o == S.size
+    assert I[R.I_P] == p and I[R.I_M] == m and I[R.I_N] == model.n_features
+    np.testing.assert_array_equal(R.block(S, I, "umin", m), -np.ones(m))
+    if m > 4:                                     # no grid search past four inputs
+        assert all(size(d) == 0 for name, size, _ in R.CONTROLLER_BLOCKS
+                   if name.startswith("g_"))
+
+
+def test_packing_errors_name_the_parameter():
+    """Domain errors, not configuration errors: the configuration layer maps the
+    IMCConfig field to its key path (controller.inverse)."""
+    from umodel.config.keys import key_of
+    model = UModel(1, 1, 2, A0Spec(kind="constant"))
+    cfg = IMCConfig(degree=2, a0=model.a0, inverse="roots")
+    with pytest.raises(ParameterError) as err:
+        pack_controller(model, cfg, [-1.0], [1.0], np.random.default_rng(0))
+    assert err.value.name == "IMCConfig.inverse" and "'roots'" in str(err.value)
+    assert key_of(err.value.name) == "controller.inverse"
+    ok = IMCConfig(degree=2, a0=model.a0)
+    with pytest.raises(DimensionError, match="expected 1 limits"):
+        pack_controller(model, ok, [-1.0, -1.0], [1.0, 1.0], np.random.default_rng(0))
+
+
+def test_cache_stamp_covers_every_kernel_file(tmp_path):
+    """The kernels' cache stamp is a digest of all kernel files: it changes with any."""
+    from umodel._jitcache import sources_stamp
+    from umodel.fast import kernels as K
+    locator = K.imc_step._cache._impl.locator
+    assert locator.get_source_stamp() == sources_stamp(
+        [str(FAST / f) for f in sorted(KERNEL_FILES)])
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("x = 1\n")
+    b.write_text("y = 2\n")
+    before = sources_stamp([str(a), str(b)])
+    b.write_text("y = 3\n")
+    os.utime(b, ns=(1, 1))
+    assert sources_stamp([str(a), str(b)]) != before
+
+
+_LOAD = """
+import json
+import numpy as np
+from umodel.fast.plant import plant_output
+from umodel.fast.layout import pack_plant
+from umodel.plants import HammersteinPlant
+plant = HammersteinPlant(poly=np.array([[0.0, 1.0]]), a=np.array([[[0.5]]]),
+                         b=np.array([[[1.0]]]), u_min=np.array([-1.0]),
+                         u_max=np.array([1.0]))
+PS, PI = pack_plant(plant)
+y = np.zeros(1)
+plant_output(PS, PI, y)
+st = plant_output.stats
+print(json.dumps({"hits": sum(st.cache_hits.values()),
+                  "misses": sum(st.cache_misses.values())}))
+"""
+
+
+def test_a_second_process_loads_the_kernels_from_the_disk_cache(tmp_path):
+    """Compiled once, loaded by the next process (through the kernels' own locator)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR",
+                                                            "NUMBA_DISABLE_JIT")}
+    env["UMODEL_CACHE_DIR"] = str(tmp_path)
+    runs = []
+    for _ in range(2):
+        r = subprocess.run([sys.executable, "-c", _LOAD], env=env, capture_output=True,
+                           text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    assert runs[0] == {"hits": 0, "misses": 1}
+    assert runs[1] == {"hits": 1, "misses": 0}
+    assert list((tmp_path / "numba").rglob("plant.plant_output-*.nbi"))
