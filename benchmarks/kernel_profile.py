@@ -29,7 +29,8 @@ from umodel.config import build, parse_config
 from umodel.config.run import read_toml
 from umodel.errors import UModelError
 from umodel.fast import FastIMC
-from umodel.fast import kernels as K
+from umodel.fast import plant as PL
+from umodel.fast import record as R
 from umodel.fast.layout import pack_plant
 
 _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
@@ -47,30 +48,31 @@ def _now(buf):
 
 _LOOP_SRC = """
 def loop(S, I, PS, PI, ref, noise, steps, ts, unreachable):
-    p, m = I[K.I_P], I[K.I_M]
+    p, m = I[R.I_P], I[R.I_M]
     y, y0 = np.empty(p), np.empty(p)
     buf = np.zeros(2, np.int64)
-    out_u = S[I[K.O_OUT_U]:I[K.O_OUT_U] + m]
+    out_u = S[I[R.O_OUT_U]:I[R.O_OUT_U] + m]
     for t in range(steps):
-        K.plant_output(PS, PI, y0)
+        PL.plant_output(PS, PI, y0)
         for r in range(p):
             y[r] = y0[r] + noise[t, r]
         t0 = now(buf)
-        K.imc_step(S, I, y, ref[t + 1])
+        STEP(S, I, y, ref[t + 1])
         ts[t] = now(buf) - t0
-        unreachable[t] = I[K.I_UNREACHABLE]
-        K.plant_step(PS, PI, out_u)
+        unreachable[t] = I[R.I_UNREACHABLE]
+        PL.plant_step(PS, PI, out_u)
 """
 _LOOPS = {}
 
 
-def _loop_for(kernels):
-    """The timed closed loop compiled against ``kernels`` (generic or specialised)."""
-    if kernels.__name__ not in _LOOPS:
-        scope = {"np": np, "K": kernels, "now": _now}
+def _loop_for(step):
+    """The timed closed loop compiled around the controller ``step`` (generic or
+    specialised)."""
+    if step not in _LOOPS:
+        scope = {"np": np, "R": R, "PL": PL, "STEP": step, "now": _now}
         exec(_LOOP_SRC, scope)
-        _LOOPS[kernels.__name__] = njit(scope["loop"])
-    return _LOOPS[kernels.__name__]
+        _LOOPS[step] = njit(scope["loop"])
+    return _LOOPS[step]
 
 
 def profile(cfg, specialise=False):
@@ -83,7 +85,7 @@ def profile(cfg, specialise=False):
     ref = np.ascontiguousarray(b.reference, float)
     noise = (np.zeros((steps, b.plant.p)) if b.noise is None
              else np.ascontiguousarray(b.noise[:steps], float))
-    _loop_for(ctrl._K)(ctrl._S, ctrl._I, PS, PI, ref, noise, steps, ts, unr)
+    _loop_for(ctrl._step)(ctrl._S, ctrl._I, PS, PI, ref, noise, steps, ts, unr)
     us = ts / 1e3
     ne = min(ctrl.n_excitation, steps)
     closed, u = us[ne:], unr[ne:].astype(bool)

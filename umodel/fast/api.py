@@ -229,8 +229,8 @@ _ENTRY: dict = {}
 
 def _entry_point(dispatcher=imc_step):
     """The step ``dispatcher`` (:func:`~umodel.fast.step.imc_step` or one specialised on
-    a shape, :func:`~umodel.fast.specialise.step_for`) compiled for C-contiguous 1-D arrays (float64 ``S``, ``y``, ``r_next``; int64
-    ``I``): its native entry point, which skips the dispatcher's matching of argument
+    a shape, :func:`~umodel.fast.specialise.step_for`) compiled for C-contiguous 1-D
+    arrays (float64 ``S``, ``y``, ``r_next``; int64 ``I``): its native entry point, which skips the dispatcher's matching of argument
     types (about 0.1 us). The entry point does not check types, so every caller passes
     arrays made by ``np.ascontiguousarray(x, np.float64)`` (1-D for a scalar or a vector;
     the kernel checks the length). Under ``NUMBA_DISABLE_JIT=1`` it is the plain
