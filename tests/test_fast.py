@@ -461,8 +461,19 @@ def test_specialised_step_compiles_the_kernels_below_it_on_literal_sizes():
     model = b.controller.model
     shape = (model.p, model.m, model.degree, model.n_features0, model.n_features)
     lit = tuple(types.literal(v) for v in shape)
-    assert any(tuple(sig[4:]) == lit for sig in step.step_s.signatures)
-    assert any(tuple(sig[2:5]) == lit[:3] for sig in newton._newton.signatures)
+
+    def compiled(kernel):
+        """The signatures of ``kernel`` compiled here or found in its disk cache (a
+        specialised step loaded from the cache does not compile the kernels below it)."""
+        sigs = list(kernel.signatures)
+        try:
+            sigs += [key[0] for key in kernel._cache._cache_file._load_index()]
+        except AttributeError:      # no disk cache (numba internals moved)
+            pass
+        return [tuple(sig) for sig in sigs]
+
+    assert any(sig[4:] == lit for sig in compiled(step.step_s))
+    assert any(sig[2:5] == lit[:3] for sig in compiled(newton._newton))
     assert specialise.step_for(*shape) is ctrl._step
     assert FastIMC.from_reference(build(_cfg(HEAT_EXCHANGER)).controller,
                                   specialise=True)._step is ctrl._step

@@ -1,6 +1,6 @@
-"""Where numba caches umodel's compiled code, and where the generated kernels live.
+"""Where numba caches umodel's compiled code, and what its cache entries are keyed on.
 
-Both go under one user cache folder, :func:`user_cache_root`: ``$UMODEL_CACHE_DIR``, or
+It goes under one user cache folder, :func:`user_cache_root`: ``$UMODEL_CACHE_DIR``, or
 ``$XDG_CACHE_HOME/umodel``, or ``~/.cache/umodel``. numba's compiled code goes to its
 ``numba`` subfolder (:func:`numba_cache`), unless ``$NUMBA_CACHE_DIR`` is set, which wins.
 

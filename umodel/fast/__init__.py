@@ -31,9 +31,14 @@ tolerances tested and why), but a discrete decision taken exactly at a threshold
 Newton residual at its tolerance, a smallest singular value at the singular cut) may go
 the other way, so agreement is a tolerance, not an identity.
 
-The kernels (:mod:`umodel.fast.kernels`) are written once and also run as plain Python
-with ``NUMBA_DISABLE_JIT=1``; they are compiled on first use and cached on disk
-(``cache=True``), in ``~/.cache/umodel/numba`` (:mod:`umodel._jitcache`).
+The kernels (their entry points named in :mod:`umodel.fast.kernels`, each defined in a
+module of its concern: :mod:`~umodel.fast.step`, :mod:`~umodel.fast.newton`,
+:mod:`~umodel.fast.grid`, :mod:`~umodel.fast.linalg`, :mod:`~umodel.fast.features`,
+:mod:`~umodel.fast.plant`, :mod:`~umodel.fast.loops`) work on the state record declared
+in :mod:`umodel.fast.record`. They are written once and also run as plain Python with
+``NUMBA_DISABLE_JIT=1``; they are compiled on first use and cached on disk
+(``cache=True``), in ``~/.cache/umodel/numba``, keyed on all kernel files together
+(:mod:`umodel._jitcache`).
 """
 
 from .._jitcache import numba_cache
