@@ -30,9 +30,14 @@ remedies, the singular-value test, ``power`` and ``exp`` on CPUs with AVX-512) c
 differ in the last bit, and a discrete decision taken exactly at a threshold may then go
 the other way: there agreement is a tolerance (``tests/test_fast.py``), not an identity.
 
-The kernels (:mod:`umodel.fast.kernels`) are written once and also run as plain Python
-with ``NUMBA_DISABLE_JIT=1``; they are compiled on first use and cached on disk
-(``cache=True``), in ``~/.cache/umodel/numba`` (:mod:`umodel._jitcache`).
+The kernels (their entry points named in :mod:`umodel.fast.kernels`, each defined in a
+module of its concern: :mod:`~umodel.fast.step`, :mod:`~umodel.fast.newton`,
+:mod:`~umodel.fast.grid`, :mod:`~umodel.fast.linalg`, :mod:`~umodel.fast.features`,
+:mod:`~umodel.fast.plant`, :mod:`~umodel.fast.loops`) work on the state record declared
+in :mod:`umodel.fast.record`. They are written once and also run as plain Python with
+``NUMBA_DISABLE_JIT=1``; they are compiled on first use and cached on disk
+(``cache=True``), in ``~/.cache/umodel/numba``, keyed on all kernel files together
+(:mod:`umodel._jitcache`).
 """
 
 from .._jitcache import numba_cache
