@@ -1,15 +1,14 @@
 """The compiled fast path (umodel.fast) against the readable reference path.
 
-Tolerances, and why they are not zero: the kernels take the reference's operations in
-the reference's order, but numpy computes ``Theta @ phi`` with BLAS (own summation order,
-FMA), ``u ** j`` and ``exp`` with SIMD routines that differ from libm in the last bit,
-and ``cond``/``solve`` with LAPACK. Single results therefore differ by ~1 ulp. On the
-U-model and generic Hammerstein plants below these stay below ~1e-14 relative for whole
-runs, and ``RTOL = 1e-9`` leaves room for the RLS gain (``P(0) = 1e3 I``) to amplify
-them. The heat exchanger is different: its loop is sensitive in itself (perturbing the
-reference path's noise by 1e-14 relative moves its outputs by ~0.1 after a few hundred
-samples, see the ``perturbed`` reference run below), so there the excitation phase is
-compared sample by sample and the whole run by its metrics.
+Tolerances: none, in most tests. The kernels take the reference's operations in the
+reference's order, and the reference sums its products and solves its small systems in
+the kernels' order (``umodel.numeric``) rather than through BLAS and LAPACK, so whole
+runs are compared bit for bit. Where LAPACK still enters (the ``pinv`` remedy's SVD),
+``RTOL = 1e-9`` leaves room for the RLS gain (``P(0) = 1e3 I``) to amplify a last-bit
+difference; the heat exchanger's loop is sensitive in itself (perturbing the reference
+path's noise by 1e-14 relative moves its outputs by ~0.1 after a few hundred samples, see
+the ``perturbed`` reference run below), which is why its runs must be identical rather
+than close.
 """
 
 from __future__ import annotations
@@ -61,7 +60,7 @@ def _cfg(base, **controller):
     return parse_config(d)
 
 
-def _close(a, b, rtol=RTOL):
+def _close(a, b, rtol=0.0):
     a, b = np.asarray(a, float), np.asarray(b, float)
     assert a.shape == b.shape
     assert np.array_equal(np.isnan(a), np.isnan(b))
@@ -70,7 +69,7 @@ def _close(a, b, rtol=RTOL):
         a[ok]), initial=0.0)))
 
 
-def _compare_results(ref, fast, rtol=RTOL):
+def _compare_results(ref, fast, rtol=0.0):
     assert fast.steps == ref.steps
     assert fast.diverged == ref.diverged and fast.diverged_at == ref.diverged_at
     for name in ("output", "measured", "inputs", "model_output", "target", "mu", "eta",
@@ -339,9 +338,11 @@ def test_closed_loop_matches_reference(base, controller):
     cfg = _cfg(base, **controller)
     ref = run(cfg, record_parameters=True)
     fast = engine.run(cfg, "fast", record_parameters=True)
-    _compare_results(ref, fast)
-    _close(ref.parameters, fast.parameters)
-    _close(ref.regressors, fast.regressors)
+    # bit for bit, except where the pinv remedy's LAPACK SVD enters
+    rtol = RTOL if controller.get("singular_remedy") == "pinv" else 0.0
+    _compare_results(ref, fast, rtol)
+    _close(ref.parameters, fast.parameters, rtol)
+    _close(ref.regressors, fast.regressors, rtol)
     if controller.get("learning_rate") == 3.0:      # the case must diverge to test that
         assert ref.diverged and ref.steps == cfg.steps
 
@@ -399,26 +400,20 @@ def test_cooldown_and_probing_match_reference(base, controller):
         assert cooling > 10
 
 
-def test_heat_exchanger_excitation_bitwise_and_whole_run_close():
-    cfg = _cfg(HEAT_EXCHANGER)
-    ref = run(cfg)
-    fast = engine.run(cfg, "fast", record_parameters=False)
+@pytest.mark.parametrize("noise", [None, 20])
+def test_heat_exchanger_whole_run_bit_for_bit(noise):
+    """The paper's plant, noise-free and at 20 dB, unreachable targets included: every
+    recorded signal, flag and metric of the two engines is identical."""
+    d = copy.deepcopy(HEAT_EXCHANGER)
+    if noise is not None:
+        d["plant"]["noise_snr_db"] = noise
+    cfg = _cfg(d)
+    ref = run(cfg, record_parameters=True)
+    fast = engine.run(cfg, "fast", record_parameters=True)
     n_exc = int(np.sum(ref.flags["exciting"]))
-    assert n_exc > 0 and np.array_equal(ref.flags["exciting"], fast.flags["exciting"])
-    # the staircase is the same draw of the same generator: bit for bit
-    assert np.array_equal(ref.inputs[:n_exc], fast.inputs[:n_exc])
-    _close(ref.output[:n_exc + 1], fast.output[:n_exc + 1], 1e-12)
-    # the whole run, unreachable targets included: with the 2-norm merit the inverse's
-    # closest point is well defined, and the two paths stay together (measured here:
-    # 2e-13; on the noisy 3000 samples of examples/heat_exchanger.toml 8e-7 in the
-    # outputs, 7e-5 in the inputs, flags identical, since the restart probes' run-on
-    # stops at a stationary point of a flat valley, which moves with the last bits)
-    assert ref.flags["unreachable"].sum() > 20
-    for name in ("unreachable", "at_limit", "singular"):
-        assert np.array_equal(ref.flags[name], fast.flags[name]), name
-    np.testing.assert_allclose(fast.output, ref.output, rtol=1e-7, atol=1e-7)
-    np.testing.assert_allclose(fast.metrics["rmse"], ref.metrics["rmse"], rtol=1e-7)
-    assert fast.diverged == ref.diverged
+    assert n_exc > 0 and ref.flags["unreachable"].sum() > 20   # both phases are tested
+    _compare_results(ref, fast)
+    _close(ref.parameters, fast.parameters)
 
 
 def test_specialised_kernels_match_the_generic_ones_bit_for_bit():
