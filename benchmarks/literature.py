@@ -1,7 +1,8 @@
 """U-model control on plants from the literature, against the tuned PID and two anchors.
 
-    python benchmarks/literature.py [--plants all] [--seeds 3] [--workers 2]
-                                    [--controllers default,pid,...] [--json FILE]
+    python benchmarks/literature.py [--plants all] [--seeds 3] [--workers 1]
+                                    [--controllers default,pid,...] [--rows FILE]
+                                    [--engine auto] [--anchor-cache DIR]
 
 Plants: ``benchmarks/literature_plants.py`` (each cited there). Per plant and seed: a
 reference of reachable steady states (inputs drawn uniformly in the limits shrunk by 10%
@@ -25,6 +26,15 @@ Controllers:
                 steady-state input of the last previewed level is one of its starts)
 
 Each row is ``max_i relative_rmse_i`` of the run (docs/contract.md section 2).
+
+Cost. The U-model controllers run on ``umodel.engine.simulate`` (``--engine auto``: the
+compiled controller against the Python plant where the kernels cover the configuration,
+the default; the Python reference for the optional layers). The anchors do not depend on
+any controller, so their rows are cached on disk, one JSON file per plant, seed and
+setup, keyed also by a hash of the sources that make them (this file's anchors, the
+plants, the horizon solver): ``--anchor-cache``, by default
+``$UMODEL_CACHE_DIR/literature-anchors``. A cached anchor row is the row the same
+command computed; ``--no-anchor-cache`` recomputes.
 """
 
 from __future__ import annotations
@@ -65,8 +75,8 @@ SETUP = {
 SETUP.update({f"rh5000-{i}": dict(plant=f"rh5000-{i}", hold=300, steps=1500, N=30, w=0.01)
               for i in (10, 14, 23)})
 LITERATURE = [c for c in SETUP if not c.startswith("rh")]
-CONTROLLERS = ("default", "pid", "supervisor", "structure", "horizon", "all", "anchor-ss",
-               "anchor-mpc")
+CONTROLLERS = ("default", "pid", "supervisor", "structure", "horizon", "coincidence",
+               "robust", "all", "anchor-ss", "anchor-mpc")
 DEFAULT_CONTROLLERS = ("default", "pid", "supervisor", "structure", "horizon", "anchor-ss",
                        "anchor-mpc")
 
@@ -219,6 +229,10 @@ def imc_config(plant, name, setup):
         cfg = replace(cfg, structure="select")
     if name in ("horizon", "all"):
         cfg = replace(cfg, horizon=HorizonOptions(setup["N"], setup["w"]))
+    if name in ("coincidence", "robust"):
+        cfg = replace(cfg, inverse="coincidence")
+    if name == "robust":
+        cfg = replace(cfg, supervisor=SupervisorOptions(enabled=True))
     return cfg
 
 
@@ -251,20 +265,61 @@ def tune(case):
     return case, tuned_pid(plant, reference, setup["hold"])
 
 
+ANCHORS = ("anchor-ss", "anchor-mpc")
+#: the version of a row's fields and metrics (part of the anchor cache key)
+ROW_VERSION = 1
+
+
+def anchor_key(case, seed):
+    """The cache key of an anchor row: the plant, seed and setup, and a hash of the
+    sources that compute it (so that a change of any of them recomputes)."""
+    import hashlib
+    import inspect
+    from umodel.control import horizon
+    h = hashlib.sha256()
+    h.update(json.dumps([case, seed, SETUP[case], ROW_VERSION], sort_keys=True).encode())
+    for src in (Path(__file__).resolve().parent / "literature_plants.py",
+                Path(inspect.getfile(horizon))):
+        h.update(src.read_bytes())
+    for obj in (reference_for, noise_for, SteadyStateAnchor, ExactPredictor, ExactMPC):
+        h.update(inspect.getsource(obj).encode())
+    return h.hexdigest()[:16]
+
+
 def one(job):
-    case, name, seed, gains = job
-    print(f"start {case} {name} {seed} {time.strftime('%H:%M:%S')}", file=sys.stderr,
-          flush=True)
-    from umodel.simulation import simulate
+    """One row; an anchor's row from the cache when it is there."""
+    case, name, seed, gains, opts = job
+    cache = opts.get("anchor_cache")
+    path = None
+    if cache and name in ANCHORS:
+        path = Path(cache) / f"{case}-{name}-{seed}-{anchor_key(case, seed)}.json"
+        if path.exists():
+            row = json.loads(path.read_text())
+            row["cached"] = True
+            return row
+    row = one_run(case, name, seed, gains, opts.get("engine", "auto"))
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(row, default=str))
+        tmp.replace(path)
+    return row
+
+
+def one_run(case, name, seed, gains, engine="auto"):
+    """Simulate one controller on one plant and seed; the row of the table."""
+    from umodel.engine import simulate
     setup = SETUP[case]
     plant = make_plant(setup["plant"])
     reference, inputs = reference_for(plant, setup, seed)
     steps = setup["steps"]
     noise = noise_for(reference, steps, seed)
     ctrl = make_controller(plant, name, setup, reference, inputs, seed, gains)
+    if name in ANCHORS:
+        engine = "python"
     t0 = time.perf_counter()
     res = simulate(plant, ctrl, reference, noise, steps, warmup=setup["hold"],
-                   record_parameters=False)
+                   record_parameters=False, engine=engine)
     s = res.summary()
     rel = [v for v in s["relative_rmse"] if v is not None]
     return {"case": case, "controller": name, "seed": seed,
@@ -272,7 +327,8 @@ def one(job):
             "relative_rmse": s["relative_rmse"], "diverged": s["diverged"],
             "saturated": s["u_saturated_fraction"],
             "unreachable": s["unreachable_steps"], "reexcitations": s.get("reexcitations"),
-            "structure": s.get("structure"), "seconds": time.perf_counter() - t0,
+            "structure": s.get("structure"), "coincidence": s.get("coincidence"),
+            "seconds": time.perf_counter() - t0,
             "stuck_end": stuck_at_end(res, plant)}
 
 
@@ -290,9 +346,16 @@ def stuck_at_end(res, plant, tail=200, tol=0.1):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plants", default="all")
-    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS))
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=1,
+                    help="processes (1: in this process)")
+    ap.add_argument("--engine", default="auto", choices=("auto", "python"),
+                    help="engine of the U-model controllers (umodel.engine)")
+    ap.add_argument("--anchor-cache", default=None,
+                    help="folder of cached anchor rows (default "
+                         "$UMODEL_CACHE_DIR/literature-anchors)")
+    ap.add_argument("--no-anchor-cache", action="store_true")
     ap.add_argument("--rows", help="append every finished row to this JSON-lines file "
                                    "(and print the table of all rows in it)")
     ap.add_argument("--pid-cache", help="JSON file of tuned PID gains (read if present, "
@@ -308,6 +371,9 @@ def main(argv=None):
     for n in names:
         if n not in CONTROLLERS:
             sys.exit(f"unknown controller {n!r}; choose from {', '.join(CONTROLLERS)}")
+    if not a.no_anchor_cache and a.anchor_cache is None:
+        from umodel._jitcache import user_cache_root
+        a.anchor_cache = str(user_cache_root() / "literature-anchors")
     t0 = time.perf_counter()
     rows = []
     if not a.table_only:
@@ -315,6 +381,12 @@ def main(argv=None):
     if a.rows and Path(a.rows).exists():
         rows = [json.loads(line) for line in Path(a.rows).read_text().splitlines() if line]
     print_table(rows, cases, names, a.seeds, time.perf_counter() - t0, a.workers)
+
+
+def _progress(row, t0):
+    tag = " (cached)" if row.get("cached") else f" {row['seconds']:.1f} s"
+    print(f"[{time.perf_counter() - t0:7.0f} s] {row['case']} {row['controller']} seed "
+          f"{row['seed']}: {row['rel']:.3f}{tag}", file=sys.stderr, flush=True)
 
 
 def run_jobs(a, cases, names):
@@ -325,31 +397,51 @@ def run_jobs(a, cases, names):
         gains = {c: PIDGains(**{k: (None if v is None else np.asarray(v) if isinstance(
             v, list) else v) for k, v in g.items()})
             for c, g in json.loads(Path(a.pid_cache).read_text()).items()}
-    rows = []
-    with ProcessPoolExecutor(a.workers) as ex:
-        todo = [c for c in cases if c not in gains] if "pid" in names else []
-        for c, g in ex.map(tune, todo):
+    todo = [c for c in cases if c not in gains] if "pid" in names else []
+    if todo:
+        pool = ProcessPoolExecutor(a.workers) if a.workers > 1 else None
+        for c, g in (pool.map(tune, todo) if pool else map(tune, todo)):
             gains[c] = g
-        if a.pid_cache and todo:
+        if pool:
+            pool.shutdown()
+        if a.pid_cache:
             Path(a.pid_cache).write_text(json.dumps({c: {
                 k: (v.tolist() if isinstance(v, np.ndarray) else v)
                 for k, v in vars(g).items()} for c, g in gains.items()}))
-        # seed by seed, the cheap jobs first: a partial run still fills whole rows
-        jobs = [(c, n, s, gains.get(c)) for s in range(a.seeds) for c in cases
-                for n in names]
-        jobs.sort(key=lambda j: (j[2], SETUP[j[0]]["N"] if j[1] in ("horizon", "all",
-                                                                    "anchor-mpc") else 0))
-        if a.rows and Path(a.rows).exists():      # resume: skip the rows already there
-            done = {(r["case"], r["controller"], r["seed"]) for r in (
-                json.loads(line) for line in Path(a.rows).read_text().splitlines() if line)}
-            jobs = [j for j in jobs if (j[0], j[1], j[2]) not in done]
-        futures = [ex.submit(one, j) for j in jobs]
-        for f in as_completed(futures):
-            row = f.result()
-            rows.append(row)
-            if a.rows:
-                with open(a.rows, "a") as fh:
-                    fh.write(json.dumps(row, default=str) + "\n")
+    opts = {"engine": a.engine, "anchor_cache": None if a.no_anchor_cache
+            else a.anchor_cache}
+    # seed by seed, the cheap jobs first: a partial run still fills whole rows
+    jobs = [(c, n, s, gains.get(c), opts) for s in range(a.seeds) for c in cases
+            for n in names]
+    jobs.sort(key=lambda j: (j[2], SETUP[j[0]]["N"] if j[1] in ("horizon", "all",
+                                                                "anchor-mpc") else 0))
+    if a.rows and Path(a.rows).exists():      # resume: skip the rows already there
+        done = {(r["case"], r["controller"], r["seed"]) for r in (
+            json.loads(line) for line in Path(a.rows).read_text().splitlines() if line)}
+        jobs = [j for j in jobs if (j[0], j[1], j[2]) not in done]
+    rows, t0 = [], time.perf_counter()
+    per_seed: dict = {}
+
+    def keep(row):
+        rows.append(row)
+        _progress(row, t0)
+        if not row.get("cached"):
+            per_seed[row["seed"]] = per_seed.get(row["seed"], 0.0) + row["seconds"]
+        if a.rows:
+            with open(a.rows, "a") as fh:
+                fh.write(json.dumps({k: v for k, v in row.items() if k != "cached"},
+                                    default=str) + "\n")
+
+    if a.workers > 1:
+        with ProcessPoolExecutor(a.workers) as ex:
+            for f in as_completed([ex.submit(one, j) for j in jobs]):
+                keep(f.result())
+    else:
+        for j in jobs:
+            keep(one(j))
+    for s, sec in sorted(per_seed.items()):
+        print(f"seed {s}: {sec:.0f} s of simulation (rows computed, not cached)",
+              file=sys.stderr)
     return rows
 
 

@@ -96,9 +96,11 @@ class IMCConfig:
             "the bound [0.95 / 0.5]; `rls`: forgetting factor, at most 1 [0.999]")
     rls_p0: float = param(1e3, doc="RLS initial covariance `P = p0 I`, also the cap on "
                           "`trace(P)/n`", min=0.0, strict_min=True)
-    inverse: str = param("newton", doc="`newton` (Eq. 12), or `roots` (SISO only: the real "
-                         "polynomial root nearest the previous input)",
-                         choices=("newton", "roots"))
+    inverse: str = param("newton", doc="`newton` (Eq. 12), `roots` (SISO only: the real "
+                         "polynomial root nearest the previous input), or `coincidence` "
+                         "(Newton on the output `N` samples ahead with the input held, `N` "
+                         "> 1 only where the model shows an inverse response; ARX `A_0`)",
+                         choices=("newton", "roots", "coincidence"))
     newton: NewtonOptions = field(default_factory=NewtonOptions)
     """Newton-Raphson settings."""
     excitation_steps: int | None = param(
@@ -215,6 +217,9 @@ class UModelIMC:
                                  f"{self.u_min.shape} and {self.u_max.shape}")
         if config.inverse == "roots" and (model.p, model.m) != (1, 1):
             raise ParameterError("IMCConfig.inverse", "'roots' is for SISO models only")
+        if config.inverse == "coincidence" and (not model.a0.has_arx or model.a0.has_rbf):
+            raise ParameterError("IMCConfig.inverse", "'coincidence' needs an ARX A_0 "
+                                                      "without RBF features")
         self.rng = rng
         self._rng_state = copy.deepcopy(rng.bit_generator.state)
         self._theta0 = None if theta0 is None else np.array(theta0, float)
@@ -304,6 +309,9 @@ class UModelIMC:
         self._structure_pending = cfg.structure == "select"
         self.structure_choice = None
         self._rec_y, self._rec_u = [], []
+        self._held_steps = 0
+        self._held_left = 0
+        self._held_sum = 0
 
     @property
     def preview_length(self) -> int:
@@ -331,6 +339,10 @@ class UModelIMC:
             out["structure"] = describe(self.model)
         if self._horizon is not None:
             out["horizon"] = int(self.config.horizon.horizon)
+        if self.config.inverse == "coincidence":
+            closed = max(self.t - self.n_excitation, 1)
+            out["coincidence"] = {"held_fraction": self._held_steps / closed,
+                                  "mean_point": self._held_sum / closed}
         return out
 
     def _y_range(self) -> np.ndarray:
@@ -404,8 +416,7 @@ class UModelIMC:
         reexciting = False
         if self._supervisor is not None and not startup:
             if self._r_now is not None and self._supervisor.observe(
-                    y, self._r_now, self._y_range(), self.u_prev, self._u_prev2,
-                    self._gain_diag()):
+                    y, self._r_now, self._y_range(), self.u_prev, self._u_prev2):
                 self._reopen()
             reexciting = self._supervisor.active
         self._r_now = r_next.copy()
@@ -472,6 +483,8 @@ class UModelIMC:
                 u = np.array([u0])
                 unreachable = not exact
             else:
+                if cfg.inverse == "coincidence":
+                    c, A = self._held_polynomial(c, A)
                 res = self.solver.solve(c, A, target, self.u_prev)
                 u, singular, unreachable = res.u, res.singular, not res.converged
             if not np.all(np.isfinite(u)):
@@ -501,13 +514,26 @@ class UModelIMC:
         return u.copy(), StepInfo(y_m, e, mu, eta, yprime, target, updated, exciting,
                                   singular, unreachable, at_limit, False, reexciting)
 
-    def _gain_diag(self):
-        """The model's ``dY_k/dU_k`` at ``U(t-1)`` (Eq. 10), for the supervisor's sign
-        test (S2); None for non-square models."""
-        if self.model.p != self.model.m or self._phi0_prev is None:
-            return None
-        _, A = self.model.split(self.theta, self._phi0_prev)
-        return np.diag(self.model.jacobian(A, self.u_prev)).copy()
+    def _held_polynomial(self, c, A):
+        """The polynomial of the held-input inverse (:mod:`umodel.control.coincidence`,
+        C1-C3) in place of Eq. 7's ``(c, A)``; Eq. 7's for a model whose ``A_0`` is not
+        plain ARX (e.g. one with output monomials chosen by ``structure``)."""
+        from .coincidence import held_inverse_polynomial
+        model = self.model
+        if type(model) is not UModel:
+            return c, A
+        from . import coincidence as co
+        gate = co.GATE == "inverse-response" or (co.GATE == "sticky"
+                                                 and self._held_left <= 0)
+        c, A, N = held_inverse_polynomial(self.theta, model.p, model.m, model.degree,
+                                          model.a0.na, model.a0.nb, self._y_hist,
+                                          self._u_hist, self._d_f, self.u_prev, gate=gate)
+        if N > 1 and gate:
+            self._held_left = co.STICKY
+        self._held_left -= 1
+        self._held_steps += N > 1
+        self._held_sum += N
+        return c, A
 
     def _reject(self) -> tuple[np.ndarray, StepInfo]:
         """A missing or non-finite reading: hold the input, leave the parameters alone.

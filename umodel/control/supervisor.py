@@ -9,21 +9,31 @@ excitation counts, per sample ``t`` (numbered S1-S3 here; the paper has no super
 
 * the tracking error, in units of the output range seen in the start-up,
   ``epsilon(t) = max_i |r_i(t) - y_i(t)| / y_range_i``;                           (S1)
-* whether the loop is stuck: the input did not move (every ``|U_k(t) - U_k(t-1)|``
-  at most 0.1 % of its range), or an input is on a limit, or the model's gain
-  disagrees in sign with what the data show: over the current streak,
-  ``sum dU_k(t-1) dy_k(t)`` has the opposite sign to the model's ``dY_k/dU_k`` (Eq. 10)
-  for some channel ``k`` (square plants; the diagonal).                          (S2)
+* whether the loop is pinned: every input either did not move
+  (``|U_k(t-1) - U_k(t-2)|`` at most 0.1 % of its range) or sits on the same limit as
+  one sample before.                                                              (S2)
 
-A sample with ``epsilon(t) > tolerance`` and a stuck loop extends a streak; the streak
-ends when the loop is not stuck, when the error falls below the tolerance, or when it
-falls below 0.8 of its value at the start of the streak (the loop is making progress: a
-slow plant settling with its input on a limit is not locked up). After ``after`` samples
+A sample with ``epsilon(t) > tolerance`` and a pinned loop extends a streak; the streak
+ends when an input moves, when the error falls below the tolerance, or when it falls
+below 0.8 of its value at the start of the streak (the loop is making progress: a slow
+plant settling with its input on a limit is not locked up). After ``after`` samples
 of streak the supervisor intervenes (S3): for ``steps`` samples the input is a random
 staircase like the start-up's (levels uniform in the central ``excitation_band`` of the
 limits, each held ``excitation_hold`` samples), and the RLS covariance is re-opened to
 its initial ``P(0) = p0 I`` (the parameters are kept). Then it hands back to the
 inverse. Each intervention is counted (``reexcitations`` in the run's summary).
+
+Why only a pinned input counts. An input that moves, even from limit to limit, excites
+the estimator, so the loop is not locked up: it is then the inverse that is wrong for the
+plant (a non-minimum-phase plant's one-step inverse bangs between the limits), and a
+re-excitation only adds a burst of error. Nor is the model's gain sign compared with the
+correlation of input moves and the next output moves: on a non-minimum-phase plant the
+first response has the sign opposite to the steady state's, so such a test fires on
+every undershoot.
+
+The logic is :func:`supervisor_observe`, a function of float arrays (the state is
+``[streak, eps_ref, remaining, reexcitations]``), so that it can be compiled with the
+rest of the step; :class:`Supervisor` holds that state for the Python controller.
 """
 
 from __future__ import annotations
@@ -34,12 +44,64 @@ import numpy as np
 
 from ..params import check_fields, param
 
-__all__ = ["SupervisorOptions", "Supervisor", "STILL", "PROGRESS"]
+__all__ = ["SupervisorOptions", "Supervisor", "supervisor_observe", "supervisor_state",
+           "STILL", "PROGRESS"]
 
 #: an input counts as not moving when it moved at most this fraction of its range
 STILL = 1e-3
 #: a streak ends when the error falls below this fraction of its value at the start
 PROGRESS = 0.8
+
+# the supervisor's state vector
+_STREAK, _EPS_REF, _REMAINING, _COUNT = range(4)
+
+
+def supervisor_state() -> np.ndarray:
+    """The state of a fresh supervisor: ``[streak, eps_ref, remaining, reexcitations]``."""
+    return np.array([0.0, np.inf, 0.0, 0.0])
+
+
+def supervisor_observe(state, y, r_now, y_range, u_prev, u_prev2, u_min, u_max,
+                       after, tolerance, steps) -> bool:
+    """One sample of S1-S3 on the state vector (updated in place); whether to start a
+    re-excitation now.
+
+    Parameters
+    ----------
+    state : (4,) float array
+        :func:`supervisor_state`.
+    y, r_now : (p,) arrays
+        ``y(t)`` and its set point ``r(t)``.
+    y_range : (p,) array
+        Output range of the start-up (S1's scale).
+    u_prev, u_prev2 : (m,) arrays
+        ``U(t-1)``, ``U(t-2)``.
+    u_min, u_max : (m,) arrays
+    after, tolerance, steps
+        :class:`SupervisorOptions`.
+    """
+    if state[_REMAINING] > 0:
+        return False
+    eps = float(np.max(np.abs(r_now - y) / np.maximum(y_range, 1e-12)))            # S1
+    span = u_max - u_min
+    still = np.abs(u_prev - u_prev2) <= STILL * span
+    same_limit = (((u_prev <= u_min) & (u_prev2 <= u_min))
+                  | ((u_prev >= u_max) & (u_prev2 >= u_max)))
+    pinned = bool(np.all(still | same_limit))                                        # S2
+    if eps <= tolerance or not pinned or eps < PROGRESS * state[_EPS_REF]:
+        state[_STREAK], state[_EPS_REF] = 0.0, np.inf
+        if eps > tolerance and pinned:
+            state[_STREAK], state[_EPS_REF] = 1.0, eps
+        return False
+    if state[_STREAK] == 0:
+        state[_EPS_REF] = eps
+    state[_STREAK] += 1
+    if state[_STREAK] >= after:                                                     # S3
+        state[_COUNT] += 1
+        state[_REMAINING] = steps
+        state[_STREAK], state[_EPS_REF] = 0.0, np.inf
+        return True
+    return False
 
 
 @dataclass(frozen=True)
@@ -60,7 +122,7 @@ class SupervisorOptions:
 
 
 class Supervisor:
-    """State of the supervisor of one controller (S1-S3).
+    """State of the supervisor of one controller (S1-S3, :func:`supervisor_observe`).
 
     Parameters
     ----------
@@ -72,73 +134,31 @@ class Supervisor:
         self.options = options
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
-        self.span = self.u_max - self.u_min
-        self.reexcitations = 0
-        self.remaining = 0
-        self._streak = 0
-        self._eps_ref = np.inf
-        self._corr = None
-        self._y_last = None
-        self._du_last = None
+        self.state = supervisor_state()
+
+    @property
+    def reexcitations(self) -> int:
+        return int(self.state[_COUNT])
+
+    @property
+    def remaining(self) -> int:
+        return int(self.state[_REMAINING])
 
     @property
     def active(self) -> bool:
         """Re-exciting now."""
-        return self.remaining > 0
+        return self.state[_REMAINING] > 0
 
-    def _restart_streak(self):
-        self._streak = 0
-        self._eps_ref = np.inf
-        self._corr = None
-
-    def observe(self, y, r_now, y_range, u_prev, u_prev2, gain_diag=None) -> bool:
-        """Take the sample ``t`` (closed loop) and say whether to start re-exciting.
-
-        Parameters
-        ----------
-        y : (p,) array
-            ``y(t)``, measured.
-        r_now : (p,) array
-            ``r(t)``, the set point of ``y(t)``.
-        y_range : (p,) array
-            Output range of the start-up excitation (S1's scale).
-        u_prev, u_prev2 : (m,) arrays
-            ``U(t-1)`` and ``U(t-2)``.
-        gain_diag : (k,) array, optional
-            The model's ``dY_k/dU_k`` at ``U(t-1)`` (square plants), for S2's sign test.
-        """
-        opt = self.options
-        if self.active:
-            return False
-        eps = float(np.max(np.abs(r_now - y) / np.maximum(y_range, 1e-12)))        # S1
-        du = u_prev - u_prev2
-        still = bool(np.all(np.abs(du) <= STILL * self.span))
-        on_limit = bool(np.any((u_prev <= self.u_min) | (u_prev >= self.u_max)))
-        wrong_sign = False
-        if gain_diag is not None and self._y_last is not None and self._du_last is not None:
-            k = gain_diag.size
-            c = self._du_last[:k] * (y[:k] - self._y_last[:k])
-            self._corr = c if self._corr is None else self._corr + c
-            wrong_sign = bool(np.any(self._corr * gain_diag < 0))
-        self._y_last, self._du_last = np.array(y, float), du
-        stuck = still or on_limit or wrong_sign                                      # S2
-        if eps <= opt.tolerance or not stuck or eps < PROGRESS * self._eps_ref:
-            self._restart_streak()
-            if eps > opt.tolerance and stuck:
-                self._eps_ref = eps
-                self._streak = 1
-            return False
-        if self._streak == 0:
-            self._eps_ref = eps
-        self._streak += 1
-        if self._streak >= opt.after:                                               # S3
-            self.reexcitations += 1
-            self.remaining = opt.steps
-            self._restart_streak()
-            return True
-        return False
+    def observe(self, y, r_now, y_range, u_prev, u_prev2) -> bool:
+        """Take the sample ``t`` (closed loop) and say whether to start re-exciting
+        (:func:`supervisor_observe`)."""
+        o = self.options
+        return supervisor_observe(self.state, np.asarray(y, float),
+                                  np.asarray(r_now, float), np.asarray(y_range, float),
+                                  np.asarray(u_prev, float), np.asarray(u_prev2, float),
+                                  self.u_min, self.u_max, o.after, o.tolerance, o.steps)
 
     def tick(self):
         """One sample of re-excitation done."""
-        if self.remaining > 0:
-            self.remaining -= 1
+        if self.state[_REMAINING] > 0:
+            self.state[_REMAINING] -= 1
