@@ -211,3 +211,11 @@ def held_inverse_polynomial(theta, p, m, M, na, nb, y_hist, u_hist, d_f, u_prev,
         if s == s_inf and size >= fraction * size_inf:
             return f[k], G[k], k + 1
     return f[-1], G[-1], max_horizon
+
+
+#: when (C3)'s coincidence point applies: ``"inverse-response"`` (only while the model
+#: shows one), ``"sticky"`` (also for ``STICKY`` samples after it last did: a model near
+#: the boundary flips from sample to sample), ``"always"``
+GATE = "sticky"
+#: samples the held inverse stays on after the last inverse response (``"sticky"``)
+STICKY = 100
