@@ -10,7 +10,13 @@ at each end, each level held ``hold`` samples; ``np2-sine``: a sinusoid inside t
 plant's steady-state range), 20 dB output noise, the metrics after the first hold.
 Controllers:
 
-``default``     the project's default U-model IMC (no ``[controller]`` table)
+``default``     the project's default U-model IMC (no ``[controller]`` table), on the
+                compiled controller (``--engine auto``)
+``default-python``  the same on the Python reference engine (the engine of the layers
+                below: a loop that sits on its limits amplifies the last-bit differences
+                of the two engines, so this is the baseline the layers compare with)
+``coincidence`` the default with ``inverse = "coincidence"`` (umodel/control/coincidence.py)
+``robust``      ``coincidence`` and ``supervisor`` together
 ``pid``         the project's tuned PID (``umodel.config.run.tuned_pid``), tuned once
                 per plant
 ``supervisor``  the default with ``supervisor = true``
@@ -75,9 +81,9 @@ SETUP = {
 SETUP.update({f"rh5000-{i}": dict(plant=f"rh5000-{i}", hold=300, steps=1500, N=30, w=0.01)
               for i in (10, 14, 23)})
 LITERATURE = [c for c in SETUP if not c.startswith("rh")]
-CONTROLLERS = ("default", "pid", "supervisor", "structure", "horizon", "coincidence",
+CONTROLLERS = ("default", "default-python", "pid", "supervisor", "structure", "horizon", "coincidence",
                "robust", "all", "anchor-ss", "anchor-mpc")
-DEFAULT_CONTROLLERS = ("default", "pid", "supervisor", "structure", "horizon", "anchor-ss",
+DEFAULT_CONTROLLERS = ("default", "default-python", "pid", "supervisor", "structure", "horizon", "anchor-ss",
                        "anchor-mpc")
 
 
@@ -315,7 +321,7 @@ def one_run(case, name, seed, gains, engine="auto"):
     steps = setup["steps"]
     noise = noise_for(reference, steps, seed)
     ctrl = make_controller(plant, name, setup, reference, inputs, seed, gains)
-    if name in ANCHORS:
+    if name in ANCHORS or name == "default-python":
         engine = "python"
     t0 = time.perf_counter()
     res = simulate(plant, ctrl, reference, noise, steps, warmup=setup["hold"],

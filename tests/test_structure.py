@@ -88,3 +88,45 @@ def test_selecting_controller_equals_one_configured_with_the_choice():
     res2 = simulate(plant, fixed, r, v, record_parameters=True)
     np.testing.assert_allclose(sel.theta, fixed.theta, rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(res.inputs, res2.inputs, rtol=1e-9, atol=1e-10)
+
+
+def _np2_data(seed=1):
+    rng = np.random.default_rng(seed)
+    U = _staircase(rng, 240, -1.5, 1.5)
+    Y = [0.0, 0.0]
+    for u in U:
+        y, y1 = Y[-1], Y[-2]
+        Y.append(y * y1 * (y + 2.5) / (1 + y * y + y1 * y1) + u)
+    Y = np.array(Y[1:])[:, None] + 0.01 * rng.standard_normal((len(Y) - 1, 1))
+    from umodel.model import Normalisation
+    lo, hi = Y.min(), Y.max()
+    return Y, U[:, None], Normalisation(np.array([0.5 * (lo + hi)]),
+                                        np.array([0.5 * (hi - lo)]))
+
+
+def test_guard_keeps_the_configured_structure_unless_another_is_clearly_better():
+    """T2: on data of a plain cubic Hammerstein plant the configured structure (degree 3,
+    lags 2/1) fits as well as any smaller one, so it is kept where T1 alone would pick
+    the fewest parameters; on the rational plant of Example 2 the output monomials
+    predict more than 4 times better, and replace it."""
+    from umodel.control.structure import GUARD
+    fixed = UModel(1, 1, 3, A0Spec("arx", 2, 1))
+    rng = np.random.default_rng(0)
+    plant = HammersteinPlant.from_arrays([[0.0, 1.0, 0.0, 0.5]], [[[0.5]], [[-0.2]]],
+                                         [[[1.0]]], [-1.0], [1.0])
+    U = _staircase(rng, 200, -0.8, 0.8)[:, None]
+    x, Y = plant.initial_state(), []
+    for u in U:
+        Y.append(plant.output(x))
+        x = plant.step(x, u)
+    Y.append(plant.output(x))
+    Y = np.array(Y) + 0.01 * rng.standard_normal((len(Y), 1))
+    free = select_structure(Y, U, np.zeros(1), None, candidate_models(1, 1))
+    guarded = select_structure(Y, U, np.zeros(1), None, candidate_models(1, 1), fixed=fixed)
+    assert free.model != fixed                       # T1 alone: fewer parameters
+    assert guarded.model == fixed
+    Y, U, norm = _np2_data()
+    guarded = select_structure(Y, U, np.zeros(1), norm, candidate_models(1, 1), fixed=fixed)
+    assert isinstance(guarded.model, OutputPolyUModel)
+    v_fixed = [v for d, v in guarded.table if d == describe(fixed)][0]
+    assert guarded.validation_error < (1 - GUARD) * v_fixed

@@ -80,3 +80,20 @@ def test_progress_ends_a_streak():
     stuck = [sup.observe(np.array([0.0]), np.array([1.0]), np.array([1.0]), u, u)
              for _ in range(5)]
     assert stuck == [False] * 4 + [True] and sup.reexcitations == 1 and sup.active
+
+
+def test_an_input_banging_between_the_limits_is_not_a_lock_up():
+    """S2: an input that moves, even from limit to limit (a one-step inverse of a
+    non-minimum-phase plant), excites the estimator; the supervisor stays out, while the
+    same error with the input pinned on one limit trips it after ``after`` samples."""
+    from umodel.control.supervisor import supervisor_observe, supervisor_state
+    lo, hi = np.array([-1.0]), np.array([1.0])
+    args = (np.array([0.0]), np.array([1.0]), np.array([1.0]))
+    st = supervisor_state()
+    u = [np.array([(-1.0) ** k]) for k in range(200)]
+    fired = [supervisor_observe(st, *args, u[k], u[k - 1], lo, hi, 20, 0.1, 5)
+             for k in range(1, 200)]
+    assert not any(fired) and st[3] == 0
+    st = supervisor_state()
+    fired = [supervisor_observe(st, *args, hi, hi, lo, hi, 20, 0.1, 5) for _ in range(20)]
+    assert fired == [False] * 19 + [True] and st[3] == 1 and st[2] == 5

@@ -361,7 +361,7 @@ class UModelIMC:
         norm = Normalisation(0.5 * (self._y_hi + self._y_lo), half)
         model = self.model
         choice = select_structure(Y, U, self._u_rest0, norm,
-                                  candidate_models(model.p, model.m))
+                                  candidate_models(model.p, model.m), fixed=model)
         self.structure_choice = choice
         cfg = self.config
         new = replay(choice.model, Y, U, self._u_rest0, norm, cfg.estimator,

@@ -16,6 +16,12 @@ with ``Theta_s`` the least-squares fit of candidate ``s`` on the first
 regressor power keeps the fit defined) and ``V`` taken on the rest, in time order.
 Among the candidates within ``1 + TIE`` of the least ``V``, the one with the fewest
 parameters wins (numbered T1 here; the paper fixes the structure by hand).
+
+Guard (T2). The configured structure is always a candidate, and another one replaces it
+only when its ``V`` is below ``1 - GUARD`` times the configured one's: a one-step
+prediction error a little lower on 30% of a short, noisy start-up is no evidence that
+a structure controls better (an even degree fitted to an odd input map predicts about
+as well over the excitation band and cannot reach targets of one sign).
 """
 
 from __future__ import annotations
@@ -28,12 +34,15 @@ import numpy as np
 from ..model.umodel import A0Spec, Normalisation, UModel
 
 __all__ = ["OutputPolyUModel", "StructureChoice", "candidate_models", "select_structure",
-           "regressor_matrix", "largest_candidate", "histories", "replay", "select_length", "VALIDATION", "TIE", "RIDGE"]
+           "regressor_matrix", "largest_candidate", "histories", "replay", "select_length",
+           "VALIDATION", "TIE", "RIDGE", "GUARD"]
 
 #: share of the excitation samples (the last ones) held out for validation
 VALIDATION = 0.3
 #: candidates within this fraction of the least validation error count as tied
 TIE = 0.02
+#: a candidate replaces the configured structure only below ``1 - GUARD`` of its ``V`` (T2)
+GUARD = 0.25
 #: ridge of the least-squares fits, relative to the mean squared regressor entry
 RIDGE = 1e-8
 
@@ -182,7 +191,9 @@ def regressor_matrix(model: UModel, Y: np.ndarray, U: np.ndarray, u_rest: np.nda
 
 
 def select_structure(Y: np.ndarray, U: np.ndarray, u_rest: np.ndarray,
-                     norm: Normalisation | None, candidates: list[UModel]) -> StructureChoice:
+                     norm: Normalisation | None, candidates: list[UModel],
+                     fixed: UModel | None = None, guard: float | None = None
+                     ) -> StructureChoice:
     """The candidate of least held-out one-step prediction error (T1).
 
     Parameters
@@ -196,7 +207,15 @@ def select_structure(Y: np.ndarray, U: np.ndarray, u_rest: np.ndarray,
     norm : Normalisation
         Output normalisation of the monomial and RBF features.
     candidates : list of UModel
+    fixed : UModel, optional
+        The configured structure (T2): added to the candidates, and kept unless another
+        one's ``V`` is below ``1 - guard`` times its own.
+    guard : float, optional
+        Default :data:`GUARD`.
     """
+    guard = GUARD if guard is None else guard
+    if fixed is not None and fixed not in candidates:
+        candidates = [fixed] + list(candidates)
     T = U.shape[0]
     n_val = max(1, int(round(VALIDATION * T)))
     n_fit = T - n_val
@@ -224,6 +243,9 @@ def select_structure(Y: np.ndarray, U: np.ndarray, u_rest: np.ndarray,
     v_min = min(v for _, v in table)
     tied = [(mo, v) for mo, v in table if v <= (1 + TIE) * v_min]
     model, V = min(tied, key=lambda mv: (mv[0].n_features, mv[1]))
+    v_fixed = [v for mo, v in table if fixed is not None and mo == fixed]
+    if v_fixed and not V < (1 - guard) * v_fixed[0]:                                # T2
+        model, V = fixed, v_fixed[0]
     return StructureChoice(model, V, [(describe(mo), v) for mo, v in table])
 
 
