@@ -48,10 +48,8 @@ Exit status 0 when every check passes, 1 with one line per disagreement
 from __future__ import annotations
 
 import argparse
-import ast
 import hashlib
 import json
-import math
 import os
 import re
 import shlex
@@ -66,13 +64,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from docs_values import (FIGURE, MarkerError, agrees, compare_tables,  # noqa: E402
+                         compile_expr, evaluate, md_tables, norm_cell, parse_figure)
+
 MARKER = re.compile(r"<!--\s*(check quick|check|timing)\s*:(.*?)-->", re.S)
-NUMBER = re.compile(r"[-+]?(?:\d{1,3}(?:,\d{3})+|\d+)(?:\.\d+)?(?:[eE][-+]?\d+)?")
-FIGURE = re.compile(r"^[-+]?(?:\d{1,3}(?:,\d{3})+|\d+)(?:\.(\d+))?(?:[eE]([-+]?\d+))?%?$")
 
-
-class MarkerError(Exception):
-    """A marker that cannot be read (exit status 2)."""
 
 
 # --------------------------------------------------------------------------- parsing
@@ -102,32 +99,6 @@ class Check:
 
     def where(self) -> str:
         return f"{self.path}:{self.line}"
-
-
-def parse_figure(text: str) -> tuple[float, float]:
-    """The value of a printed figure and half a unit of its last printed digit.
-
-    >>> parse_figure("0.032")
-    (0.032, 0.0005)
-    >>> parse_figure("1.2e-4")[1] == 0.5e-5
-    True
-    >>> parse_figure("1,000")
-    (1000.0, 0.5)
-    """
-    m = FIGURE.match(text.strip())
-    if not m:
-        raise MarkerError(f"{text!r} is not a figure (digits, optional decimals, exponent, %)")
-    decimals = len(m.group(1) or "")
-    exponent = int(m.group(2) or 0)
-    value = float(text.strip().rstrip("%").replace(",", ""))
-    return value, 0.5 * 10.0 ** (exponent - decimals)
-
-
-def agrees(quoted: str, measured: float) -> bool:
-    value, half = parse_figure(quoted)
-    if measured is None or not math.isfinite(measured):
-        return False
-    return abs(measured - value) <= half * (1 + 1e-9) + 1e-12 * abs(value)
 
 
 def _contains_figure(text: str, figure: str) -> bool:
@@ -188,7 +159,7 @@ def parse_doc(path: str, text: str) -> list[Check]:
                     c.reads.append(Read(expr.strip(), quoted.strip()))
                 else:
                     c.reads.append(Read(item))
-                _compile(c.reads[-1].expr, f"{path}:{line}")
+                compile_expr(c.reads[-1].expr, f"{path}:{line}")
         if not c.reads and not c.tables and not c.runs:
             raise MarkerError(f"{path}:{line}: a check marker needs '| EXPR = FIGURE', "
                               f"'| table' or '| runs'")
@@ -218,192 +189,6 @@ def parse_doc(path: str, text: str) -> list[Check]:
         checks.append(c)
     return checks
 
-
-# --------------------------------------------------------------------------- tables
-
-def md_tables(text: str) -> list[dict]:
-    """Markdown tables of a text: ``{"heading", "header", "rows"}`` each."""
-    tables, heading, cur = [], "", None
-    for ln in text.splitlines():
-        s = ln.strip()
-        if s.startswith("#"):
-            heading = s.lstrip("#").strip()
-        if s.startswith("|") and s.endswith("|"):
-            cells = [x.strip() for x in s[1:-1].split("|")]
-            if cur is None:
-                cur = {"heading": heading, "header": cells, "rows": []}
-                tables.append(cur)
-            elif all(re.fullmatch(r":?-{3,}:?", x) for x in cells):
-                continue
-            else:
-                cur["rows"].append(cells)
-        else:
-            cur = None
-    return tables
-
-
-def _norm(cell: str) -> str:
-    return " ".join(cell.replace("**", "").split())
-
-
-def compare_cells(doc: str, out: str) -> str | None:
-    """None when a doc cell agrees with an output cell, else why not."""
-    dn, on = NUMBER.findall(doc), NUMBER.findall(out)
-    if NUMBER.sub("#", _norm(doc)) != NUMBER.sub("#", _norm(out)) or len(dn) != len(on):
-        return f"quoted {doc!r}, measured {out!r}"
-    for d, o in zip(dn, on):
-        if not agrees(d, float(o.replace(",", ""))):
-            return f"quoted {doc!r}, measured {out!r}"
-    return None
-
-
-def compare_tables(doc: dict, out: dict) -> list[str]:
-    if [_norm(h) for h in doc["header"]] != [_norm(h) for h in out["header"]]:
-        return [f"header {doc['header']} is not the output's {out['header']}"]
-    errs = []
-    rows = {_norm(r[0]): r for r in out["rows"]}
-    seen = set()
-    for r in doc["rows"]:
-        key = _norm(r[0])
-        seen.add(key)
-        if key not in rows:
-            errs.append(f"row {r[0]!r} is not in the output")
-            continue
-        for h, d, o in zip(doc["header"], r, rows[key]):
-            why = compare_cells(d, o)
-            if why:
-                errs.append(f"row {r[0]!r}, column {h!r}: {why}")
-    for key in rows:
-        if key not in seen:
-            errs.append(f"output row {key!r} is missing")
-    return errs
-
-
-# --------------------------------------------------------------------------- expressions
-
-_FUNCS = {
-    "abs": abs, "len": len, "sum": sum, "round": round,
-    "max": lambda *a: max(*a) if len(a) > 1 else max(a[0]),
-    "min": lambda *a: min(*a) if len(a) > 1 else min(a[0]),
-}
-
-
-def _median(xs):
-    xs = sorted(float(x) for x in xs if x is not None)
-    n = len(xs)
-    return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
-
-
-_FUNCS["median"] = _median
-_FUNCS["mean"] = lambda xs: sum(xs) / len(xs)
-_FUNCS["above"] = lambda xs, t: sum(1 for x in xs if x is not None and x > t)
-
-_BIN = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
-        ast.Mult: lambda a, b: a * b, ast.Div: lambda a, b: a / b,
-        ast.Pow: lambda a, b: a ** b}
-_CMP = {ast.Lt: lambda a, b: a < b, ast.LtE: lambda a, b: a <= b,
-        ast.Gt: lambda a, b: a > b, ast.GtE: lambda a, b: a >= b,
-        ast.Eq: lambda a, b: a == b, ast.NotEq: lambda a, b: a != b}
-
-
-def _compile(expr: str, where: str) -> ast.AST:
-    try:
-        return ast.parse(expr, mode="eval").body
-    except SyntaxError:
-        raise MarkerError(f"{where}: cannot read the expression {expr!r}") from None
-
-
-def evaluate(expr: str, data, tables: list[dict]):
-    """Evaluate a read expression over JSON data and Markdown tables (no Python eval)."""
-
-    def cell(table, row, col):
-        if isinstance(table, int):
-            t = tables[table]
-        else:
-            t = next((t for t in tables if t["heading"].startswith(table)), None)
-            if t is None:
-                raise KeyError(f"no table under a heading starting {table!r}")
-        r = next((r for r in t["rows"] if _norm(r[0]) == _norm(str(row))), None)
-        if r is None:
-            raise KeyError(f"no row {row!r}")
-        if not isinstance(col, int):
-            col = [_norm(h) for h in t["header"]].index(_norm(col))
-        nums = NUMBER.findall(r[col])
-        if len(nums) != 1:
-            raise ValueError(f"cell {r[col]!r} does not hold one number")
-        return float(nums[0].replace(",", ""))
-
-    def column(table, col, where=None, equals=None):
-        t = tables[table] if isinstance(table, int) else next(
-            t for t in tables if t["heading"].startswith(table))
-        heads = [_norm(h) for h in t["header"]]
-        j = col if isinstance(col, int) else heads.index(_norm(col))
-        k = None if where is None else (where if isinstance(where, int)
-                                        else heads.index(_norm(where)))
-        return [float(NUMBER.findall(r[j])[0].replace(",", "")) for r in t["rows"]
-                if k is None or _norm(r[k]) == _norm(str(equals))]
-
-    def ev(n, local=None):
-        local = local or {}
-        if isinstance(n, ast.Constant):
-            return n.value
-        if isinstance(n, ast.Name):
-            if n.id in local:
-                return local[n.id]
-            if n.id == "cell":
-                return cell
-            if n.id == "column":
-                return column
-            if n.id in _FUNCS:
-                return _FUNCS[n.id]
-            if n.id == "out":
-                return data
-            if isinstance(data, dict) and n.id in data:
-                return data[n.id]
-            raise KeyError(n.id)
-        if isinstance(n, ast.Attribute):
-            return ev(n.value, local)[n.attr]
-        if isinstance(n, ast.Subscript):
-            v, k = ev(n.value, local), n.slice
-            if isinstance(k, ast.Slice):
-                return v[slice(*(None if x is None else ev(x, local)
-                                 for x in (k.lower, k.upper, k.step)))]
-            return v[ev(k, local)]
-        if isinstance(n, ast.BinOp) and type(n.op) in _BIN:
-            return _BIN[type(n.op)](ev(n.left, local), ev(n.right, local))
-        if isinstance(n, ast.UnaryOp) and isinstance(n.op, (ast.USub, ast.UAdd)):
-            v = ev(n.operand, local)
-            return -v if isinstance(n.op, ast.USub) else v
-        if isinstance(n, ast.Compare):
-            left = ev(n.left, local)
-            for op, right in zip(n.ops, n.comparators):
-                r = ev(right, local)
-                if type(op) not in _CMP or not _CMP[type(op)](left, r):
-                    return False
-                left = r
-            return True
-        if isinstance(n, ast.Call) and not n.keywords:
-            return ev(n.func, local)(*[ev(a, local) for a in n.args])
-        if (isinstance(n, ast.ListComp) and len(n.generators) == 1
-                and isinstance(n.generators[0].target, ast.Name)):
-            g = n.generators[0]
-            res = []
-            for item in ev(g.iter, local):
-                inner = {**local, g.target.id: item}
-                if all(ev(c, inner) for c in g.ifs):
-                    res.append(ev(n.elt, inner))
-            return res
-        if isinstance(n, ast.BoolOp):
-            vals = [ev(v, local) for v in n.values]
-            return all(vals) if isinstance(n.op, ast.And) else any(vals)
-        if isinstance(n, (ast.List, ast.Tuple)):
-            return [ev(x, local) for x in n.elts]
-        raise ValueError(f"{ast.dump(n)[:40]}... is not allowed in a read expression")
-
-    return ev(ast.parse(expr, mode="eval").body)
-
-
-# --------------------------------------------------------------------------- running
 
 def argv_of(command: str, tmp: str) -> list[str]:
     words = shlex.split(command.replace("{tmp}", tmp))
@@ -520,8 +305,8 @@ def check_values(c: Check, out: Output) -> list[str]:
         pairs = []
         if c.tables == "table":
             d = doc_tables[:1]
-            match = [t for t in tables if [_norm(h) for h in t["header"]]
-                     == [_norm(h) for h in d[0]["header"]]] if d else []
+            match = [t for t in tables if [norm_cell(h) for h in t["header"]]
+                     == [norm_cell(h) for h in d[0]["header"]]] if d else []
             if d and not match:
                 errs.append(f"{c.where()}: the output has no table with the header "
                             f"{d[0]['header']} {tag}")
