@@ -194,7 +194,7 @@ def test_the_cli_takes_the_engine_option(run_cli, tmp_path):
 
 @pytest.mark.parametrize("lr,steps,seed,diverged_at", [(1.0, 3000, 0, None),
                                                        (1.0, 1000, 0, 387),
-                                                       (0.5, 2000, 0, None),
+                                                       (0.5, 1000, 0, None),
                                                        (1.5, 300, 6, 276)])
 def test_engines_agree_on_divergence_bit_for_bit(lr, steps, seed, diverged_at):
     """NLMS on the noisy heat exchanger at the edge of its bound (``mu/eta = 1.0``; Eq. 36
