@@ -39,8 +39,7 @@ def closed_loop(step, S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, 
     y = np.empty(p)
     out_u = S[I[O_OUT_U]:I[O_OUT_U] + m]
     oym, omu, oyp, otg = I[O_OUT_YM], I[O_OUT_MU], I[O_OUT_YP], I[O_OUT_TG]
-    theta = S[I[O_THETA]:I[O_THETA] + p * n].reshape((p, n))
-    phi = S[I[O_PHI]:I[O_PHI] + n]
+    oth, ophi = I[O_THETA], I[O_PHI]
     diverged_at = -1
     for t in range(steps):
         plant_output(PS, PI, y0)
@@ -67,9 +66,12 @@ def closed_loop(step, S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, 
             FL[t, 4] = I[I_REJECTED]
             FL[t, 5] = I[I_UPDATED]
             if record:
-                TH[t] = theta
+                for r in range(p):
+                    for k in range(n):
+                        TH[t, r, k] = S[oth + r * n + k]
                 if I[I_HAS_PHI]:
-                    PHI[t] = phi
+                    for k in range(n):
+                        PHI[t, k] = S[ophi + k]
             if I[I_DIVERGED]:
                 diverged_at = t
         for i in range(m):
