@@ -414,3 +414,21 @@ def test_sigint_at_start_never_prints_a_traceback(delay):
     assert proc.returncode in (130, -signal.SIGINT), (proc.returncode, err)
     if proc.returncode == 130:
         assert err.strip().splitlines()[-1].endswith("interrupted")
+
+
+def test_a_bare_import_reaches_every_subpackage():
+    """``import umodel`` then ``umodel.plants.FunctionPlant`` (CONTRACT section 4), in a
+    fresh process where nothing else imported the folder; every folder and module of
+    the package is reachable that way."""
+    pkg = REPO / "umodel"
+    names = sorted({p.stem for p in pkg.iterdir()
+                    if (p.is_dir() and (p / "__init__.py").exists())
+                    or (p.suffix == ".py" and not p.stem.startswith("_"))})
+    code = ("import umodel; "
+            f"missing = [n for n in {names!r} if not hasattr(umodel, n)]; "
+            "print(missing, umodel.plants.FunctionPlant.__name__, "
+            "umodel.plants.from_control.__name__)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["[]", "FunctionPlant", "from_control"]

@@ -122,3 +122,15 @@ def test_coincidence_needs_arx_and_is_not_compiled():
         UModelIMC(model, IMCConfig(degree=2, a0=model.a0, inverse="coincidence"), [-1.0],
                   [1.0], np.random.default_rng(0))
     assert not supports_controller(IMCConfig(inverse="coincidence"))
+
+
+@pytest.mark.parametrize("a0", ["rbf", "arx+rbf"])
+def test_coincidence_without_an_arx_a0_is_a_config_error(run_cli, tmp_path, a0):
+    """The held-input inverse needs the ARX part of A_0: a run file asking for it with
+    another A_0 is exit 2 naming the key, before anything runs."""
+    path = tmp_path / "run.toml"
+    path.write_text('steps = 200\n[plant]\ntype = "heat-exchanger"\n'
+                    '[reference]\ntype = "reachable-steps"\nhold = 100\n'
+                    f'[controller]\ntype = "umodel-imc"\ninverse = "coincidence"\na0 = "{a0}"\n')
+    status, _, err = run_cli("simulate", path)
+    assert status == 2 and err.startswith("umodel simulate: error: controller.inverse:"), err

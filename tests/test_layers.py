@@ -7,21 +7,31 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[1] / "umodel"
 
 #: the folders (and top-level modules) from the bottom up, as the README draws them
-ORDER = ["errors", "params", "numeric", "model", "estimation", "inversion", "analysis", "plants",
+ORDER = ["_jitcache", "errors", "params", "numeric", "model", "estimation", "inversion", "analysis", "plants",
          "signals", "control", "simulation", "tuning", "fast", "config", "engine",
          "experiments", "sweep", "realtime", "perf", "cli"]
 RANK = {name: i for i, name in enumerate(ORDER)}
 
 
 def _imports(path: Path):
-    """Top-level umodel folders that ``path`` imports (relative or absolute)."""
+    """Top-level umodel folders and modules that ``path`` imports: ``from ..folder import``,
+    ``from .. import folder`` (the names are the folders), ``from umodel import folder``
+    and ``import umodel.folder``, at module level or inside functions."""
     parts = path.relative_to(PKG).parts
     depth = len(parts) - 1
-    for m in re.finditer(r"^\s*from (\.+)([A-Za-z_][\w.]*)? import", path.read_text(), re.M):
+    text = path.read_text()
+    names = r"\(?\s*([\w\s,]+?)\s*\)?\s*(?:#.*)?$"
+    for m in re.finditer(r"^\s*from (\.+)([A-Za-z_][\w.]*)? import " + names, text, re.M):
         dots, mod = m.group(1), m.group(2) or ""
-        if len(dots) == depth + 1 and mod:        # from ..folder import / from .module
+        if len(dots) != depth + 1:
+            continue
+        if mod:                                   # from ..folder import x
             yield mod.split(".")[0]
-    for m in re.finditer(r"^\s*(?:from|import) umodel\.([A-Za-z_]\w*)", path.read_text(), re.M):
+        else:                                     # from .. import folder, other
+            yield from (n.split(" as ")[0].strip() for n in m.group(3).split(",") if n.strip())
+    for m in re.finditer(r"^\s*from umodel import " + names, text, re.M):
+        yield from (n.split(" as ")[0].strip() for n in m.group(1).split(",") if n.strip())
+    for m in re.finditer(r"^\s*(?:from|import) umodel\.([A-Za-z_]\w*)", text, re.M):
         yield m.group(1)
 
 

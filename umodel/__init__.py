@@ -39,10 +39,16 @@ _LAZY = {"build": ".config", "load_config": ".config", "parse_config": ".config"
          "SimulationResult": ".simulation", "simulate": ".simulation"}
 
 
+#: the folders and modules reachable as attributes (``umodel.plants.FunctionPlant``)
+_SUBPACKAGES = {"analysis", "cli", "config", "control", "engine", "errors", "estimation",
+                "experiments", "fast", "inversion", "model", "numeric", "params", "perf",
+                "plants", "realtime", "signals", "simulation", "sweep", "tuning"}
+
+
 def __getattr__(name):
     import importlib
-    if name == "signals":
-        return importlib.import_module(".signals", __name__)
+    if name in _SUBPACKAGES:
+        return importlib.import_module("." + name, __name__)
     if name not in _LAZY:
         raise AttributeError(f"module 'umodel' has no attribute {name!r}")
     where = _LAZY[name]
@@ -53,7 +59,7 @@ def __getattr__(name):
 
 
 def __dir__():
-    return sorted(set(globals()) | set(__all__))
+    return sorted(set(globals()) | set(__all__) | _SUBPACKAGES)
 
 
 __all__ = ["__version__", "Plant", "Controller", "default_controller", "simulate",

@@ -47,7 +47,7 @@ def dot(a, b) -> np.ndarray | float:
 
 def solve(A, b) -> np.ndarray:
     """``x`` with ``A x = b`` by LU with partial pivoting (LAPACK ``gesv``'s method), in
-    the operation order of the compiled ``_lu_solve_w``; ``nan`` where ``A`` is exactly
+    the operation order of the compiled ``umodel.fast.linalg.lu_solve``; ``nan`` where ``A`` is exactly
     singular (the kernels' answer, where ``np.linalg.solve`` would raise).
 
     For the small systems of the Newton inverse (``m <= 4`` inputs) the loops cost

@@ -326,6 +326,9 @@ def _parse_controller(t: Table, plant) -> dict:
                                                f"(one per input), got {len(rate)}")
     if cfg.inverse == "roots" and (plant.p, plant.m) != (1, 1):
         raise ConfigError(t.key("inverse"), "'roots' is for SISO plants only")
+    if cfg.inverse == "coincidence" and (not cfg.a0.has_arx or cfg.a0.has_rbf):
+        raise ConfigError(t.key("inverse"), "'coincidence' needs an ARX A_0 without RBF "
+                                            "features (a0 = \"arx\" or \"constant\")")
     try:
         require_excitation(cfg.estimator, cfg.excitation_steps)
     except ParameterError as exc:
