@@ -5,7 +5,7 @@
 ``n_a`` (the ``A_j``), every scratch vector in an ``n_*`` block, and the inputs are
 offsets into ``S``. The kernels index ``S`` directly: every array handed to a compiled
 call, and every view, costs a reference-count increment and decrement (atomic), which
-dominated an iteration when each helper took its vectors as separate arrays.
+would dominate an iteration if each helper took its vectors as separate arrays.
 
 The model's sizes ``p``, ``m``, ``deg`` are arguments, not reads of ``I``: numba
 compiles the kernels once for run-time sizes and once more for each shape given as
