@@ -130,3 +130,24 @@ def test_a_second_process_loads_the_kernels_from_the_disk_cache(tmp_path):
     assert runs[0] == {"hits": 0, "misses": 1}
     assert runs[1] == {"hits": 1, "misses": 0}
     assert list((tmp_path / "numba").rglob("plant.plant_output-*.nbi"))
+
+
+def test_the_arm_tuning_loop_is_cached_on_the_arm_kernels_too():
+    """The compiled PID loop of the arm's tuner calls the arm's dynamics kernels, so its
+    disk cache entry must be keyed on ``plants/arm_dynamics.py`` as well as its own file:
+    an edit of the dynamics then recompiles the loop instead of serving it stale."""
+    pytest.importorskip("numba")
+    from umodel.plants import arm_dynamics
+    from umodel.tuning import arm as tuning_arm
+    loops = [v for v in vars(tuning_arm).values()
+             if hasattr(v, "_cache") and getattr(v, "py_func", None) is not None
+             and v.py_func.__module__ == tuning_arm.__name__]
+    assert loops
+    for disp in loops:
+        locator = disp._cache._impl.locator
+        paths = getattr(type(locator), "umodel_paths", ())
+        assert os.path.abspath(arm_dynamics.__file__) in paths, disp
+        assert os.path.abspath(tuning_arm.__file__) in paths, disp
+    for disp in (arm_dynamics.arm_rk4, arm_dynamics.read_sensor):
+        assert os.path.abspath(arm_dynamics.__file__) in type(
+            disp._cache._impl.locator).umodel_paths

@@ -110,9 +110,10 @@ def sources_stamp(paths) -> str:
     return h.hexdigest()
 
 
-def install_kernel_locator(folder, files) -> None:
+def install_kernel_locator(folder, files, depends=()) -> None:
     """Make numba cache the functions of ``folder/files`` in :func:`numba_cache_dir`
-    (or ``$NUMBA_CACHE_DIR``), keyed on the contents of all those files together.
+    (or ``$NUMBA_CACHE_DIR``), keyed on the contents of all those files together, and of
+    the files ``depends`` (paths) whose compiled functions they call.
 
     numba keys a cached function on its own source file, but its cached code includes
     the code of every compiled function it calls and the value of every global constant
@@ -133,10 +134,12 @@ def install_kernel_locator(folder, files) -> None:
     names = frozenset(files)
     if any(getattr(c, "umodel_folder", None) == folder for c in impl._locator_classes):
         return
-    paths = tuple(os.path.join(folder, f) for f in sorted(names))
+    paths = tuple(os.path.join(folder, f) for f in sorted(names)) + tuple(
+        os.path.abspath(str(d)) for d in depends)
 
     class KernelLocator(base):
         umodel_folder = folder
+        umodel_paths = paths
 
         def __init__(self, py_func, py_file):
             self._py_file = py_file

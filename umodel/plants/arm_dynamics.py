@@ -40,14 +40,18 @@ cache, :mod:`umodel._jitcache`); compiled closed loops call them too.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
-from .._jitcache import numba_cache
+from .._jitcache import install_kernel_locator, numba_cache
 from .arm_params import ArmParams
 
 __all__ = ["CONST_NAMES", "arm_constants", "arm_accel", "arm_rk4", "arm_energy",
            "string_torque", "read_sensor", "fastest_rate"]
+
+# the disk cache keys these kernels on this file's contents (umodel._jitcache)
+install_kernel_locator(os.path.dirname(os.path.abspath(__file__)), ("arm_dynamics.py",))
 
 try:  # the kernels below are plain Python; numba compiles them when it is installed
     from numba import njit as _numba_njit

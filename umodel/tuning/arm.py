@@ -6,13 +6,21 @@ The arm knows no controller; these presets know the arm.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from ..control.imc import IMCConfig
 from ..control.pid import PIDGains
 from ..inversion import NewtonOptions
 from ..model import A0Spec
+from .._jitcache import install_kernel_locator
+from ..plants import arm_dynamics
 from ..plants.robot_arm import RobotArm, _njit, arm_rk4, read_sensor
+
+# the compiled tuning loop calls the arm's kernels: its disk cache is keyed on both files
+install_kernel_locator(os.path.dirname(os.path.abspath(__file__)), ("arm.py",),
+                       depends=(arm_dynamics.__file__,))
 
 __all__ = ["default_arm_controller", "paper_arm_controller", "tune_arm_pid", "pid_itae",
            "pid_arm_errors", "pid_tuning_reference", "PID_TUNING"]
