@@ -572,5 +572,9 @@ class UModelIMC:
         if self._exc_level is None or self.t % cfg.excitation_hold == 0:
             mid = 0.5 * (self.u_min + self.u_max)
             half = 0.5 * cfg.excitation_band * (self.u_max - self.u_min)
-            self._exc_level = self.rng.uniform(mid - half, mid + half)
+            if self.t < self.n_excitation:
+                self._exc_level = self.rng.uniform(mid - half, mid + half)
+            else:   # a re-excitation (S3): the supervisor's pool of levels
+                self._exc_level = self._supervisor.level(self.rng, mid - half, mid + half,
+                                                         cfg.excitation_hold)
         return self._exc_level.copy()

@@ -23,6 +23,13 @@ limits, each held ``excitation_hold`` samples), and the RLS covariance is re-ope
 its initial ``P(0) = p0 I`` (the parameters are kept). Then it hands back to the
 inverse. Each intervention is counted (``reexcitations`` in the run's summary).
 
+The levels of the re-excitations come from the controller's generator, drawn in one
+call at the first level needed: a pool of :func:`pool_size` levels (those of
+:data:`POOL_INTERVENTIONS` interventions), taken in order and from its start again when
+it runs out. Drawn in one call, they are the same numbers as drawn one by one, and they
+follow the start-up's levels in the generator's stream; so the compiled controller,
+which draws every level at construction (:mod:`umodel.fast.layout`), takes the same.
+
 Why only a pinned input counts. An input that moves, even from limit to limit, excites
 the estimator, so the loop is not locked up: it is then the inverse that is wrong for the
 plant (a non-minimum-phase plant's one-step inverse bangs between the limits), and a
@@ -45,12 +52,14 @@ import numpy as np
 from ..params import check_fields, param
 
 __all__ = ["SupervisorOptions", "Supervisor", "supervisor_observe", "supervisor_state",
-           "STILL", "PROGRESS"]
+           "pool_size", "STILL", "PROGRESS", "POOL_INTERVENTIONS"]
 
 #: an input counts as not moving when it moved at most this fraction of its range
 STILL = 1e-3
 #: a streak ends when the error falls below this fraction of its value at the start
 PROGRESS = 0.8
+#: the pool of re-excitation levels holds the levels of this many interventions
+POOL_INTERVENTIONS = 32
 
 # the supervisor's state vector
 _STREAK, _EPS_REF, _REMAINING, _COUNT = range(4)
@@ -121,6 +130,13 @@ class SupervisorOptions:
         check_fields(self)
 
 
+def pool_size(options: SupervisorOptions, hold: int) -> int:
+    """Levels in the pool of re-excitation levels: ``POOL_INTERVENTIONS`` interventions
+    of ``ceil(steps / hold)`` levels (an intervention of ``steps`` samples changes level
+    at most that often, each level held ``hold`` samples)."""
+    return POOL_INTERVENTIONS * -(-int(options.steps) // int(hold))
+
+
 class Supervisor:
     """State of the supervisor of one controller (S1-S3, :func:`supervisor_observe`).
 
@@ -135,6 +151,18 @@ class Supervisor:
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
         self.state = supervisor_state()
+        self._pool = None
+        self._drawn = 0
+
+    def level(self, rng: np.random.Generator, low, high, hold: int) -> np.ndarray:
+        """The next level of the re-excitation staircase, uniform in ``[low, high)``
+        (the pool of the module doc, drawn from ``rng`` at its first use)."""
+        if self._pool is None:
+            k = pool_size(self.options, hold)
+            self._pool = rng.uniform(low, high, size=(k, np.size(low)))
+        lev = self._pool[self._drawn % self._pool.shape[0]].copy()
+        self._drawn += 1
+        return lev
 
     @property
     def reexcitations(self) -> int:

@@ -21,8 +21,11 @@ from .step import imc_step
 __all__ = ["FastIMC", "simulate_fast", "simulate_batch", "batch_key", "supports",
            "FLAG_NAMES"]
 
-#: order of the flag columns written by :func:`umodel.fast.loops.closed_loop`
-FLAG_NAMES = ("exciting", "singular", "unreachable", "at_limit", "rejected", "updated")
+#: order of the flag columns written by :func:`umodel.fast.loops.closed_loop`; the last,
+#: the supervisor's, is in a run's flags only when the supervisor is on (as
+#: ``UModelIMC.extra_flags``)
+FLAG_NAMES = ("exciting", "singular", "unreachable", "at_limit", "rejected", "updated",
+              "reexciting")
 
 
 class FastIMC:
@@ -190,7 +193,32 @@ class FastIMC:
 
     @property
     def exciting(self) -> bool:
-        return self.t < self.n_excitation
+        """Open loop now: the start-up excitation or a supervisor's re-excitation."""
+        return self.t < self.n_excitation or (self.supervised and self.remaining > 0)
+
+    @property
+    def supervised(self) -> bool:
+        """The supervisor is on (:mod:`umodel.control.supervisor`)."""
+        return bool(self._I[R.I_SUP])
+
+    @property
+    def reexcitations(self) -> int:
+        """The supervisor's interventions so far (S3)."""
+        return int(R.block(self._S, self._I, "sup", 4)[3])
+
+    @property
+    def remaining(self) -> int:
+        """Samples of re-excitation still to come."""
+        return int(R.block(self._S, self._I, "sup", 4)[2])
+
+    @property
+    def extra_flags(self) -> tuple:
+        """Per-sample flags beyond the standard ones, as ``UModelIMC.extra_flags``."""
+        return ("reexciting",) if self.supervised else ()
+
+    def run_info(self) -> dict:
+        """What the supervisor did, as ``UModelIMC.run_info`` (``reexcitations``)."""
+        return {"reexcitations": self.reexcitations} if self.supervised else {}
 
     @property
     def u_prev(self) -> np.ndarray:
@@ -209,7 +237,7 @@ class FastIMC:
                         float(self._S[R.F_OUT_ETA]), self._yp.copy(), self._tg.copy(),
                         bool(I[R.I_UPDATED]), bool(I[R.I_EXCITING]), bool(I[R.I_SINGULAR]),
                         bool(I[R.I_UNREACHABLE]), bool(I[R.I_AT_LIMIT]),
-                        bool(I[R.I_REJECTED]))
+                        bool(I[R.I_REJECTED]), bool(I[R.I_REEXCITING]))
 
     # ------------------------------------------------------------------- step
     def step(self, y, r_next):
@@ -253,13 +281,15 @@ def supports(plant, controller_config) -> bool:
     return supports_plant(plant) and supports_controller(controller_config)
 
 
-def _result(plant, reference, steps, warmup, n_done, diverged_at, seconds, rec, TH, PHI):
+def _result(plant, reference, steps, warmup, n_done, diverged_at, seconds, rec, TH, PHI,
+            controller):
     Y0, Y, U, YM, E, MU, ETA, YP, FL = rec
     sl = slice(0, n_done)
     ref = reference[:steps][sl]
     metrics = tracking_metrics(ref, Y0[sl], U[sl], plant.u_min, plant.u_max, warmup,
                                plant.dt)
-    flags = {k: FL[sl, i].astype(bool) for i, k in enumerate(FLAG_NAMES)}
+    names = FLAG_NAMES if controller.supervised else FLAG_NAMES[:-1]
+    flags = {k: FL[sl, i].astype(bool) for i, k in enumerate(names)}
     return SimulationResult(steps_requested=steps,
         time=np.arange(n_done) * plant.dt, reference=ref, output=Y0[sl], measured=Y[sl],
         inputs=U[sl], model_output=YM[sl], target=E[sl], mu=MU[sl], eta=ETA[sl],
@@ -267,7 +297,7 @@ def _result(plant, reference, steps, warmup, n_done, diverged_at, seconds, rec, 
         regressors=None if PHI is None else PHI[sl], flags=flags, metrics=metrics,
         diverged=diverged_at >= 0, diverged_at=None if diverged_at < 0 else int(diverged_at),
         seconds=seconds, dt=plant.dt, output_names=plant.output_names_or_default(),
-        input_names=plant.input_names_or_default())
+        input_names=plant.input_names_or_default(), info=controller.run_info())
 
 
 def _extend_reference(reference, steps):
@@ -332,7 +362,8 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
     if record_parameters and not np.any(rec[-1][:int(n_done), 4] == 0):
         PHI = None  # phi never built (every sample rejected), as the reference
     return _result(plant, reference, steps, warmup, int(n_done), int(diverged_at), seconds,
-                   rec, TH if record_parameters else None, PHI if record_parameters else None)
+                   rec, TH if record_parameters else None, PHI if record_parameters else None,
+                   controller)
 
 
 def simulate_batch(plants, controllers, references, noises=None, steps=None, warmups=0):
@@ -389,7 +420,8 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
         c._I[:] = I[k]
     warmups = np.broadcast_to(np.asarray(warmups), (R,))
     return [_result(plants[k], refs[k], steps, int(warmups[k]), int(n_done[k]), int(div[k]),
-                    seconds, tuple(x[k] for x in rec), None, None) for k in range(R)]
+                    seconds, tuple(x[k] for x in rec), None, None, ctrls[k])
+            for k in range(R)]
 
 
 def batch_key(plant, controller: "FastIMC") -> tuple:

@@ -9,7 +9,10 @@ by its declared name; the offsets come from :func:`umodel.fast.record.offsets`.
 The start-up excitation levels are drawn here, at construction, with the calls
 ``UModelIMC._excitation`` makes (``rng.uniform(mid - half, mid + half)``, one ``(m,)``
 draw per level, which is the same stream as one ``size=(k, m)`` draw), so the staircase
-is bit for bit the reference's. The generator is left advanced by all levels at once.
+is bit for bit the reference's. With the supervisor on, the pool of its re-excitation
+levels follows in the same call (:func:`umodel.control.supervisor.pool_size` levels), as
+the reference draws it after the start-up's. The generator is left advanced by all levels
+at once.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..control.imc import DIVERGENCE_FACTOR, IMCConfig, default_excitation_steps
+from ..control.supervisor import pool_size, supervisor_state
 from ..errors import DimensionError, ParameterError
 from ..model import UModel
 from ..plants import HammersteinPlant, UModelPlant
@@ -39,8 +43,6 @@ def _not_covered(config: IMCConfig):
     if config.horizon.horizon != 1:
         return "IMCConfig.horizon", f"the compiled path supports a horizon of 1 only, " \
                                     f"got {config.horizon.horizon}"
-    if config.supervisor.enabled:
-        return "IMCConfig.supervisor", "the compiled path has no supervisor"
     if config.structure != "fixed":
         return "IMCConfig.structure", f"the compiled path supports 'fixed' only, got " \
                                       f"{config.structure!r}"
@@ -48,8 +50,9 @@ def _not_covered(config: IMCConfig):
 
 
 def supports_controller(config: IMCConfig) -> bool:
-    """The compiled path covers every IMC setting except the SISO ``roots`` inverse and
-    the optional layers (a horizon above 1, the supervisor, structure selection)."""
+    """The compiled path covers every IMC setting except the SISO ``roots`` and the
+    ``coincidence`` inverses and two optional layers (a horizon above 1, structure
+    selection); the supervisor is compiled."""
     return _not_covered(config) is None
 
 
@@ -69,7 +72,14 @@ def controller_dims(model: UModel, config: IMCConfig) -> R.Dims:
     _, n_lev = _excitation(model, config)
     return R.Dims(p=model.p, m=model.m, deg=model.degree, n0=model.n_features0,
                   n=model.n_features, nah=max(model.a0.na, 1), nbh=max(model.a0.nb, 1),
-                  k=model.n_rbf, nlev=max(n_lev, 1), rls=config.estimator == "rls")
+                  k=model.n_rbf, nlev=max(n_lev, 1), rls=config.estimator == "rls",
+                  nrex=_pool(config))
+
+
+def _pool(config: IMCConfig) -> int:
+    """Levels of the supervisor's pool (0 without the supervisor)."""
+    sup = config.supervisor
+    return pool_size(sup, config.excitation_hold) if sup.enabled else 0
 
 
 def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
@@ -106,6 +116,9 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
     if d.rls:
         put("P", config.rls_p0 * np.eye(d.n))
         floats["trace_cap"] = config.rls_p0 * d.n
+        floats["p0"] = config.rls_p0
+    sup = config.supervisor
+    floats["sup_tol"] = sup.tolerance
     for name, value in floats.items():
         S[R.FLOAT_INDEX[name]] = value
     u_prev = (0.5 * (u_min + u_max) if u_rest is None
@@ -120,10 +133,12 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
     put("span", u_max - u_min)
     if d.k:
         put("cent", model.rbf_centres)
-    if n_lev:
+    if n_lev + d.nrex:
         mid = 0.5 * (u_min + u_max)
         half = 0.5 * config.excitation_band * (u_max - u_min)
-        put("lev", rng.uniform(mid - half, mid + half, size=(n_lev, m)))
+        put("lev", rng.uniform(mid - half, mid + half, size=(n_lev + d.nrex, m)))
+    put("sup", supervisor_state())
+    put("uprev2", u_prev)
     ints = {"p": p, "m": m, "deg": d.deg, "n0": d.n0, "n": d.n, "na": model.a0.na,
             "nb": model.a0.nb, "nah": d.nah, "nbh": d.nbh,
             "has_arx": int(model.a0.has_arx), "has_rbf": int(model.a0.has_rbf), "k": d.k,
@@ -131,7 +146,9 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
             "maxit": config.newton.max_iter, "restarts": int(config.newton.restarts),
             "nexc": n_exc, "exchold": config.excitation_hold,
             "measured": int(config.regressor_outputs == "measured"), "nlev": d.nlev,
-            "rcool": config.newton.restart_cooldown, "probe_after": config.probe_after}
+            "rcool": config.newton.restart_cooldown, "probe_after": config.probe_after,
+            "sup": int(sup.enabled), "sup_after": sup.after, "sup_steps": sup.steps,
+            "nrex": d.nrex}
     for name, value in ints.items():
         I[R.INT_INDEX[name]] = value
     for name, (o, _) in blocks.items():

@@ -9,7 +9,7 @@ import numpy as np
 from .jit import all_finite, maxabs, njit, prange
 from .plant import plant_advance, plant_output
 from .record import (F_OUT_ETA, I_AT_LIMIT, I_DIVERGED, I_EXCITING, I_HAS_PHI, I_M, I_N,
-                     I_P, I_REJECTED, I_SINGULAR, I_UNREACHABLE, I_UPDATED, O_OUT_MU,
+                     I_P, I_REEXCITING, I_REJECTED, I_SINGULAR, I_UNREACHABLE, I_UPDATED, O_OUT_MU,
                      O_OUT_TG, O_OUT_U, O_OUT_YM, O_OUT_YP, O_PHI, O_THETA)
 
 __all__ = ["closed_loop", "closed_loop_batch"]
@@ -66,6 +66,7 @@ def closed_loop(step, S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, 
             FL[t, 3] = I[I_AT_LIMIT]
             FL[t, 4] = I[I_REJECTED]
             FL[t, 5] = I[I_UPDATED]
+            FL[t, 6] = I[I_REEXCITING]
             if record:
                 TH[t] = theta
                 if I[I_HAS_PHI]:

@@ -44,15 +44,18 @@ CONTROLLER_INTS = (
     ("measured", "the regressor takes measured outputs"),
     ("nlev", "excitation levels drawn"), ("rcool", "restart cooldown setting"),
     ("probe_after", "unreachable samples before probing (0: never)"),
+    ("sup", "the supervisor is on (S1-S3)"), ("sup_after", "SupervisorOptions.after"),
+    ("sup_steps", "SupervisorOptions.steps"), ("nrex", "re-excitation levels drawn"),
     # scalar state
     ("t", "samples taken"), ("has_phi", "a regressor was built"),
     ("has_yh", "the output history was filled"), ("diverged", "declared diverged"),
     ("has_linv", "the 'previous' remedy holds an inverse"),
     ("exc_idx", "next excitation level"), ("has_exc", "an excitation level is held"),
     ("cooldown", "searches left to skip"), ("stuck", "unreachable samples in a row"),
+    ("rex_idx", "re-excitation levels taken"), ("has_rnow", "r(t) was handed over"),
     # the flags of the last step (umodel.control.imc.StepInfo)
     ("updated", ""), ("exciting", ""), ("singular", ""), ("unreachable", ""),
-    ("at_limit", ""), ("rejected", ""),
+    ("at_limit", ""), ("rejected", ""), ("reexciting", ""),
 )
 
 #: the float scalars at the head of ``S``
@@ -63,6 +66,7 @@ CONTROLLER_FLOATS = (
     ("alpha", "feedback filter"), ("rbfw", "RBF width"), ("band", "excitation band"),
     ("out_eta", "eta of the last step"), ("probe_amp", "probe amplitude"),
     ("yscale", "max |y| measured so far"), ("divf", "DIVERGENCE_FACTOR"),
+    ("p0", "RLS P(0) = p0 I"), ("sup_tol", "SupervisorOptions.tolerance"),
 )
 
 
@@ -79,6 +83,7 @@ class Dims(NamedTuple):
     k: int
     nlev: int
     rls: bool
+    nrex: int = 0
 
     @property
     def q(self) -> int:
@@ -109,7 +114,10 @@ CONTROLLER_BLOCKS = (
     ("uh", lambda d: d.nbh * d.m, "input history (nbh x m)"),
     ("uprev", lambda d: d.m, "last input"),
     ("linv", lambda d: d.m * d.p, "the 'previous' remedy's inverse (m x p)"),
-    ("lev", lambda d: d.nlev * d.m, "excitation levels (nlev x m)"),
+    ("lev", lambda d: (d.nlev + d.nrex) * d.m, "excitation levels: the start-up's, then "
+     "the supervisor's pool ((nlev + nrex) x m)"),
+    ("sup", lambda d: 4, "supervisor state [streak, eps_ref, remaining, reexcitations]"),
+    ("uprev2", lambda d: d.m, "U(t-2)"), ("rnow", lambda d: d.p, "r(t)"),
     ("exccur", lambda d: d.m, "excitation level held"),
     ("umin", lambda d: d.m, "lower input limits"), ("umax", lambda d: d.m, "upper limits"),
     ("span", lambda d: d.m, "umax - umin"),

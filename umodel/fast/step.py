@@ -19,6 +19,8 @@ from .constants import YPRIME_FLOOR
 from .features import features0, predict, regressor, shift_hist
 from .jit import INTERNAL, all_finite, clip1, njit, pairwise_sum
 from .newton import solve_s
+from .record import (F_P0, F_SUP_TOL, I_HAS_RNOW, I_NREX, I_REEXCITING, I_REX_IDX, I_SUP,
+                     I_SUP_AFTER, I_SUP_STEPS, O_RNOW, O_SPAN, O_SUP, O_UPREV2)
 from .record import (EST_EQ38, EST_LMS, EST_NLMS, EST_RLS, F_ALPHA, F_DIVF, F_LR,
                      F_OUT_ETA, F_PROBE_AMP, F_TRACE_CAP, F_YSCALE, I_AT_LIMIT, I_DEG,
                      I_DIVERGED, I_EST, I_EXC_IDX, I_EXCHOLD, I_EXCITING, I_HAS_EXC,
@@ -30,7 +32,55 @@ from .record import (EST_EQ38, EST_LMS, EST_NLMS, EST_RLS, F_ALPHA, F_DIVF, F_LR
                      O_PHI0_NEW, O_PPHI, O_TARGET, O_THETA, O_THETA_NEW, O_U_NEW, O_UH,
                      O_UMAX, O_UMIN, O_UPREV, O_YH, O_YHI, O_YLO, O_YMN)
 
-__all__ = ["imc_step", "step_s"]
+__all__ = ["imc_step", "step_s", "supervise"]
+
+# umodel.control.supervisor: STILL, PROGRESS and the positions in its state vector
+_STILL = 1e-3
+_PROGRESS = 0.8
+_STREAK, _EPS_REF, _REMAINING, _COUNT = range(4)
+
+
+@njit(cache=True, **INTERNAL)
+def supervise(S, I, y, p, m):
+    """One sample of the supervisor (S1-S3: ``supervisor_observe`` on the state block
+    ``sup``, with ``r(t)``, ``U(t-1)``, ``U(t-2)`` of the record); whether it starts a
+    re-excitation now."""
+    st = I[O_SUP]
+    if S[st + _REMAINING] > 0:
+        return False
+    oylo, oyhi, orn = I[O_YLO], I[O_YHI], I[O_RNOW]
+    eps = 0.0
+    for r in range(p):                                                              # S1
+        rng = S[oyhi + r] - S[oylo + r]
+        if not (math.isfinite(rng) and rng > 0):
+            rng = 1.0
+        a = abs(S[orn + r] - y[r]) / max(rng, 1e-12)
+        if r == 0 or a > eps or math.isnan(a):          # np.max: NaN propagates
+            if r == 0 or not math.isnan(eps):
+                eps = a
+    oup, oup2, oumin, oumax, osp = I[O_UPREV], I[O_UPREV2], I[O_UMIN], I[O_UMAX], I[O_SPAN]
+    pinned = True
+    for i in range(m):                                                              # S2
+        u1, u2, lo, hi = S[oup + i], S[oup2 + i], S[oumin + i], S[oumax + i]
+        still = abs(u1 - u2) <= _STILL * S[osp + i]
+        same = (u1 <= lo and u2 <= lo) or (u1 >= hi and u2 >= hi)
+        if not (still or same):
+            pinned = False
+    tol = S[F_SUP_TOL]
+    if eps <= tol or not pinned or eps < _PROGRESS * S[st + _EPS_REF]:
+        S[st + _STREAK], S[st + _EPS_REF] = 0.0, np.inf
+        if eps > tol and pinned:
+            S[st + _STREAK], S[st + _EPS_REF] = 1.0, eps
+        return False
+    if S[st + _STREAK] == 0:
+        S[st + _EPS_REF] = eps
+    S[st + _STREAK] += 1
+    if S[st + _STREAK] >= I[I_SUP_AFTER]:                                           # S3
+        S[st + _COUNT] += 1
+        S[st + _REMAINING] = I[I_SUP_STEPS]
+        S[st + _STREAK], S[st + _EPS_REF] = 0.0, np.inf
+        return True
+    return False
 
 
 @njit(cache=True)
@@ -60,7 +110,9 @@ def step_s(S, I, y, r_next, p, m, deg, n0, n):
     # scratch: Theta candidate, P phi, J(U(t-1)), phi_0, c, E, U(t), the RLS gain
     owth, opphi, ojy, ofi0 = I[O_THETA_NEW], I[O_PPHI], I[O_JY], I[O_PHI0_NEW]
     oc, otarget, ounew, ogain = I[O_C], I[O_TARGET], I[O_U_NEW], I[O_GAIN]
-    exciting = I[I_T] < I[I_NEXC]
+    startup = I[I_T] < I[I_NEXC]
+    osup = I[O_SUP]
+    exciting = startup or (I[I_SUP] == 1 and S[osup + _REMAINING] > 0)
 
     for r in range(p):
         S[oym + r] = S[oymn + r]
@@ -75,6 +127,7 @@ def step_s(S, I, y, r_next, p, m, deg, n0, n):
     I[I_UNREACHABLE] = 0
     I[I_AT_LIMIT] = 0
     I[I_REJECTED] = 0
+    I[I_REEXCITING] = 0
     if not all_finite(y, p):
         # a missing or non-finite reading: hold the input, leave the parameters alone;
         # the model advances one sample on its own prediction (UModelIMC._reject)
@@ -93,7 +146,26 @@ def step_s(S, I, y, r_next, p, m, deg, n0, n):
             S[ou + i] = S[oup + i]
         return 0
 
-    if exciting:
+    # the supervisor (umodel.control.supervisor, S1-S3), after the start-up
+    reexciting = False
+    if I[I_SUP] == 1 and not startup:
+        if I[I_HAS_RNOW] == 1 and supervise(S, I, y, p, m):
+            if I[I_EST] == EST_RLS:                 # S3: P = P(0) = p0 I (UModelIMC._reopen)
+                oP, p0 = I[O_P], S[F_P0]
+                for k in range(n * n):
+                    S[oP + k] = 0.0
+                for k in range(n):
+                    S[oP + k * (n + 1)] = p0
+        reexciting = S[osup + _REMAINING] > 0
+    orn = I[O_RNOW]
+    for r in range(p):
+        S[orn + r] = r_next[r]
+    I[I_HAS_RNOW] = 1
+    exciting = startup or reexciting
+    I[I_EXCITING] = 1 if exciting else 0
+    I[I_REEXCITING] = 1 if reexciting else 0
+
+    if startup:
         oylo, oyhi = I[O_YLO], I[O_YHI]
         for r in range(p):
             S[oylo + r] = min(S[oylo + r], y[r])
@@ -230,14 +302,20 @@ def step_s(S, I, y, r_next, p, m, deg, n0, n):
         S[otarget + r] = r_next[r] - S[odf + r]
         S[otg + r] = S[otarget + r]
     if exciting:
-        # random staircase of pre-drawn levels (UModelIMC._excitation)
+        # random staircase of pre-drawn levels (UModelIMC._excitation): the start-up's,
+        # then, re-exciting, the supervisor's pool (Supervisor.level), which follows the
+        # levels the start-up took in the generator's stream
         ocur = I[O_EXCCUR]
         if I[I_HAS_EXC] == 0 or I[I_T] % I[I_EXCHOLD] == 0:
-            j = min(I[I_EXC_IDX], I[I_NLEV] - 1)
+            if startup:
+                j = min(I[I_EXC_IDX], I[I_NLEV] - 1)
+                I[I_EXC_IDX] += 1
+            else:
+                j = I[I_EXC_IDX] + I[I_REX_IDX] % I[I_NREX]
+                I[I_REX_IDX] += 1
             olev = I[O_LEV] + j * m
             for i in range(m):
                 S[ocur + i] = S[olev + i]
-            I[I_EXC_IDX] += 1
             I[I_HAS_EXC] = 1
         for i in range(m):
             S[ounew + i] = S[ocur + i]
@@ -298,7 +376,11 @@ def step_s(S, I, y, r_next, p, m, deg, n0, n):
             I[I_DIVERGED] = 1
     for k in range(n0):
         S[ophi0 + k] = S[ofi0 + k]
+    if reexciting:                                       # Supervisor.tick
+        S[osup + _REMAINING] -= 1
+    oup2 = I[O_UPREV2]
     for i in range(m):
+        S[oup2 + i] = S[oup + i]
         S[oup + i] = S[ounew + i]
         S[ou + i] = S[ounew + i]
     I[I_HAS_PHI] = 1
