@@ -5,7 +5,9 @@
 Reachable-step references held 300 samples, 20 dB output noise, 3000 steps. For each
 controller variant, one row per seed with ``relative_rmse`` of both outputs, then the
 median and maximum. The variants go from the paper's own choices to the project's
-default one change at a time, so that the table shows which change makes it work.
+default one change at a time, so that the table shows which change makes it work. The
+runs take the compiled engine where it covers them (``umodel.engine.run``), the same
+numbers as the Python reference's.
 """
 
 from __future__ import annotations
@@ -37,12 +39,15 @@ VARIANTS = {
                        "feedback_filter": 0.1},
     "default": None,
     "probe": {"probe_after": 50},     # the default with input probing (README)
+    "supervisor": {"supervisor": True},
+    "no-supervisor": {"supervisor": False},
 }
 
 
 def one(args):
     name, seed, steps = args
-    from umodel.config import parse_config, run_config as run
+    from umodel.config import parse_config
+    from umodel.engine import run
     data = copy.deepcopy(BASE)
     data["seed"], data["steps"] = seed, steps
     if VARIANTS[name] is not None:
@@ -72,14 +77,17 @@ def main(argv=None):
     for n in names:
         rr = [r for r in rows if r[0] == n]
         print(f"## {n}: {json.dumps(VARIANTS[n]) if VARIANTS[n] else 'the default controller'}\n")
-        print("| seed | rel. RMSE y1 | rel. RMSE y2 | diverged | inputs on a limit |")
-        print("|---:|---:|---:|:---:|---:|")
+        sup = any("reexcitations" in m for _, _, m in rr)
+        print("| seed | rel. RMSE y1 | rel. RMSE y2 | diverged | inputs on a limit |"
+              + (" reexcitations |" if sup else ""))
+        print("|---:|---:|---:|:---:|---:|" + ("---:|" if sup else ""))
         rel = []
         for _, s, m in rr:
             r = [np.nan if v is None else v for v in m["relative_rmse"]]
             rel.append(r)
             print(f"| {s} | {r[0]:.3f} | {r[1]:.3f} | {'yes' if m['diverged'] else 'no'} | "
-                  f"{100 * (m['u_saturated_fraction'] or 0):.1f}% |")
+                  f"{100 * (m['u_saturated_fraction'] or 0):.1f}% |"
+                  + (f" {m['reexcitations']} |" if sup else ""))
         rel = np.array(rel)
         print(f"| **median** | {np.nanmedian(rel[:, 0]):.3f} | {np.nanmedian(rel[:, 1]):.3f} | "
               f"{sum(m['diverged'] for _, _, m in rr)} diverged | |")

@@ -6,7 +6,9 @@ Each plant (SISO, 2x2 or 3x3 in turn) draws: input polynomials of degree 2-4 (li
 of magnitude 0.5-2, higher terms up to 0.6), one or two output lags, one or two input taps
 ``b``, limits [-1, 1] or [0, 2]; unstable draws are skipped. The run: reachable steps held
 ``--hold`` samples (300), ``--snr`` dB of noise (20, or ``none``), ``--steps`` (3000), the
-default controller (no [controller] table) unless ``--controller`` gives one.
+default controller (no [controller] table) unless ``--controller`` gives one. The runs
+take the compiled engine where it covers them (``umodel.engine.run``), the same numbers
+as the Python reference's; with the supervisor on, a column counts its interventions.
 
 Each row also says whether the plant's linear block is minimum phase: the transmission
 zeros of ``B0 + B1 z^-1`` are the eigenvalues of ``-B0^-1 B1``. A one-step inverse such as
@@ -54,7 +56,8 @@ def minimum_phase(plant: dict) -> bool:
 
 def one(args):
     index, offset, steps, controller, hold, snr = args
-    from umodel.config import parse_config, run_config as run
+    from umodel.config import parse_config
+    from umodel.engine import run
     from umodel.errors import ConfigError
     plant = random_plant(index, offset)
     data = {"steps": steps, "seed": 0, "plant": plant,
@@ -91,8 +94,10 @@ def main(argv=None):
                                   for i in range(a.plants)]))
     print(f"# default controller on random Hammerstein plants (offset {a.offset}, "
           f"{time.perf_counter() - t0:.0f} s)\n")
-    print("| plant | size | poly degree | lags a/b | minimum phase | max rel. RMSE | diverged |")
-    print("|---:|:---:|:---:|:---:|:---:|---:|:---:|")
+    sup = any(s is not None and "reexcitations" in s for _, _, s in rows)
+    print("| plant | size | poly degree | lags a/b | minimum phase | max rel. RMSE | diverged |"
+          + (" reexcitations |" if sup else ""))
+    print("|---:|:---:|:---:|:---:|:---:|---:|:---:|" + ("---:|" if sup else ""))
     mp_worst, nmp = [], []
     for i, plant, s in rows:
         if s is None:
@@ -103,7 +108,8 @@ def main(argv=None):
         (mp_worst if mp else nmp).append(worst)
         print(f"| {i} | {p}x{p} | {len(plant['poly'][0]) - 1} | {len(plant['a'])}/"
               f"{len(plant['b'])} | {'yes' if mp else 'no'} | {worst:.3f} | "
-              f"{'yes' if s['diverged'] else 'no'} |")
+              f"{'yes' if s['diverged'] else 'no'} |"
+              + (f" {s['reexcitations']} |" if sup else ""))
     if mp_worst:
         print(f"\nminimum-phase plants: {len(mp_worst)}, max rel. RMSE {max(mp_worst):.3f}, "
               f"median {np.median(mp_worst):.3f}, above 0.25: "
