@@ -44,7 +44,8 @@ Three optional layers extend the loop, each in its own module and off by default
 
 On a target the model holds out of reach, the inverse returns the input of least
 residual within the limits (the closest reachable output, a best-effort input), and
-the loop goes on; with the supervisor on, a loop that stays stuck there is re-excited.
+the loop goes on; with the supervisor (on by default), a loop that stays stuck there
+is re-excited.
 """
 
 from __future__ import annotations
@@ -126,7 +127,7 @@ class IMCConfig:
     horizon: HorizonOptions = field(default_factory=HorizonOptions)
     """Receding-horizon settings; ``horizon.horizon = 1`` is the one-step inverse."""
     supervisor: SupervisorOptions = field(default_factory=SupervisorOptions)
-    """Supervisor settings (off by default)."""
+    """Supervisor settings (on by default)."""
     structure: str = param("fixed", doc="`fixed` (the configured structure) or `select` "
                            "(degree, lags and `A_0` features chosen from the start-up data "
                            "by held-out prediction error)", choices=("fixed", "select"))

@@ -117,7 +117,7 @@ def supervisor_observe(state, y, r_now, y_range, u_prev, u_prev2, u_min, u_max,
 class SupervisorOptions:
     """Settings of the supervisor (``[controller] supervisor`` etc.)."""
 
-    enabled: bool = param(False, doc="watch the loop and re-excite it when it is locked up "
+    enabled: bool = param(True, doc="watch the loop and re-excite it when it is locked up "
                           "(S1-S3)")
     after: int = param(50, doc="samples of persisting error with a stuck loop before an "
                        "intervention", min=1, max=1_000_000)
