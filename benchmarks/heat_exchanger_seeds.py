@@ -27,7 +27,7 @@ BASE = {"steps": 3000, "seed": 0,
 
 PAPER = {"type": "umodel-imc", "degree": 3, "a0": "rbf", "rbf_neurons": 2, "rbf_width": 1.0,
          "estimator": "lms", "learning_rate": 0.05, "feedback_filter": 1.0,
-         "regressor_outputs": "measured"}
+         "regressor_outputs": "measured", "supervisor": False}
 
 VARIANTS = {
     "paper": PAPER,

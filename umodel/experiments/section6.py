@@ -39,10 +39,11 @@ SIMULATE = _simulate
 
 #: the paper's arm controller (Section 6.1): M = 3, A_0 from a 2-in 2-out RBF network of
 #: 2 neurons of width 1, LMS at 0.05, unfiltered model-error feedback, measured outputs;
-#: Newton with restarts (the core default: the most robust inverse the engine has)
+#: Newton with restarts (the core default: the most robust inverse the engine has); no
+#: supervisor (the paper has none)
 PAPER_ARM = {"type": "umodel-imc", "estimator": "lms", "learning_rate": 0.05, "degree": 3,
              "a0": "rbf", "rbf_neurons": 2, "rbf_width": 1.0, "feedback_filter": 1.0,
-             "regressor_outputs": "measured", "newton_restarts": True}
+             "regressor_outputs": "measured", "newton_restarts": True, "supervisor": False}
 #: Section 6.2, Fig. 9: the same model structure on the heat exchanger, LMS at 0.05
 PAPER_HX_LMS = dict(PAPER_ARM)
 #: Section 6.2, Fig. 10: the Eq. 38 rule as printed, mu at 95% of its right-hand side

@@ -27,10 +27,12 @@ def default_arm_controller(arm=None) -> IMCConfig:
 
 def paper_arm_controller(arm=None) -> IMCConfig:
     """The paper's arm controller (Section 6.1): M = 3, ``A_0`` a 2-in 2-out RBF network of
-    2 neurons of width 1, LMS at 0.05."""
+    2 neurons of width 1, LMS at 0.05; no supervisor (the paper has none)."""
+    from ..control.supervisor import SupervisorOptions
     return IMCConfig(degree=3, a0=A0Spec(kind="rbf", rbf_neurons=2, rbf_width=1.0),
                      estimator="lms", learning_rate=0.05, feedback_filter=1.0,
-                     regressor_outputs="measured")
+                     regressor_outputs="measured",
+                     supervisor=SupervisorOptions(enabled=False))
 
 
 @_njit
