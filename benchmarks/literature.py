@@ -19,7 +19,9 @@ Controllers:
 ``robust``      ``coincidence`` and ``supervisor`` together
 ``pid``         the project's tuned PID (``umodel.config.run.tuned_pid``), tuned once
                 per plant
-``supervisor``  the default with ``supervisor = true``
+``supervisor``  the default with ``supervisor = true`` (the default since the supervisor
+                is on by default)
+``no-supervisor``  the default with ``supervisor = false``
 ``structure``   the default with ``structure = "select"``
 ``horizon``     the default with ``horizon = N``, ``move_weight = w`` (per plant, below)
 ``all``         the three together
@@ -81,7 +83,8 @@ SETUP = {
 SETUP.update({f"rh5000-{i}": dict(plant=f"rh5000-{i}", hold=300, steps=1500, N=30, w=0.01)
               for i in (10, 14, 23)})
 LITERATURE = [c for c in SETUP if not c.startswith("rh")]
-CONTROLLERS = ("default", "default-python", "pid", "supervisor", "structure", "horizon", "coincidence",
+CONTROLLERS = ("default", "default-python", "pid", "supervisor", "no-supervisor", "structure",
+               "horizon", "coincidence",
                "robust", "all", "anchor-ss", "anchor-mpc")
 DEFAULT_CONTROLLERS = ("default", "default-python", "pid", "supervisor", "structure", "horizon", "anchor-ss",
                        "anchor-mpc")
@@ -231,6 +234,8 @@ def imc_config(plant, name, setup):
     cfg = default_imc(plant)
     if name in ("supervisor", "all"):
         cfg = replace(cfg, supervisor=SupervisorOptions(enabled=True))
+    if name == "no-supervisor":
+        cfg = replace(cfg, supervisor=SupervisorOptions(enabled=False))
     if name in ("structure", "all"):
         cfg = replace(cfg, structure="select")
     if name in ("horizon", "all"):
