@@ -29,7 +29,8 @@ measurement and the fast part from the model, so measurement noise barely enters
 regressor. ``"measured"`` uses the raw ``y(t)`` as the paper does. During excitation the
 measured outputs are always used (the model is not yet worth anything).
 
-Three optional layers extend the loop, each in its own module and off by default:
+Three layers extend the loop, each in its own module: ``structure`` and ``horizon`` off
+by default, the ``supervisor`` on (compiled in :mod:`umodel.fast` as well):
 
 * ``structure = "select"`` (:mod:`umodel.control.structure`): at the end of the start-up
   the degree, the lags and the ``A_0`` features (with monomials of past outputs) are
