@@ -203,11 +203,14 @@ def test_engines_agree_on_divergence_bit_for_bit(lr, steps, seed, diverged_at):
     in the kernels' order (``umodel.numeric``), so both engines compute the same bits:
     outputs, inputs and parameters identical, and the same trip sample. ``diverged_at``
     is the reference's own figure for each run, so that both outcomes are exercised
-    (``benchmarks/engines_agree.py``: 10 runs of 20,000 samples)."""
+    (``benchmarks/engines_agree.py``: 10 runs of 20,000 samples). The supervisor is off
+    here (its re-excitation would spare the run that trips at 276; supervised runs
+    are compared in ``tests/test_fast_supervisor.py``)."""
     d = {"steps": steps, "seed": seed,
          "plant": {"type": "heat-exchanger", "noise_snr_db": 20},
          "reference": {"type": "reachable-steps", "hold": 300},
-         "controller": {"type": "umodel-imc", "estimator": "nlms", "learning_rate": lr}}
+         "controller": {"type": "umodel-imc", "estimator": "nlms", "learning_rate": lr,
+                        "supervisor": False}}
     cfg = parse_config(d)
     ref, fast = run(cfg, record_parameters=True), engine.run(cfg, "fast", True)
     assert ref.diverged_at == diverged_at
