@@ -177,5 +177,6 @@ def test_compiled_path_does_not_claim_the_layers():
     from umodel.fast.layout import supports_controller
     assert supports_controller(IMCConfig())
     assert not supports_controller(IMCConfig(horizon=HorizonOptions(5)))
-    assert not supports_controller(IMCConfig(supervisor=SupervisorOptions(True)))
+    # the supervisor is compiled (tests/test_fast_supervisor.py)
+    assert supports_controller(IMCConfig(supervisor=SupervisorOptions(True)))
     assert not supports_controller(IMCConfig(structure="select"))
