@@ -118,9 +118,13 @@ def test_probing_moves_an_input_stuck_at_an_interior_turning_point():
     assert stuck.size > 20
     late = u[stuck[10]:]
     assert np.ptp(late) > 0.2                          # 2 * 0.05 * range 3 = 0.3 swing
-    off, _ = _true_model_controller(plant, probe_after=0)
+    # without probing (and without the supervisor, which re-excites a still input with
+    # the error persisting): constant
+    from umodel.control.supervisor import SupervisorOptions
+    off, _ = _true_model_controller(plant, probe_after=0,
+                                    supervisor=SupervisorOptions(enabled=False))
     u0 = simulate(plant, off, r, None, 60, 0).inputs[:, 0]
-    assert np.ptp(u0[20:]) < 1e-6                      # without probing: constant
+    assert np.ptp(u0[20:]) < 1e-6
 
 
 def test_restart_cooldown_skips_the_search_after_a_fruitless_one():
