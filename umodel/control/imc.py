@@ -29,7 +29,8 @@ measurement and the fast part from the model, so measurement noise barely enters
 regressor. ``"measured"`` uses the raw ``y(t)`` as the paper does. During excitation the
 measured outputs are always used (the model is not yet worth anything).
 
-Three optional layers extend the loop, each in its own module and off by default:
+Three layers extend the loop, each in its own module: ``structure`` and ``horizon`` off
+by default, the ``supervisor`` on (compiled in :mod:`umodel.fast` as well):
 
 * ``structure = "select"`` (:mod:`umodel.control.structure`): at the end of the start-up
   the degree, the lags and the ``A_0`` features (with monomials of past outputs) are
@@ -44,7 +45,8 @@ Three optional layers extend the loop, each in its own module and off by default
 
 On a target the model holds out of reach, the inverse returns the input of least
 residual within the limits (the closest reachable output, a best-effort input), and
-the loop goes on; with the supervisor on, a loop that stays stuck there is re-excited.
+the loop goes on; with the supervisor (on by default), a loop that stays stuck there
+is re-excited.
 """
 
 from __future__ import annotations
@@ -126,7 +128,7 @@ class IMCConfig:
     horizon: HorizonOptions = field(default_factory=HorizonOptions)
     """Receding-horizon settings; ``horizon.horizon = 1`` is the one-step inverse."""
     supervisor: SupervisorOptions = field(default_factory=SupervisorOptions)
-    """Supervisor settings (off by default)."""
+    """Supervisor settings (on by default)."""
     structure: str = param("fixed", doc="`fixed` (the configured structure) or `select` "
                            "(degree, lags and `A_0` features chosen from the start-up data "
                            "by held-out prediction error)", choices=("fixed", "select"))
@@ -572,5 +574,9 @@ class UModelIMC:
         if self._exc_level is None or self.t % cfg.excitation_hold == 0:
             mid = 0.5 * (self.u_min + self.u_max)
             half = 0.5 * cfg.excitation_band * (self.u_max - self.u_min)
-            self._exc_level = self.rng.uniform(mid - half, mid + half)
+            if self.t < self.n_excitation:
+                self._exc_level = self.rng.uniform(mid - half, mid + half)
+            else:   # a re-excitation (S3): the supervisor's pool of levels
+                self._exc_level = self._supervisor.level(self.rng, mid - half, mid + half,
+                                                         cfg.excitation_hold)
         return self._exc_level.copy()
