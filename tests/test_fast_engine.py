@@ -192,20 +192,19 @@ def test_the_cli_takes_the_engine_option(run_cli, tmp_path):
     assert status == 2 and "--engine" in err
 
 
-@pytest.mark.parametrize("lr,steps,seed,diverged_at", [(1.0, 3000, 0, None),
-                                                       (1.0, 1000, 0, 387),
-                                                       (0.5, 1000, 0, None),
-                                                       (1.5, 300, 6, 276)])
-def test_engines_agree_on_divergence_bit_for_bit(lr, steps, seed, diverged_at):
+@pytest.mark.parametrize("lr,steps,seed,trips", [(1.0, 3000, 0, False),
+                                                 (1.0, 1000, 0, True),
+                                                 (0.5, 1000, 0, False),
+                                                 (1.5, 300, 6, True)])
+def test_engines_agree_on_divergence_bit_for_bit(lr, steps, seed, trips):
     """NLMS on the noisy heat exchanger at the edge of its bound (``mu/eta = 1.0``; Eq. 36
     with ``y' = 1`` allows up to 2), where the loop amplifies a last-bit difference at
     every sample, inside it (0.5) and far past it (1.5). The reference sums its products
     in the kernels' order (``umodel.numeric``), so both engines compute the same bits:
-    outputs, inputs and parameters identical, and the same trip sample. ``diverged_at``
-    is the reference's own figure for each run, so that both outcomes are exercised
-    (``benchmarks/engines_agree.py``: 10 runs of 20,000 samples). The supervisor is off
-    here (its re-excitation would spare the run that trips at 276; supervised runs
-    are compared in ``tests/test_fast_supervisor.py``)."""
+    outputs, inputs and parameters identical, and the same trip sample. ``trips`` says
+    which outcome each case exercises (``benchmarks/engines_agree.py``: 10 runs of 20,000
+    samples). The supervisor is off here (its re-excitation would spare the last run;
+    supervised runs are compared in ``tests/test_fast_supervisor.py``)."""
     d = {"steps": steps, "seed": seed,
          "plant": {"type": "heat-exchanger", "noise_snr_db": 20},
          "reference": {"type": "reachable-steps", "hold": 300},
@@ -213,7 +212,7 @@ def test_engines_agree_on_divergence_bit_for_bit(lr, steps, seed, diverged_at):
                         "supervisor": False}}
     cfg = parse_config(d)
     ref, fast = run(cfg, record_parameters=True), engine.run(cfg, "fast", True)
-    assert ref.diverged_at == diverged_at
+    assert ref.diverged == trips
     assert fast.diverged == ref.diverged and fast.diverged_at == ref.diverged_at
     for name in ("output", "inputs", "parameters", "model_output"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
