@@ -24,7 +24,8 @@ measurements.
 ``--llvm-split`` runs ``umodel simulate examples/heat_exchanger.toml`` in a child process
 with an empty cache and reports its CPU seconds and those spent in LLVM by numba's code
 libraries (function passes, module passes, machine code), in all and for the five
-libraries that cost most: where a cold start goes.
+libraries that cost most, and each umodel kernel's compile span from numba's compile
+events (``kernels_s``, callees included): where a cold start goes.
 
 Runs :func:`umodel.perf.suite.run_bench` (the figures of ``umodel bench --json``) and a
 batch-scaling table: aggregate steps/s of the heat-exchanger batch for each numba thread
@@ -34,6 +35,7 @@ count, so the parallel speed-up is a ratio measured in one run (the machine may 
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import time
 
@@ -172,7 +174,6 @@ def opt_levels(levels, example="heat_exchanger.toml"):
 def llvm_split(example="heat_exchanger.toml"):
     """In this process (call it with an empty cache): CPU seconds of ``umodel simulate
     EXAMPLE``, and of it, those in LLVM per numba code library; one JSON line."""
-    import collections
     import contextlib
     import io
     from numba.core import codegen
@@ -192,9 +193,11 @@ def llvm_split(example="heat_exchanger.toml"):
     timed("_optimize_functions", "function_passes")
     timed("_optimize_final_module", "module_passes")
     timed("_finalize_final_module", "machine_code")
+    from numba.core import event
     from umodel.cli.main import main as cli
     t0 = time.process_time()
-    with contextlib.redirect_stdout(io.StringIO()):
+    with contextlib.redirect_stdout(io.StringIO()), \
+            event.install_recorder("numba:compile") as compiles:
         cli(["simulate", f"examples/{example}", "--json"])
     total = time.process_time() - t0
     llvm = collections.Counter()
@@ -203,7 +206,26 @@ def llvm_split(example="heat_exchanger.toml"):
     top = sorted(spent.items(), key=lambda kv: -sum(kv[1].values()))[:5]
     print(json.dumps({"cpu_s": total, "llvm_s": dict(llvm),
                       "llvm_total_s": sum(llvm.values()),
-                      "top_libraries_llvm_s": {k: sum(v.values()) for k, v in top}}))
+                      "top_libraries_llvm_s": {k: sum(v.values()) for k, v in top},
+                      "kernels_s": _kernel_spans(compiles.buffer)}))
+
+
+def _kernel_spans(buffer, least=0.1):
+    """Seconds from the start to the end of each kernel's compile, from numba's compile
+    events: a span includes the kernels it calls (compiled while it is typed) and the
+    code generation of the library it links. umodel's kernels only, largest first."""
+    starts, spans = {}, collections.Counter()
+    for ts, ev in buffer:
+        disp = ev.data.get("dispatcher")
+        func = getattr(disp, "py_func", None)
+        if func is None or not func.__module__.startswith("umodel"):
+            continue
+        key = (id(disp), str(ev.data.get("args")))
+        if ev.is_start:
+            starts[key] = ts
+        elif key in starts:
+            spans[func.__qualname__] += ts - starts.pop(key)
+    return {k: round(v, 2) for k, v in spans.most_common() if v >= least}
 
 
 def main():
