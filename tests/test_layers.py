@@ -13,6 +13,11 @@ ORDER = ["_jitcache", "errors", "params", "numeric", "model", "estimation", "inv
 RANK = {name: i for i, name in enumerate(ORDER)}
 
 
+def _names(listed: str):
+    """The names of an import list, ``a, b as c`` -> ``a, b``."""
+    return [n.split(" as ")[0].strip() for n in listed.split(",") if n.strip()]
+
+
 def _imports(path: Path):
     """Top-level umodel folders and modules that ``path`` imports: ``from ..folder import``,
     ``from .. import folder`` (the names are the folders), ``from umodel import folder``
@@ -28,9 +33,9 @@ def _imports(path: Path):
         if mod:                                   # from ..folder import x
             yield mod.split(".")[0]
         else:                                     # from .. import folder, other
-            yield from (n.split(" as ")[0].strip() for n in m.group(3).split(",") if n.strip())
+            yield from _names(m.group(3))
     for m in re.finditer(r"^\s*from umodel import " + names, text, re.M):
-        yield from (n.split(" as ")[0].strip() for n in m.group(1).split(",") if n.strip())
+        yield from _names(m.group(1))
     for m in re.finditer(r"^\s*(?:from|import) umodel\.([A-Za-z_]\w*)", text, re.M):
         yield m.group(1)
 
