@@ -47,7 +47,7 @@ def _now(buf):
 
 
 _LOOP_SRC = """
-def loop(S, I, PS, PI, ref, noise, steps, ts, unreachable):
+def loop(S, I, solve, PS, PI, ref, noise, steps, ts, unreachable):
     p, m = I[R.I_P], I[R.I_M]
     y, y0 = np.empty(p), np.empty(p)
     buf = np.zeros(2, np.int64)
@@ -57,7 +57,7 @@ def loop(S, I, PS, PI, ref, noise, steps, ts, unreachable):
         for r in range(p):
             y[r] = y0[r] + noise[t, r]
         t0 = now(buf)
-        STEP(S, I, y, ref[t + 1])
+        STEP(S, I, y, ref[t + 1], solve)
         ts[t] = now(buf) - t0
         unreachable[t] = I[R.I_UNREACHABLE]
         PL.plant_step(PS, PI, out_u)
@@ -85,7 +85,7 @@ def profile(cfg, specialise=False):
     ref = np.ascontiguousarray(b.reference, float)
     noise = (np.zeros((steps, b.plant.p)) if b.noise is None
              else np.ascontiguousarray(b.noise[:steps], float))
-    _loop_for(ctrl._step)(ctrl._S, ctrl._I, PS, PI, ref, noise, steps, ts, unr)
+    _loop_for(ctrl._step)(ctrl._S, ctrl._I, ctrl._solve, PS, PI, ref, noise, steps, ts, unr)
     us = ts / 1e3
     ne = min(ctrl.n_excitation, steps)
     closed, u = us[ne:], unr[ne:].astype(bool)

@@ -3,6 +3,7 @@ kernel files (umodel._jitcache.install_kernel_locator)."""
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import re
@@ -99,6 +100,7 @@ def test_cache_stamp_covers_every_kernel_file(tmp_path):
 
 
 _LOAD = """
+import importlib
 import json
 import numpy as np
 from umodel.fast.plant import plant_output
@@ -151,3 +153,88 @@ def test_the_arm_tuning_loop_is_cached_on_the_arm_kernels_too():
     for disp in (arm_dynamics.arm_rk4, arm_dynamics.read_sensor):
         assert os.path.abspath(arm_dynamics.__file__) in type(
             disp._cache._impl.locator).umodel_paths
+
+
+# ------------------------------------------------ a cold start on two processes
+def test_a_cold_start_gives_the_inverse_to_a_second_process(monkeypatch):
+    """With two CPUs, :func:`umodel.fast.prepare.prepare` hands the inverse (``SIDE``)
+    to a helper process, compiles the rest itself meanwhile, waits, and then loads the
+    inverse (from the cache the helper filled); one line gives the longer half's
+    estimate. The compiles are recorded, not run."""
+    P = importlib.import_module("umodel.fast.prepare")
+    done, helpers, said = [], [], []
+
+    class Helper:
+        def __init__(self, names):
+            helpers.append(list(names))
+            self.waited = False
+
+        def wait(self):
+            self.waited = True
+            done.append("helper done")
+
+        def poll(self):
+            return 0 if self.waited else None
+
+    monkeypatch.setattr(P, "is_cached", lambda name: False)
+    monkeypatch.setattr(P, "compile_entry", done.append)
+    monkeypatch.setattr(P, "_start_helper", Helper)
+    monkeypatch.setattr(P, "_cpus", lambda: 2)
+    P.prepare(("closed_loop",), notify=said.append)
+    assert helpers == [["solve_s"]]
+    assert done == ["imc_step", "closed_loop", "helper done", "solve_s"]
+    est = P.COMPILE_ESTIMATE_S
+    about = max(est["solve_s"], est["imc_step"] + est["closed_loop"])
+    assert said == [f"compiling the controller kernels once, about {about} s (cached for "
+                    f"later runs)"]
+    # one CPU: no helper, everything here, in order
+    done.clear()
+    monkeypatch.setattr(P, "_cpus", lambda: 1)
+    P.prepare(("closed_loop",))
+    assert helpers == [["solve_s"]] and done == ["solve_s", "imc_step", "closed_loop"]
+
+
+def test_an_interrupted_cold_start_stops_its_helper(monkeypatch):
+    """Ctrl-C while this process compiles: the helper is killed, not left running."""
+    P = importlib.import_module("umodel.fast.prepare")
+    killed = []
+
+    class Helper:
+        def __init__(self, names):
+            pass
+
+        def poll(self):
+            return None
+
+        def kill(self):
+            killed.append(True)
+
+        def wait(self):
+            return -9
+
+    def compile_entry(name):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(P, "is_cached", lambda name: False)
+    monkeypatch.setattr(P, "compile_entry", compile_entry)
+    monkeypatch.setattr(P, "_start_helper", Helper)
+    monkeypatch.setattr(P, "_cpus", lambda: 2)
+    with pytest.raises(KeyboardInterrupt):
+        P.prepare(("imc_step",))
+    assert killed == [True]
+
+
+def test_the_helper_process_compiles_into_the_same_disk_cache(tmp_path, monkeypatch):
+    """The real helper: a fresh process, this umodel first on its path, the environment
+    of this one (so the same ``$UMODEL_CACHE_DIR``), compiling the entry points it is
+    given into its disk cache (the PID loop, the smallest of them)."""
+    pytest.importorskip("numba")
+    P = importlib.import_module("umodel.fast.prepare")
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.delenv("NUMBA_DISABLE_JIT", raising=False)
+    monkeypatch.setenv("UMODEL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("PYTHONPATH", "/nonexistent")
+    helper = P._start_helper(["pid_loop"])
+    assert helper is not None
+    assert helper.wait(timeout=600) == 0
+    assert list((tmp_path / "numba").rglob("pid_kernels.pid_loop-*.nbi"))

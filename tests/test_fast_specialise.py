@@ -72,9 +72,12 @@ def test_specialised_step_compiles_the_kernels_below_it_on_literal_sizes():
             pass
         return [tuple(sig) for sig in sigs]
 
-    assert any(sig[4:] == lit for sig in compiled(step.step_s))
+    assert any(sig[4:9] == lit for sig in compiled(step.step_s))
     assert any(sig[2:5] == lit[:3] for sig in compiled(newton._newton))
     assert specialise.step_for(*shape) is ctrl._step
+    # the step calls the inverse specialised on the same shape, through its address
+    assert ctrl._solve == newton.solve_address(specialise.solve_for(*shape[:3]))
+    assert ctrl._solve != newton.solve_address()
     assert FastIMC.from_reference(build(_cfg(HEAT_EXCHANGER)).controller,
                                   specialise=True)._step is ctrl._step
 
@@ -84,14 +87,16 @@ def test_specialise_falls_back_to_the_generic_kernels_when_the_cache_is_unusable
     """A cache directory that cannot be created: a RuntimeWarning, and the generic
     kernels run (nothing else breaks)."""
     from numba.core import config
-    from umodel.fast import specialise
+    from umodel.fast import newton, specialise
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
     monkeypatch.setenv("UMODEL_CACHE_DIR", str(blocker / "cache"))
     monkeypatch.setattr(config, "CACHE_DIR", "")
     monkeypatch.setattr(specialise, "_MADE", {})
+    monkeypatch.setattr(specialise, "_MADE_SOLVE", {})
     with pytest.warns(RuntimeWarning, match="generic kernels"):
         assert specialise.step_for(1, 1, 2, 3, 5) is K.imc_step
+    assert specialise.solve_for(1, 1, 2) is newton.solve_s
 
 
 def test_pickled_specialised_controller_keeps_its_kernels():

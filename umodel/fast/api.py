@@ -15,7 +15,8 @@ from ..simulation.metrics import tracking_metrics
 from . import record as R
 from .layout import pack_controller, pack_plant, supports_controller, supports_plant
 from .prepare import compile_entry
-from .specialise import SIZE_FIELDS, step_for
+from .newton import solve_address
+from .specialise import SIZE_FIELDS, solve_for, step_for
 from .step import imc_step
 
 __all__ = ["FastIMC", "simulate_fast", "simulate_batch", "batch_key", "supports",
@@ -78,9 +79,12 @@ class FastIMC:
         """The step this controller runs: the generic one, or the one specialised on its
         shape."""
         if self.specialised:
-            self._step = step_for(*(int(self._I[R.INT_INDEX[k]]) for k in SIZE_FIELDS))
+            shape = tuple(int(self._I[R.INT_INDEX[k]]) for k in SIZE_FIELDS)
+            self._step = step_for(*shape)
+            self._solve = solve_address(solve_for(*shape[:3]))
         else:
             self._step = imc_step
+            self._solve = solve_address()
 
     _VIEWS = ("_theta", "_phi", "_u", "_uprev", "_ym", "_e", "_mu", "_yp", "_tg")
 
@@ -107,18 +111,19 @@ class FastIMC:
         # (a dtype instance: numpy converts np.float64, a type, on every call)
         kernel, S, I, out, asc, f64 = (_entry_point(self._step), self._S, self._I, self._u,
                                        np.ascontiguousarray, np.dtype(np.float64))
+        solve = self._solve
         copy, shape_error = out.copy, self._shape_error
         # the entry point unboxes any array as 1-D: more dimensions would overrun it
         if self._with_info:
             def step(y, r_next):
                 yv, rv = asc(y, f64), asc(r_next, f64)
-                if yv.ndim != 1 or rv.ndim != 1 or kernel(S, I, yv, rv):
+                if yv.ndim != 1 or rv.ndim != 1 or kernel(S, I, yv, rv, solve):
                     raise shape_error(y, r_next)
                 return copy(), self.last
         else:
             def step(y, r_next):
                 yv, rv = asc(y, f64), asc(r_next, f64)
-                if yv.ndim != 1 or rv.ndim != 1 or kernel(S, I, yv, rv):
+                if yv.ndim != 1 or rv.ndim != 1 or kernel(S, I, yv, rv, solve):
                     raise shape_error(y, r_next)
                 return copy(), None
         step.__doc__ = FastIMC.step.__doc__
@@ -135,7 +140,8 @@ class FastIMC:
         # the closure, the step and the views are rebuilt over the copied state (pickle
         # would copy the views apart from S; a specialised step is made anew, or loaded
         # from the disk cache, in another process)
-        for name in ("step", "_step") + self._VIEWS:
+        # (the inverse's address is this process's: it is looked up again)
+        for name in ("step", "_step", "_solve") + self._VIEWS:
             state.pop(name, None)
         return state
 
@@ -245,7 +251,8 @@ class FastIMC:
         # (instances call the closure of _bind, which does the same)
         yv = np.ascontiguousarray(y, np.float64)
         rv = np.ascontiguousarray(r_next, np.float64)
-        if yv.ndim != 1 or rv.ndim != 1 or self._step(self._S, self._I, yv, rv):
+        if yv.ndim != 1 or rv.ndim != 1 or self._step(self._S, self._I, yv, rv,
+                                                                  self._solve):
             raise self._shape_error(y, r_next)
         if self._with_info:
             return self._u.copy(), self.last
@@ -268,7 +275,7 @@ def _entry_point(dispatcher=imc_step):
         if hasattr(dispatcher, "compile"):
             from numba import types
             f1 = types.Array(types.float64, 1, "C")
-            sig = (f1, types.Array(types.int64, 1, "C"), f1, f1)
+            sig = (f1, types.Array(types.int64, 1, "C"), f1, f1, types.int64)
             with kernel_opt():
                 kernel = dispatcher.compile(sig)
             keep = dispatcher.overloads[sig]   # the compiled library stays alive with it
@@ -356,8 +363,8 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
     bound = DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(reference))))
     t0 = time.perf_counter()
     n_done, diverged_at = compile_entry("closed_loop")(
-        controller._step, controller._S, controller._I, PS, PI, reference, v, steps, bound,
-        record_parameters, *rec, TH, PHI)
+        controller._step, controller._solve, controller._S, controller._I, PS, PI,
+        reference, v, steps, bound, record_parameters, *rec, TH, PHI)
     seconds = time.perf_counter() - t0
     if record_parameters and not np.any(rec[-1][:int(n_done), 4] == 0):
         PHI = None  # phi never built (every sample rejected), as the reference
@@ -411,8 +418,10 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
     n_done = np.zeros(R, np.int64)
     div = np.zeros(R, np.int64)
     t0 = time.perf_counter()
-    step = ctrls[0]._step if all(c._step is ctrls[0]._step for c in ctrls) else imc_step
-    compile_entry("closed_loop_batch")(step, S, I, PS, PI, ref, v, steps, bound, *rec, n_done,
+    step, solve = ctrls[0]._step, ctrls[0]._solve
+    if not all(c._step is step and c._solve == solve for c in ctrls):
+        step, solve = imc_step, solve_address()
+    compile_entry("closed_loop_batch")(step, solve, S, I, PS, PI, ref, v, steps, bound, *rec, n_done,
                                        div)
     seconds = time.perf_counter() - t0
     for c, k in zip(ctrls, range(R)):  # hand the final states back

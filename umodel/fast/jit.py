@@ -23,8 +23,8 @@ try:  # numba is a dependency; the import guard only keeps the error message rea
 except ImportError as exc:  # pragma: no cover
     raise ImportError("umodel.fast needs numba (pip install numba)") from exc
 
-__all__ = ["njit", "prange", "INTERNAL", "KERNEL_FILES", "maxabs", "clip1", "all_finite",
-           "pairwise_sum"]
+__all__ = ["njit", "prange", "INTERNAL", "jit_disabled", "KERNEL_FILES", "maxabs", "clip1",
+           "all_finite", "pairwise_sum"]
 
 #: the files whose kernels (and the constants and layout they read) make one cache key:
 #: every module of :mod:`umodel.fast` that defines or feeds a compiled function
@@ -34,6 +34,12 @@ KERNEL_FILES = ("jit.py", "constants.py", "record.py", "linalg.py", "grid.py",
                 "pid_kernels.py", "specialise.py")
 
 install_kernel_locator(Path(__file__).resolve().parent, KERNEL_FILES)
+
+
+def jit_disabled() -> bool:
+    """Whether numba runs the kernels as plain Python (``NUMBA_DISABLE_JIT=1``)."""
+    from numba.core import config
+    return bool(config.DISABLE_JIT)
 
 
 def njit(*args, **kwargs):

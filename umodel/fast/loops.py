@@ -16,7 +16,7 @@ __all__ = ["closed_loop", "closed_loop_batch"]
 
 
 @njit(cache=True)
-def closed_loop(step, S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E, MU,
+def closed_loop(step, solve, S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E, MU,
                 ETA, YP, FL, TH, PHI):
     """``umodel.simulation.simulate`` for a compiled plant and the compiled IMC.
 
@@ -26,7 +26,8 @@ def closed_loop(step, S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, 
     ``umodel.fast.prepare.SIGNATURES["closed_loop"]``): the loop calls it through its
     address instead of linking its code in, so the step's machine code is compiled
     once, not again inside every loop (the larger part of a cold compile of the loop,
-    ``benchmarks/fast_path.py --cold``).
+    ``benchmarks/fast_path.py --cold``). ``solve`` is the address of the inverse the
+    step calls (:func:`umodel.fast.newton.solve_address`).
 
     Fills the record arrays (one row per sample) and returns ``(n_done, diverged_at)``,
     ``diverged_at = -1`` when the run did not diverge. After the controller declares
@@ -52,7 +53,7 @@ def closed_loop(step, S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, 
         # after the controller declared divergence it is out of the loop and its input
         # held (umodel.simulation.simulate); its record stays NaN, its flags 0
         if diverged_at < 0:
-            step(S, I, y, ref[t + 1])
+            step(S, I, y, ref[t + 1], solve)
             for r in range(p):
                 YM[t, r] = S[oym + r]
                 E[t, r] = S[otg + r]
@@ -82,7 +83,7 @@ def closed_loop(step, S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, 
 
 
 @njit(cache=True, parallel=True)
-def closed_loop_batch(step, S, I, PS, PI, ref, noise, steps, bound, Y0, Y, U, YM, E, MU,
+def closed_loop_batch(step, solve, S, I, PS, PI, ref, noise, steps, bound, Y0, Y, U, YM, E, MU,
                       ETA, YP, FL, n_done, diverged_at):
     """Many independent closed loops (one row of ``S``/``I``/``PS``/``PI`` each), in
     parallel over runs (``prange``); no parameter record."""
@@ -90,7 +91,7 @@ def closed_loop_batch(step, S, I, PS, PI, ref, noise, steps, bound, Y0, Y, U, YM
     for k in prange(R):
         TH = np.empty((1, 1, 1))
         PHI = np.empty((1, 1))
-        nd, da = closed_loop(step, S[k], I[k], PS[k], PI[k], ref[k], noise[k], steps,
+        nd, da = closed_loop(step, solve, S[k], I[k], PS[k], PI[k], ref[k], noise[k], steps,
                              bound[k], False, Y0[k], Y[k], U[k], YM[k], E[k], MU[k], ETA[k], YP[k],
                              FL[k], TH, PHI)
         n_done[k] = nd

@@ -21,7 +21,7 @@ import numpy as np
 from .constants import (BOOST_FLOOR, BOOST_MIN, GRID_CANDIDATES, GRID_MAX_INPUTS,
                         PROBE_ITER, STALL)
 from .grid import grid_search_s
-from .jit import INTERNAL, maxabs, njit
+from .jit import INTERNAL, jit_disabled, maxabs, njit
 from .linalg import inverse, lu_solve, pinv_apply, svals, svals_2x2
 from .record import (F_MAXSTEP, F_REG, F_SCOND, F_TOL, I_COOLDOWN, I_DEG, I_HAS_LINV,
                      I_M, I_MAXIT, I_N0, I_P, I_RCOOL, I_REMEDY, I_RESTARTS, O_LINV,
@@ -29,7 +29,8 @@ from .record import (F_MAXSTEP, F_REG, F_SCOND, F_TOL, I_COOLDOWN, I_DEG, I_HAS_
                      O_N_RHS, O_N_S, O_N_START, O_N_STEP, O_N_SU, O_N_SV, O_N_U, O_N_UN,
                      O_SPAN, O_U_NEW, O_UMAX, O_UMIN, O_G_CAND, REM_PINV, REM_REGULARIZE)
 
-__all__ = ["newton_solve", "solve_s"]
+__all__ = ["newton_solve", "solve_s", "solve_at", "solve_type", "solve_signature",
+           "solve_address"]
 
 
 @njit(cache=True, inline="always")
@@ -327,6 +328,74 @@ def solve_s(S, I, p, m, deg, scale, ou0, ouo):
     useful = best_conv or best_res < 0.99 * warm_res
     I[I_COOLDOWN] = 0 if useful else I[I_RCOOL]
     return best_res, best_conv, best_sing
+
+
+def solve_signature():
+    """The argument types :func:`solve_s` is compiled for, as an entry point of its own
+    (:mod:`umodel.fast.prepare`)."""
+    from numba import types as T
+    return (T.Array(T.float64, 1, "C"), T.Array(T.int64, 1, "C"), T.int64, T.int64,
+            T.int64, T.float64, T.int64, T.int64)
+
+
+def solve_type():
+    """The first-class function type of :func:`solve_s` (its signature)."""
+    from numba import types as T
+    return T.FunctionType(T.Tuple((T.float64, T.boolean, T.boolean))(*solve_signature()))
+
+
+if jit_disabled():
+    def solve_at(address):
+        """Under ``NUMBA_DISABLE_JIT=1``: the plain :func:`solve_s`."""
+        return solve_s
+else:
+    from numba import types as _T
+    from numba.core import cgutils as _cgutils
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def solve_at(typingctx, address):
+        """The inverse at the machine address ``address`` (an int64: the compiled
+        :func:`solve_s`, or one specialised on a shape, :mod:`umodel.fast.specialise`;
+        :func:`solve_address`) as a first-class function of :func:`solve_type`.
+
+        The step calls the inverse through it, so the inverse's code is compiled once,
+        on its own, and not again inside the step (numba links a callee's code into
+        its caller and optimises and generates it there again). The address is an
+        argument of the step, never a constant of its cached code. The call goes
+        through numba's own calling convention (the ``jit_addr`` of numba's function
+        model), as a call of a first-class function does."""
+        ftype = solve_type()
+
+        def codegen(context, builder, signature, args):
+            fn = _cgutils.create_struct_proxy(ftype)(context, builder)
+            voidptr = context.get_value_type(_T.voidptr)
+            fn.c_addr = context.get_constant_null(_T.voidptr)
+            fn.py_addr = context.get_constant_null(_T.voidptr)
+            fn.jit_addr = builder.inttoptr(args[0], voidptr)
+            return fn._getvalue()
+        return ftype(_T.int64), codegen
+
+
+_ADDRESS: dict = {}
+
+
+def solve_address(dispatcher=None) -> int:
+    """The machine address of ``dispatcher`` (by default :func:`solve_s`) compiled for
+    :func:`solve_signature`, for :func:`solve_at`; compiled, or loaded from the disk
+    cache, on first use. 0 under ``NUMBA_DISABLE_JIT=1``, where nothing is compiled."""
+    dispatcher = solve_s if dispatcher is None else dispatcher
+    if not hasattr(dispatcher, "compile"):
+        return 0
+    if dispatcher not in _ADDRESS:
+        from .._jitcache import kernel_opt
+        sig = solve_signature()
+        with kernel_opt():
+            dispatcher.compile(sig)
+        cres = dispatcher.overloads[sig]   # held by the dispatcher: the code stays alive
+        _ADDRESS[dispatcher] = int(cres.library.get_pointer_to_function(
+            cres.fndesc.llvm_func_name))
+    return _ADDRESS[dispatcher]
 
 
 @njit(cache=True)

@@ -9,9 +9,12 @@ counter until it is done; a cached start prints nothing.
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 from .._jitcache import kernel_opt
 
@@ -21,8 +24,14 @@ __all__ = ["prepare", "is_cached", "SIGNATURES", "COMPILE_ESTIMATE_S"]
 #: docs/performance.md (a first use with an empty cache, ``benchmarks/fast_path.py
 #: --cold``); the loops call the controller step (:data:`NEEDS`), compiled on its own,
 #: so their own share is small
-COMPILE_ESTIMATE_S = {"closed_loop": 4, "imc_step": 30, "closed_loop_batch": 8,
-                      "pid_loop": 4}
+COMPILE_ESTIMATE_S = {"closed_loop": 4, "imc_step": 10, "solve_s": 13,
+                      "closed_loop_batch": 8, "pid_loop": 4}
+
+#: entry points that a second process may compile while this one compiles the others
+#: (with two CPUs or more): the inverse is called through its address, so nothing of it
+#: is compiled into the step or the loops, and the two halves of a cold start are
+#: independent; this process then loads it from the disk cache
+SIDE = ("solve_s",)
 
 
 def _signatures():
@@ -30,12 +39,14 @@ def _signatures():
     f1, f2, f3 = (T.Array(T.float64, k, "C") for k in (1, 2, 3))
     i1, i2, i3 = (T.Array(T.int64, k, "C") for k in (1, 2, 3))
     i8, f8, b1 = T.int64, T.float64, T.boolean
-    step = T.FunctionType(i8(f1, i1, f1, f1))     # imc_step, called through its address
+    step = T.FunctionType(i8(f1, i1, f1, f1, i8))  # imc_step, called through its address
+    from .newton import solve_signature
     return {
-        "imc_step": (f1, i1, f1, f1),
-        "closed_loop": (step, f1, i1, f1, i1, f2, f2, i8, f8, b1, f2, f2, f2, f2, f2, f2, f1,
+        "solve_s": solve_signature(),
+        "imc_step": (f1, i1, f1, f1, i8),
+        "closed_loop": (step, i8, f1, i1, f1, i1, f2, f2, i8, f8, b1, f2, f2, f2, f2, f2, f2, f1,
                         f2, i2, f3, f2),
-        "closed_loop_batch": (step, f2, i2, f2, i2, f3, f3, i8, f1, f3, f3, f3, f3, f3, f3,
+        "closed_loop_batch": (step, i8, f2, i2, f2, i2, f3, f3, i8, f1, f3, f3, f3, f3, f3, f3,
                               f2, f3, i3, i1, i1),
         "pid_loop": (f1, f8, f1, i1, f1, f1, f2, f2, i8, f8, f2, f2, f2),
     }
@@ -45,7 +56,8 @@ SIGNATURES: dict = {}
 
 #: the entry points each one calls at run time (the loops take the controller step as a
 #: first-class function, so it is compiled, or loaded, on its own)
-NEEDS = {"closed_loop": ("imc_step",), "closed_loop_batch": ("imc_step",)}
+NEEDS = {"imc_step": ("solve_s",), "closed_loop": ("solve_s", "imc_step"),
+         "closed_loop_batch": ("solve_s", "imc_step")}
 
 
 def _with_needs(names):
@@ -61,6 +73,9 @@ def _dispatcher(name):
     if name == "pid_loop":
         from .pid_kernels import pid_loop
         return pid_loop
+    if name == "solve_s":
+        from .newton import solve_s
+        return solve_s
     from . import kernels
     return getattr(kernels, name)
 
@@ -108,20 +123,57 @@ def prepare(names, notify=None, stream=None) -> float:
         for n in names:
             compile_entry(n)
         return 0.0
-    about = sum(COMPILE_ESTIMATE_S.get(n, 10) for n in todo)
+    stream = sys.stderr if stream is None else stream
+    side = [n for n in todo if n in SIDE] if len(todo) > 1 and _cpus() > 1 else []
+    # the estimate: the longer of the two halves when a second process takes the inverse
+    about = max(sum(COMPILE_ESTIMATE_S.get(n, 10) for n in side),
+                sum(COMPILE_ESTIMATE_S.get(n, 10) for n in todo if n not in side))
     if notify:
         notify(f"compiling the controller kernels once, about {about} s (cached for "
                f"later runs)")
-    stream = sys.stderr if stream is None else stream
     ticker = _Ticker(stream, about) if notify and _isatty(stream) else None
     t0 = time.perf_counter()
+    helper = _start_helper(side) if side else None
     try:
         for n in names:
+            if helper is None or n not in side:
+                compile_entry(n)
+        if helper is not None:
+            helper.wait()
+        for n in side:        # loaded from the cache the helper filled (else compiled)
             compile_entry(n)
     finally:
+        if helper is not None and helper.poll() is None:   # interrupted
+            helper.kill()
+            helper.wait()
         if ticker:
             ticker.stop()
     return time.perf_counter() - t0
+
+
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _start_helper(names):
+    """A second Python process that compiles the entry points ``names`` into the same
+    disk cache (the same environment, this umodel first on its path), or None when it
+    cannot start; whatever it does not finish, this process compiles itself."""
+    root = str(Path(__file__).resolve().parents[2])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
+                                else "")
+    code = ("import sys\nfrom umodel.fast.prepare import compile_entry\n"
+            "for name in sys.argv[1:]:\n    compile_entry(name)\n")
+    try:
+        return subprocess.Popen([sys.executable, "-c", code, *names], env=env,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
 
 
 def _isatty(stream) -> bool:

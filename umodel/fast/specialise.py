@@ -25,10 +25,11 @@ import warnings
 from pathlib import Path
 
 from .._jitcache import numba_cache_dir
-from .jit import njit
+from .jit import INTERNAL, jit_disabled as _jit_disabled, njit
+from .newton import solve_s
 from .step import imc_step, step_s
 
-__all__ = ["step_for", "SIZE_FIELDS"]
+__all__ = ["step_for", "solve_for", "SIZE_FIELDS"]
 
 #: the header fields that become constants, in the order of :func:`step_for`'s arguments
 SIZE_FIELDS = ("p", "m", "deg", "n0", "n")
@@ -36,17 +37,52 @@ SIZE_FIELDS = ("p", "m", "deg", "n0", "n")
 _MADE: dict = {}
 
 
-def _jit_disabled() -> bool:
-    from numba.core import config
-    return bool(config.DISABLE_JIT)
-
-
 def _make(p, m, deg, n0, n):
     @njit(cache=True)
-    def imc_step_specialised(S, I, y, r_next):
+    def imc_step_specialised(S, I, y, r_next, solve):
         """:func:`umodel.fast.step.imc_step` for one shape (:mod:`umodel.fast.specialise`)."""
-        return step_s(S, I, y, r_next, p, m, deg, n0, n)
+        return step_s(S, I, y, r_next, p, m, deg, n0, n, solve)
     return imc_step_specialised
+
+
+def _make_solve(p, m, deg):
+    @njit(cache=True, **INTERNAL)
+    def solve_specialised(S, I, p_, m_, deg_, scale, ou0, ouo):
+        """:func:`umodel.fast.newton.solve_s` for one shape (its size arguments are
+        those constants)."""
+        return solve_s(S, I, p, m, deg, scale, ou0, ouo)
+    return solve_specialised
+
+
+_MADE_SOLVE: dict = {}
+
+
+def solve_for(p: int, m: int, deg: int):
+    """The inverse specialised on ``p`` outputs, ``m`` inputs and degree ``deg``, for the
+    specialised step (its address: :func:`umodel.fast.newton.solve_address`); the
+    generic :func:`~umodel.fast.newton.solve_s` where :func:`step_for` gives the
+    generic step."""
+    if _jit_disabled():
+        return solve_s
+    shape = (int(p), int(m), int(deg))
+    if shape not in _MADE_SOLVE:
+        try:
+            _MADE_SOLVE[shape] = (solve_s if _cache_folder_error()
+                                  else _make_solve(*shape))
+        except RuntimeError:                   # as step_for, which says so
+            _MADE_SOLVE[shape] = solve_s
+    return _MADE_SOLVE[shape]
+
+
+def _cache_folder_error():
+    """Why the cache folder cannot be created (an exception), or None: a cache that
+    cannot be written would make numba cache beside the sources."""
+    try:
+        from numba.core import config
+        Path(config.CACHE_DIR or numba_cache_dir()).mkdir(parents=True, exist_ok=True)
+    except (OSError, RuntimeError) as exc:
+        return exc
+    return None
 
 
 def step_for(p: int, m: int, deg: int, n0: int, n: int):
@@ -58,12 +94,13 @@ def step_for(p: int, m: int, deg: int, n0: int, n: int):
         return imc_step
     shape = (int(p), int(m), int(deg), int(n0), int(n))
     if shape not in _MADE:
-        try:
-            # a cache that cannot be written would make numba cache beside the sources
-            from numba.core import config
-            Path(config.CACHE_DIR or numba_cache_dir()).mkdir(parents=True, exist_ok=True)
-            _MADE[shape] = _make(*shape)
-        except (OSError, RuntimeError) as exc:
+        exc = _cache_folder_error()
+        if exc is None:
+            try:
+                _MADE[shape] = _make(*shape)
+            except RuntimeError as err:        # numba found no place for the cache
+                exc = err
+        if exc is not None:
             warnings.warn(f"umodel.fast: cannot build the step specialised on {shape} "
                           f"({exc}); running the generic kernels", RuntimeWarning,
                           stacklevel=2)

@@ -18,7 +18,7 @@ import numpy as np
 from .constants import YPRIME_FLOOR
 from .features import features0, predict, regressor, shift_hist
 from .jit import INTERNAL, all_finite, clip1, njit, pairwise_sum
-from .newton import solve_s
+from .newton import solve_at
 from .record import (F_P0, F_SUP_TOL, I_HAS_RNOW, I_NREX, I_REEXCITING, I_REX_IDX, I_SUP,
                      I_SUP_AFTER, I_SUP_STEPS, O_RNOW, O_SPAN, O_SUP, O_UPREV2)
 from .record import (EST_EQ38, EST_LMS, EST_NLMS, EST_RLS, F_ALPHA, F_DIVF, F_LR,
@@ -84,22 +84,24 @@ def supervise(S, I, y, p, m):
 
 
 @njit(cache=True)
-def imc_step(S, I, y, r_next):
+def imc_step(S, I, y, r_next, solve):
     """One sample of :meth:`UModelIMC.step <umodel.control.imc.UModelIMC.step>`.
 
     Takes ``y(t)`` and ``r(t+1)``; leaves ``U(t)`` and the step's record (``y_m``, ``e``,
     ``mu``, ``eta``, ``|y'|``, ``E(t+1)``, flags) in the output blocks of ``S`` / ``I``.
     Returns 0, or 1 without touching the state when ``y`` or ``r_next`` does not have
     ``p`` entries. The model's sizes are read from ``I`` (:func:`step_s` with sizes
-    given as constants: :mod:`umodel.fast.specialise`).
+    given as constants: :mod:`umodel.fast.specialise`). ``solve``: the machine address
+    of the inverse, :func:`umodel.fast.newton.solve_s` compiled on its own
+    (:func:`~umodel.fast.newton.solve_address`), called through it.
     """
-    return step_s(S, I, y, r_next, I[I_P], I[I_M], I[I_DEG], I[I_N0], I[I_N])
+    return step_s(S, I, y, r_next, I[I_P], I[I_M], I[I_DEG], I[I_N0], I[I_N], solve)
 
 
 @njit(cache=True, **INTERNAL)
-def step_s(S, I, y, r_next, p, m, deg, n0, n):
+def step_s(S, I, y, r_next, p, m, deg, n0, n, solve):
     """:func:`imc_step` of a model of ``p`` outputs, ``m`` inputs, degree ``deg``, ``n0``
-    and ``n`` features."""
+    and ``n`` features; ``solve``: the address of the inverse."""
     if y.shape[0] != p or r_next.shape[0] != p:
         return 1
     oth, ophi, ophi0, oup = I[O_THETA], I[O_PHI], I[O_PHI0], I[O_UPREV]
@@ -338,7 +340,8 @@ def step_s(S, I, y, r_next, p, m, deg, n0, n):
             if a > mx or math.isnan(a):
                 if not math.isnan(mx):
                     mx = a
-        _, conv, sing = solve_s(S, I, p, m, deg, 1.0 + mx, oup, ounew)
+        inverse = solve_at(solve)                # Eq. 7-12, compiled on its own
+        _, conv, sing = inverse(S, I, p, m, deg, 1.0 + mx, oup, ounew)
         I[I_SINGULAR] = 1 if sing else 0
         I[I_UNREACHABLE] = 0 if conv else 1
         fin = True
