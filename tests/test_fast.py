@@ -436,11 +436,14 @@ def test_closed_loops_take_the_step_as_a_function_not_a_linked_copy():
     engine.run(cfg, "fast")
     engine.run_many([cfg, cfg.with_overrides(seed=4)], "fast")
     compile_entry("closed_loop")
-    for kernel in (K.closed_loop, K.closed_loop_batch):
-        assert kernel.signatures, kernel
-        for sig in kernel.signatures:
-            assert isinstance(sig[0], types.FunctionType), sig[0]
+    assert K.closed_loop.signatures
+    for sig in K.closed_loop.signatures:
+        assert isinstance(sig[0], types.FunctionType), sig[0]
+        assert sig[1] == types.int64                 # the inverse's address
     assert isinstance(SIGNATURES["closed_loop"][0], types.FunctionType)
+    # the step, in turn, takes the inverse's address, not its code
+    assert K.imc_step.signatures and all(sig[4] == types.int64
+                                         for sig in K.imc_step.signatures)
 
 
 # ------------------------------------------------------------------ batches
@@ -509,7 +512,7 @@ def test_compiled_code_is_cached_in_the_user_cache_not_beside_the_sources(tmp_pa
             "from numba.core import config\n"
             "arm = [f for f in vars(R).values() if hasattr(f, '_cache')]\n"
             "print(json.dumps({'fast': K.imc_step._cache._cache_path,\n"
-            "                  'batch': K.closed_loop_batch._cache._cache_path,\n"
+            "                  'solve': K.newton_solve._cache._cache_path,\n"
             "                  'arm': sorted(f._cache._cache_path for f in arm),\n"
             "                  'config': config.CACHE_DIR}))\n")
     base = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR",
@@ -524,6 +527,6 @@ def test_compiled_code_is_cached_in_the_user_cache_not_beside_the_sources(tmp_pa
         out = json.loads(r.stdout)
         root = str(numba_dir if numba_dir is not None else tmp_path / "u" / "numba")
         assert out["arm"], "no cached robot-arm kernels found"
-        for path in [out["fast"], out["batch"], *out["arm"]]:
+        for path in [out["fast"], out["solve"], *out["arm"]]:
             assert path.startswith(root + os.sep), path
         assert out["config"] == ("" if numba_dir is None else str(numba_dir))

@@ -224,7 +224,7 @@ def run_many(cfgs, engine: str = "auto", notify: Notify = None) -> list:
                               b.warmup, False, engine, notify)
             members.clear()
     if any(groups.values()):
-        fast.prepare(("closed_loop_batch",), notify)
+        fast.prepare(("closed_loop",), notify)
     for members in groups.values():
         if not members:
             continue

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -374,11 +375,13 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
 
 
 def simulate_batch(plants, controllers, references, noises=None, steps=None, warmups=0):
-    """Many independent closed loops advanced together in one compiled call.
+    """Many independent closed loops, advanced in parallel.
 
     All runs must share the structure (plant class and sizes, U-model layout, number of
-    samples); parameters, learning rates, noise, seeds and references may differ. The
-    runs are spread over the cores with ``numba.prange``.
+    samples); parameters, learning rates, noise, seeds and references may differ. Each
+    run is one call of the compiled :func:`~umodel.fast.loops.closed_loop`, which
+    releases the GIL, so a pool of ``numba.get_num_threads()`` threads (the cores, or
+    ``NUMBA_NUM_THREADS``) runs them side by side; no kernel of its own to compile.
 
     Returns
     -------
@@ -395,7 +398,7 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
         ref, st = _extend_reference(r, steps)
         refs.append(ref)
         steps = st
-    refs = [ref[:steps + 1] for ref in refs]
+    refs = [np.ascontiguousarray(ref[:steps + 1]) for ref in refs]
     p, m = plants[0].p, plants[0].m
     packed = [pack_plant(pl) for pl in plants]
     shapes = {(c._S.size, ps.size, pl.p, pl.m) for c, (ps, _), pl in zip(ctrls, packed,
@@ -403,34 +406,45 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
     if len(shapes) != 1:
         raise DimensionError("simulate_batch: runs of one batch must share plant and model "
                              "structure")
-    S = np.stack([c._S for c in ctrls])
-    I = np.stack([c._I for c in ctrls])
-    PS = np.stack([ps for ps, _ in packed])
-    PI = np.stack([pi for _, pi in packed])
-    ref = np.stack(refs)
     if noises is None:
-        v = np.zeros((R, steps, p))
-    else:
-        v = np.stack([np.zeros((steps, p)) if x is None else np.asarray(x, float)[:steps]
-                      for x in noises])
-    bound = np.array([DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(x)))) for x in refs])
+        noises = [None] * R
+    v = [np.zeros((steps, p)) if x is None
+         else np.ascontiguousarray(np.asarray(x, float)[:steps]) for x in noises]
+    bound = [DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(x)))) for x in refs]
     rec = _records((R, steps), p, m)
     n_done = np.zeros(R, np.int64)
     div = np.zeros(R, np.int64)
+    TH, PHI = np.empty((1, 1, 1)), np.empty((1, 1))        # no parameter record
+    loop = compile_entry("closed_loop")
+
+    def run(k):
+        c = ctrls[k]
+        n_done[k], div[k] = loop(c._step, c._solve, c._S, c._I, packed[k][0], packed[k][1],
+                                 refs[k], v[k], steps, bound[k], False,
+                                 *(x[k] for x in rec), TH, PHI)
+
     t0 = time.perf_counter()
-    step, solve = ctrls[0]._step, ctrls[0]._solve
-    if not all(c._step is step and c._solve == solve for c in ctrls):
-        step, solve = imc_step, solve_address()
-    compile_entry("closed_loop_batch")(step, solve, S, I, PS, PI, ref, v, steps, bound, *rec, n_done,
-                                       div)
+    workers = max(1, min(R, _threads()))
+    if workers == 1:
+        for k in range(R):
+            run(k)
+    else:
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(run, range(R)))
     seconds = time.perf_counter() - t0
-    for c, k in zip(ctrls, range(R)):  # hand the final states back
-        c._S[:] = S[k]
-        c._I[:] = I[k]
     warmups = np.broadcast_to(np.asarray(warmups), (R,))
     return [_result(plants[k], refs[k], steps, int(warmups[k]), int(n_done[k]), int(div[k]),
                     seconds, tuple(x[k] for x in rec), None, None, ctrls[k])
             for k in range(R)]
+
+
+def _threads() -> int:
+    """numba's thread count (``numba.set_num_threads``, ``NUMBA_NUM_THREADS``)."""
+    try:
+        import numba
+        return int(numba.get_num_threads())
+    except (ImportError, AttributeError):
+        return 1
 
 
 def batch_key(plant, controller: "FastIMC") -> tuple:

@@ -1,8 +1,9 @@
 """The compiled kernels' entry points, by name (each is defined in its own module).
 
 ==========================  ====================================================
-:func:`imc_step`            one controller sample (:mod:`umodel.fast.step`)
-:func:`closed_loop`         a whole run, and :func:`closed_loop_batch` many
+:func:`imc_step`            one controller sample (:mod:`umodel.fast.step`), which
+                            calls the inverse ``solve_s`` through its address
+:func:`closed_loop`         a whole run (many on threads: ``simulate_batch``)
                             (:mod:`umodel.fast.loops`)
 :func:`plant_output`        a packed plant's output, :func:`plant_step` its step
                             (:mod:`umodel.fast.plant`)
@@ -22,11 +23,11 @@ small linear algebra in :mod:`umodel.fast.linalg`, the pieces of the U-model in
 from __future__ import annotations
 
 from .grid import grid_search
-from .loops import closed_loop, closed_loop_batch
+from .loops import closed_loop
 from .newton import newton_solve
 from .plant import plant_output, plant_step
 from .specialise import step_for
 from .step import imc_step
 
-__all__ = ["imc_step", "closed_loop", "closed_loop_batch", "plant_output", "plant_step",
+__all__ = ["imc_step", "closed_loop", "plant_output", "plant_step",
            "newton_solve", "grid_search", "step_for"]

@@ -1,21 +1,21 @@
-"""The closed loops of the compiled path: ``umodel.simulation.simulate`` for a packed
-plant and a packed controller, one run (:func:`closed_loop`) or many in parallel
-(:func:`closed_loop_batch`)."""
+"""The closed loop of the compiled path: ``umodel.simulation.simulate`` for a packed
+plant and a packed controller (:func:`closed_loop`). It releases the GIL, so that
+:func:`umodel.fast.simulate_batch` runs many side by side on threads."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from .jit import all_finite, maxabs, njit, prange
+from .jit import all_finite, maxabs, njit
 from .plant import plant_advance, plant_output
 from .record import (F_OUT_ETA, I_AT_LIMIT, I_DIVERGED, I_EXCITING, I_HAS_PHI, I_M, I_N,
                      I_P, I_REEXCITING, I_REJECTED, I_SINGULAR, I_UNREACHABLE, I_UPDATED, O_OUT_MU,
                      O_OUT_TG, O_OUT_U, O_OUT_YM, O_OUT_YP, O_PHI, O_THETA)
 
-__all__ = ["closed_loop", "closed_loop_batch"]
+__all__ = ["closed_loop"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def closed_loop(step, solve, S, I, PS, PI, ref, noise, steps, bound, record, Y0, Y, U, YM, E, MU,
                 ETA, YP, FL, TH, PHI):
     """``umodel.simulation.simulate`` for a compiled plant and the compiled IMC.
@@ -80,19 +80,3 @@ def closed_loop(step, solve, S, I, PS, PI, ref, noise, steps, bound, record, Y0,
             U[t, i] = out_u[i]
         plant_advance(PS, PI, out_u, y0, 0)
     return steps, diverged_at
-
-
-@njit(cache=True, parallel=True)
-def closed_loop_batch(step, solve, S, I, PS, PI, ref, noise, steps, bound, Y0, Y, U, YM, E, MU,
-                      ETA, YP, FL, n_done, diverged_at):
-    """Many independent closed loops (one row of ``S``/``I``/``PS``/``PI`` each), in
-    parallel over runs (``prange``); no parameter record."""
-    R = S.shape[0]
-    for k in prange(R):
-        TH = np.empty((1, 1, 1))
-        PHI = np.empty((1, 1))
-        nd, da = closed_loop(step, solve, S[k], I[k], PS[k], PI[k], ref[k], noise[k], steps,
-                             bound[k], False, Y0[k], Y[k], U[k], YM[k], E[k], MU[k], ETA[k], YP[k],
-                             FL[k], TH, PHI)
-        n_done[k] = nd
-        diverged_at[k] = da

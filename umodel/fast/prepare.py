@@ -24,8 +24,7 @@ __all__ = ["prepare", "is_cached", "SIGNATURES", "COMPILE_ESTIMATE_S"]
 #: docs/performance.md (a first use with an empty cache, ``benchmarks/fast_path.py
 #: --cold``); the loops call the controller step (:data:`NEEDS`), compiled on its own,
 #: so their own share is small
-COMPILE_ESTIMATE_S = {"closed_loop": 4, "imc_step": 10, "solve_s": 13,
-                      "closed_loop_batch": 8, "pid_loop": 4}
+COMPILE_ESTIMATE_S = {"closed_loop": 4, "imc_step": 10, "solve_s": 13, "pid_loop": 4}
 
 #: entry points that a second process may compile while this one compiles the others
 #: (with two CPUs or more): the inverse is called through its address, so nothing of it
@@ -37,7 +36,7 @@ SIDE = ("solve_s",)
 def _signatures():
     from numba import types as T
     f1, f2, f3 = (T.Array(T.float64, k, "C") for k in (1, 2, 3))
-    i1, i2, i3 = (T.Array(T.int64, k, "C") for k in (1, 2, 3))
+    i1, i2 = (T.Array(T.int64, k, "C") for k in (1, 2))
     i8, f8, b1 = T.int64, T.float64, T.boolean
     step = T.FunctionType(i8(f1, i1, f1, f1, i8))  # imc_step, called through its address
     from .newton import solve_signature
@@ -46,18 +45,15 @@ def _signatures():
         "imc_step": (f1, i1, f1, f1, i8),
         "closed_loop": (step, i8, f1, i1, f1, i1, f2, f2, i8, f8, b1, f2, f2, f2, f2, f2, f2, f1,
                         f2, i2, f3, f2),
-        "closed_loop_batch": (step, i8, f2, i2, f2, i2, f3, f3, i8, f1, f3, f3, f3, f3, f3, f3,
-                              f2, f3, i3, i1, i1),
         "pid_loop": (f1, f8, f1, i1, f1, f1, f2, f2, i8, f8, f2, f2, f2),
     }
 
 
 SIGNATURES: dict = {}
 
-#: the entry points each one calls at run time (the loops take the controller step as a
-#: first-class function, so it is compiled, or loaded, on its own)
-NEEDS = {"imc_step": ("solve_s",), "closed_loop": ("solve_s", "imc_step"),
-         "closed_loop_batch": ("solve_s", "imc_step")}
+#: the entry points each one calls at run time (the loop takes the controller step, and
+#: the step the inverse, through an address, so each is compiled, or loaded, on its own)
+NEEDS = {"imc_step": ("solve_s",), "closed_loop": ("solve_s", "imc_step")}
 
 
 def _with_needs(names):
