@@ -343,7 +343,9 @@ def test_ctrl_c_on_a_local_cluster_is_one_line(signame, tmp_path):
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and p.poll() is None:
-            if parts_dir(out).exists() and any(parts_dir(out).iterdir()):
+            # a finished part, not the temporary file of one being written (which an
+            # interrupt removes)
+            if parts_dir(out).exists() and any(parts_dir(out).glob("part-*.parquet")):
                 break                                  # the workers are running runs
             time.sleep(0.2)
         assert p.poll() is None, p.communicate()[1]
@@ -358,7 +360,7 @@ def test_ctrl_c_on_a_local_cluster_is_one_line(signame, tmp_path):
             p.wait(timeout=10)
     assert p.returncode == 130, err
     assert err.strip().splitlines() == ["umodel sweep: interrupted"], err
-    assert not out.exists() and any(parts_dir(out).iterdir()), err
+    assert not out.exists() and any(parts_dir(out).glob("part-*.parquet")), err
 
 
 def test_map_title_says_what_the_map_leaves_out():
