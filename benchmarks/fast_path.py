@@ -22,7 +22,7 @@ example) and the median ``FastIMC.step`` from Python, replaying a compiled run's
 measurements.
 
 ``--llvm-split`` runs ``umodel simulate examples/heat_exchanger.toml`` in a child process
-with an empty cache and reports its CPU seconds and those spent in LLVM by numba's code
+with an empty cache, the whole compile in that process, and reports its CPU seconds and those spent in LLVM by numba's code
 libraries (function passes, module passes, machine code), in all and for the five
 libraries that cost most, and each umodel kernel's compile span from numba's compile
 events (``kernels_s``, callees included): where a cold start goes.
@@ -173,9 +173,13 @@ def opt_levels(levels, example="heat_exchanger.toml"):
 
 def llvm_split(example="heat_exchanger.toml"):
     """In this process (call it with an empty cache): CPU seconds of ``umodel simulate
-    EXAMPLE``, and of it, those in LLVM per numba code library; one JSON line."""
+    EXAMPLE``, and of it, those in LLVM per numba code library; one JSON line. The whole
+    compile runs here (``UMODEL_COMPILE_HELPER=0``: no second process for the inverse),
+    so the figures are the CPU a cold start costs in all."""
     import contextlib
     import io
+    import os
+    os.environ["UMODEL_COMPILE_HELPER"] = "0"
     from numba.core import codegen
     spent = collections.defaultdict(collections.Counter)
     lib_class = codegen.JITCodeLibrary

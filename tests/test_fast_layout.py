@@ -238,3 +238,13 @@ def test_the_helper_process_compiles_into_the_same_disk_cache(tmp_path, monkeypa
     assert helper is not None
     assert helper.wait(timeout=600) == 0
     assert list((tmp_path / "numba").rglob("pid_kernels.pid_loop-*.nbi"))
+
+
+def test_the_helper_can_be_turned_off(monkeypatch):
+    """``UMODEL_COMPILE_HELPER=0``: one process compiles everything (a machine shared
+    with other jobs, or a profile of the whole compile)."""
+    P = importlib.import_module("umodel.fast.prepare")
+    monkeypatch.setenv("UMODEL_COMPILE_HELPER", "0")
+    assert P._cpus() == 1
+    monkeypatch.setenv("UMODEL_COMPILE_HELPER", "1")
+    assert P._cpus() == len(os.sched_getaffinity(0))

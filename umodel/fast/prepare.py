@@ -148,6 +148,11 @@ def prepare(names, notify=None, stream=None) -> float:
 
 
 def _cpus() -> int:
+    """The CPUs this process may use; 1 when ``$UMODEL_COMPILE_HELPER`` is ``0`` (no
+    second process: a machine shared with other jobs, or a profile of the whole
+    compile in one process)."""
+    if os.environ.get("UMODEL_COMPILE_HELPER", "").strip() == "0":
+        return 1
     try:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):

@@ -7,13 +7,14 @@ powers, ...) is a loop with a run-time trip count. :func:`step_for` returns a st
 compiled with those sizes as constants: a jitted closure over the five numbers that
 calls :func:`~umodel.fast.step.step_s` with them. numba types a closure's numbers as
 literals, so it compiles ``step_s`` and every kernel below it once more for this shape
-(the sizes are arguments all the way down); LLVM then unrolls those loops and keeps
-their values in registers. The arithmetic is the same operations in the same order (no
+(the sizes are arguments all the way down). The inverse, which the step calls through
+its address, is specialised the same way by :func:`solve_for`. LLVM then unrolls those
+loops and keeps their values in registers. The arithmetic is the same operations in the same order (no
 fast-math), so a specialised step gives the generic step's numbers bit for bit
 (tested).
 
-The price is a compile per shape on first use (about 20 s; the closed loops take the
-step as a function and are not compiled again). numba's disk cache keeps it: the cache
+The price is a compile per shape on first use (the step and the inverse; the closed
+loop takes the step as a function and is not compiled again). numba's disk cache keeps it: the cache
 key of a closure includes the values it closes over, so each shape is one more entry
 of the same cache file, and a second process loads it in well under a second. With
 ``NUMBA_DISABLE_JIT=1`` the generic step is returned (nothing to specialise).
