@@ -169,7 +169,8 @@ def test_a_cold_start_gives_the_inverse_to_a_second_process(monkeypatch):
             helpers.append(list(names))
             self.waited = False
 
-        def wait(self):
+        def wait(self, timeout=None):
+            assert timeout == P.HELPER_TIMEOUT_S
             self.waited = True
             done.append("helper done")
 
@@ -209,7 +210,7 @@ def test_an_interrupted_cold_start_stops_its_helper(monkeypatch):
         def kill(self):
             killed.append(True)
 
-        def wait(self):
+        def wait(self, timeout=None):
             return -9
 
     def compile_entry(name):
@@ -222,6 +223,36 @@ def test_an_interrupted_cold_start_stops_its_helper(monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         P.prepare(("imc_step",))
     assert killed == [True]
+
+
+def test_a_helper_that_hangs_is_stopped_and_the_inverse_compiled_here(monkeypatch):
+    """A helper still running after the timeout is killed, and this process compiles
+    the inverse itself."""
+    import subprocess as sp
+    P = importlib.import_module("umodel.fast.prepare")
+    done, killed = [], []
+
+    class Helper:
+        def __init__(self, names):
+            pass
+
+        def wait(self, timeout=None):
+            if timeout is not None and not killed:
+                raise sp.TimeoutExpired("helper", timeout)
+            done.append("helper stopped")
+
+        def poll(self):
+            return -9 if killed else None
+
+        def kill(self):
+            killed.append(True)
+
+    monkeypatch.setattr(P, "is_cached", lambda name: False)
+    monkeypatch.setattr(P, "compile_entry", done.append)
+    monkeypatch.setattr(P, "_start_helper", Helper)
+    monkeypatch.setattr(P, "_cpus", lambda: 2)
+    P.prepare(("imc_step",))
+    assert done == ["imc_step", "helper stopped", "solve_s"] and killed == [True]
 
 
 def test_the_helper_process_compiles_into_the_same_disk_cache(tmp_path, monkeypatch):

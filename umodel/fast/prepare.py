@@ -32,6 +32,10 @@ COMPILE_ESTIMATE_S = {"closed_loop": 4, "imc_step": 10, "solve_s": 13, "pid_loop
 #: independent; this process then loads it from the disk cache
 SIDE = ("solve_s",)
 
+#: how long this process waits for the helper after its own half (a helper that takes
+#: longer is stopped and this process compiles the inverse itself)
+HELPER_TIMEOUT_S = 600
+
 
 def _signatures():
     from numba import types as T
@@ -135,7 +139,11 @@ def prepare(names, notify=None, stream=None) -> float:
             if helper is None or n not in side:
                 compile_entry(n)
         if helper is not None:
-            helper.wait()
+            try:
+                helper.wait(timeout=HELPER_TIMEOUT_S)
+            except subprocess.TimeoutExpired:   # stuck: this process compiles it below
+                helper.kill()
+                helper.wait()
         for n in side:        # loaded from the cache the helper filled (else compiled)
             compile_entry(n)
     finally:
