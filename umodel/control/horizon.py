@@ -256,9 +256,12 @@ class UModelPredictor:
         for l in range(nb):
             k = ks[ks - 1 - l >= 0]
             S[k, :, k - 1 - l, :] += np.einsum("jrq,jnq->nrq", B[l], Dp[:, Lu + k - 1 - l])
+        # (np.dot on the flattened block: what np.tensordot(a_l, S, axes=(1, 0)) does,
+        # without its Python-level reshaping, which dominated the prediction's cost)
+        flat = S.reshape(N, p, N * m)
         for k in range(1, N):
             for l in range(min(na, k)):
-                S[k] += np.tensordot(a[l], S[k - 1 - l], axes=(1, 0))
+                flat[k] += np.dot(a[l], flat[k - 1 - l])
         return ym, S
 
     def _predict_general(self, U, sensitivities):
@@ -281,8 +284,9 @@ class UModelPredictor:
                     Gy = np.einsum("rn,nlq->rlq", th0, Dy)
                 Gu = np.einsum("rn,nlq->rlq", th0, Du)
                 s = S[k]
+                flat = S.reshape(N, p, N * m)      # np.dot as in _predict_linear
                 for l in range(min(Ly, k)):
-                    s += np.tensordot(Gy[:, l, :], S[k - l - 1], axes=(1, 0))
+                    flat[k] += np.dot(Gy[:, l, :], flat[k - l - 1])
                 for l in range(min(Lu, k)):
                     s[:, k - 1 - l, :] += Gu[:, l, :]
                 s[:, k, :] += UModel.jacobian(A, u)
