@@ -403,10 +403,13 @@ def test_sigint_at_start_never_prints_a_traceback(delay):
     run): exit 130 with one line, or, before Python's own handler is in place, the
     default death by the signal. Never a traceback."""
     env = dict(os.environ, PYTHONPATH=str(REPO), MPLBACKEND="Agg")
+    # (a shell without job control starts background jobs with SIGINT ignored, and
+    # Python then installs no handler: the child gets the default disposition back)
     proc = subprocess.Popen([sys.executable, "-m", "umodel", "simulate",
                              "examples/heat_exchanger.toml", "--steps", "200000"],
                             cwd=REPO, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)

@@ -339,7 +339,9 @@ def test_ctrl_c_on_a_local_cluster_is_one_line(signame, tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "umodel", "sweep", str(f), "--out", str(out),
                           "--workers", "2", "--engine", "python", "--batch-size", "1",
                           "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, start_new_session=True)
+                         text=True, start_new_session=True,
+                         # SIGINT may be ignored in a background job: the default back
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and p.poll() is None:

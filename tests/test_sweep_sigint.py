@@ -96,7 +96,9 @@ def _attempt(sweep, out, kind, count, delay, workers):
                           str(out), "--workers", workers, "--engine", "python",
                           "--batch-size", "1", "--no-progress"], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+                         start_new_session=True,
+                         # SIGINT may be ignored in a background job: the default back
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         start = time.monotonic()
         while p.poll() is None and time.monotonic() - start < ATTEMPT_S:
