@@ -459,6 +459,25 @@ def test_batch_equals_single_runs():
         assert one.metrics == res.metrics
 
 
+def test_a_controller_given_twice_to_a_batch_runs_twice_from_its_state():
+    """The batch runs each controller on its own state, on threads; the same controller
+    given twice runs twice from the state it had (a copy for the second), never two
+    threads on one state, and keeps the last run's state."""
+    from umodel.fast import simulate_batch
+    b = build(_cfg(UMODEL_PLANT, estimator="nlms", learning_rate=0.5))
+    c = FastIMC.from_reference(b.controller, info=False)
+    one = FastIMC.from_reference(build(_cfg(UMODEL_PLANT, estimator="nlms",
+                                            learning_rate=0.5)).controller, info=False)
+    single = simulate_fast(b.plant, one, b.reference, b.noise, 200, 0,
+                           record_parameters=False)
+    res = simulate_batch([b.plant] * 3, [c] * 3, [b.reference] * 3, [b.noise] * 3, 200)
+    for r in res:
+        assert np.array_equal(r.output, single.output)
+        assert np.array_equal(r.inputs, single.inputs)
+    assert np.array_equal(c._S, one._S, equal_nan=True)
+    assert np.array_equal(c._I, one._I)
+
+
 def test_fallback_for_what_is_not_compiled():
     """The SISO roots inverse goes through the reference path unchanged, alone and in a
     batch, with one line saying why."""

@@ -9,6 +9,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -100,7 +101,6 @@ def test_cache_stamp_covers_every_kernel_file(tmp_path):
 
 
 _LOAD = """
-import importlib
 import json
 import numpy as np
 from umodel.fast.plant import plant_output
@@ -256,26 +256,78 @@ def test_a_helper_that_hangs_is_stopped_and_the_inverse_compiled_here(monkeypatc
 
 
 def test_the_helper_process_compiles_into_the_same_disk_cache(tmp_path, monkeypatch):
-    """The real helper: a fresh process, this umodel first on its path, the environment
-    of this one (so the same ``$UMODEL_CACHE_DIR``), compiling the entry points it is
-    given into its disk cache (the PID loop, the smallest of them)."""
+    """The real helper: a fresh process running this umodel (even from a folder holding
+    another ``umodel`` package, which ``-P`` keeps off its path), compiling the entry
+    points it is given into numba's cache folder of this process's kernels (the PID
+    loop, the smallest of them)."""
     pytest.importorskip("numba")
     P = importlib.import_module("umodel.fast.prepare")
-    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    decoy = tmp_path / "cwd" / "umodel"
+    decoy.mkdir(parents=True)
+    (decoy / "__init__.py").write_text("raise SystemExit(3)\n")
+    monkeypatch.chdir(tmp_path / "cwd")
     monkeypatch.delenv("NUMBA_DISABLE_JIT", raising=False)
-    monkeypatch.setenv("UMODEL_CACHE_DIR", str(tmp_path))
-    monkeypatch.setenv("PYTHONPATH", "/nonexistent")
+    monkeypatch.setenv("UMODEL_CACHE_DIR", str(tmp_path / "elsewhere"))   # not used:
+    monkeypatch.setattr(P, "_CACHE_DIR", str(tmp_path / "kernels"))       # the kernels'
     helper = P._start_helper(["pid_loop"])
     assert helper is not None
     assert helper.wait(timeout=600) == 0
-    assert list((tmp_path / "numba").rglob("pid_kernels.pid_loop-*.nbi"))
+    assert list((tmp_path / "kernels").rglob("pid_kernels.pid_loop-*.nbi"))
+    assert not (tmp_path / "elsewhere").exists()
+
+
+def test_the_helper_stops_when_its_parent_is_gone(tmp_path):
+    """A parent killed (SIGKILL: no finally block runs) leaves no helper compiling."""
+    import signal
+    code = ("import sys, time\n"
+            "import importlib\n"
+            "P = importlib.import_module('umodel.fast.prepare')\n"
+            "P._HELPER = P._HELPER.replace('from umodel.fast.prepare import compile_entry',"
+            " 'time.sleep(120)')\n"
+            "h = P._start_helper(['pid_loop'])\n"
+            "print(h.pid, flush=True)\n"
+            "time.sleep(120)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        helper_pid = int(parent.stdout.readline())
+        time.sleep(1.0)                       # the helper is up and watching
+        os.kill(helper_pid, 0)                # (alive)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                os.kill(helper_pid, 0)
+            except ProcessLookupError:
+                break
+            _reap(helper_pid)
+            time.sleep(0.2)
+        else:
+            os.kill(helper_pid, signal.SIGKILL)
+            pytest.fail("the helper outlived its parent by 30 s")
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+
+
+def _reap(pid):
+    """The orphan is re-parented (to init or a subreaper); if that is this process,
+    collect it so that it does not linger as a zombie."""
+    try:
+        os.waitpid(pid, os.WNOHANG)
+    except ChildProcessError:
+        pass
 
 
 def test_the_helper_can_be_turned_off(monkeypatch):
     """``UMODEL_COMPILE_HELPER=0``: one process compiles everything (a machine shared
     with other jobs, or a profile of the whole compile)."""
     P = importlib.import_module("umodel.fast.prepare")
-    monkeypatch.setenv("UMODEL_COMPILE_HELPER", "0")
-    assert P._cpus() == 1
+    monkeypatch.delenv("UMODEL_COMPILE_HELPER", raising=False)
+    free = P._cpus()
+    for off in ("0", "false", "Off", " no "):
+        monkeypatch.setenv("UMODEL_COMPILE_HELPER", off)
+        assert P._cpus() == 1
     monkeypatch.setenv("UMODEL_COMPILE_HELPER", "1")
-    assert P._cpus() == len(os.sched_getaffinity(0))
+    assert P._cpus() == free

@@ -214,6 +214,8 @@ def run_many(cfgs, engine: str = "auto", notify: Notify = None) -> list:
             out[k] = simulate(b.plant, b.controller, b.reference, b.noise, cfg.steps,
                               b.warmup, False, engine, notify)
             continue
+        if not groups:    # the kernels first, announced (a FastIMC loads them)
+            fast.prepare(("closed_loop",), notify)
         ctrl = fast.FastIMC.from_reference(b.controller, info=False)
         key = (fast.batch_key(b.plant, ctrl), cfg.steps)
         groups.setdefault(key, []).append((k, b, ctrl))

@@ -43,6 +43,8 @@ in :mod:`umodel.fast.record`. They are written once and also run as plain Python
 from .._jitcache import numba_cache
 
 with numba_cache():     # the compiled code goes to the user cache, not beside the sources
+    from . import prepare as _prepare_module
+    _prepare_module.note_cache_dir()
     from .api import FLAG_NAMES, FastIMC, batch_key, simulate_batch, simulate_fast, supports
     from .pid import pid_supported, simulate_pid_fast, tune_pid_fast
     from .prepare import prepare

@@ -416,10 +416,18 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
     div = np.zeros(R, np.int64)
     TH, PHI = np.empty((1, 1, 1)), np.empty((1, 1))        # no parameter record
     loop = compile_entry("closed_loop")
+    # each run advances its controller's own state; a controller given more than once
+    # runs each time from the state it has now, on a copy (the last copy is its state
+    # after the batch)
+    states, seen = [], set()
+    for c in ctrls:
+        fresh = id(c._S) not in seen
+        seen.add(id(c._S))
+        states.append((c._S, c._I) if fresh else (c._S.copy(), c._I.copy()))
 
     def run(k):
-        c = ctrls[k]
-        n_done[k], div[k] = loop(c._step, c._solve, c._S, c._I, packed[k][0], packed[k][1],
+        c, (S, I) = ctrls[k], states[k]
+        n_done[k], div[k] = loop(c._step, c._solve, S, I, packed[k][0], packed[k][1],
                                  refs[k], v[k], steps, bound[k], False,
                                  *(x[k] for x in rec), TH, PHI)
 
@@ -432,6 +440,9 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
         with ThreadPoolExecutor(workers) as pool:
             list(pool.map(run, range(R)))
     seconds = time.perf_counter() - t0
+    for c, (S, I) in zip(ctrls, states):
+        if S is not c._S:
+            c._S[:], c._I[:] = S, I
     warmups = np.broadcast_to(np.asarray(warmups), (R,))
     return [_result(plants[k], refs[k], steps, int(warmups[k]), int(n_done[k]), int(div[k]),
                     seconds, tuple(x[k] for x in rec), None, None, ctrls[k])

@@ -155,11 +155,28 @@ def prepare(names, notify=None, stream=None) -> float:
     return time.perf_counter() - t0
 
 
+#: numba's cache folder while umodel's kernels were decorated (:func:`note_cache_dir`):
+#: the helper compiles into this one, whatever the environment says now
+_CACHE_DIR: str | None = None
+
+
+def note_cache_dir() -> None:
+    """Remember numba's cache folder of the kernels (called while they are decorated,
+    inside :func:`umodel._jitcache.numba_cache`)."""
+    global _CACHE_DIR
+    try:
+        from numba.core import config
+    except ImportError:                     # pragma: no cover - numba is a dependency
+        return
+    _CACHE_DIR = config.CACHE_DIR or None
+
+
 def _cpus() -> int:
-    """The CPUs this process may use; 1 when ``$UMODEL_COMPILE_HELPER`` is ``0`` (no
-    second process: a machine shared with other jobs, or a profile of the whole
-    compile in one process)."""
-    if os.environ.get("UMODEL_COMPILE_HELPER", "").strip() == "0":
+    """The CPUs this process may use; 1 when ``$UMODEL_COMPILE_HELPER`` is ``0`` (or
+    ``false``, ``no``, ``off``: no second process, for a machine shared with other jobs
+    or a profile of the whole compile in one process)."""
+    if os.environ.get("UMODEL_COMPILE_HELPER", "").strip().lower() in ("0", "false", "no",
+                                                                       "off"):
         return 1
     try:
         return len(os.sched_getaffinity(0))
@@ -167,21 +184,53 @@ def _cpus() -> int:
         return os.cpu_count() or 1
 
 
+_HELPER = """\
+import os, sys, threading, time
+root, parent = sys.argv[1], int(sys.argv[2])
+if root:
+    sys.path.insert(0, root)
+
+
+def watch():                 # the parent gone (killed): stop, do not compile for nobody
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+threading.Thread(target=watch, daemon=True).start()
+from umodel.fast.prepare import compile_entry
+for name in sys.argv[3:]:
+    compile_entry(name)
+"""
+
+
+def _umodel_root() -> str:
+    """The folder holding this umodel package, for the helper's ``sys.path``; empty when
+    it is a site-packages folder (already on every interpreter's path, and putting it
+    first could hide the standard library behind a package of the same name)."""
+    import site
+    root = str(Path(__file__).resolve().parents[2])
+    sites = list(site.getsitepackages()) + [site.getusersitepackages()]
+    return "" if any(os.path.realpath(d) == root for d in sites) else root
+
+
 def _start_helper(names):
     """A second Python process that compiles the entry points ``names`` into the same
-    disk cache (the same environment, this umodel first on its path), or None when it
-    cannot start; whatever it does not finish, this process compiles itself."""
-    root = str(Path(__file__).resolve().parents[2])
+    disk cache, or None when it cannot start; whatever it does not finish, this process
+    compiles itself. It runs this umodel (its folder first on ``sys.path``, and ``-P``:
+    not the current folder, where a ``umodel`` or ``numba`` folder would be taken
+    instead), in numba's cache folder of this process's kernels, and stops when this
+    process is gone."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
-                                else "")
-    code = ("import sys\nfrom umodel.fast.prepare import compile_entry\n"
-            "for name in sys.argv[1:]:\n    compile_entry(name)\n")
+    if _CACHE_DIR:
+        env["NUMBA_CACHE_DIR"] = _CACHE_DIR
     try:
-        return subprocess.Popen([sys.executable, "-c", code, *names], env=env,
+        return subprocess.Popen([sys.executable, "-P", "-c", _HELPER, _umodel_root(),
+                                 str(os.getpid()), *names], env=env,
                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
-    except OSError:
+    except (OSError, TypeError, ValueError):    # no interpreter to start (embedded)
         return None
 
 

@@ -93,7 +93,9 @@ def imc_step(S, I, y, r_next, solve):
     ``p`` entries. The model's sizes are read from ``I`` (:func:`step_s` with sizes
     given as constants: :mod:`umodel.fast.specialise`). ``solve``: the machine address
     of the inverse, :func:`umodel.fast.newton.solve_s` compiled on its own
-    (:func:`~umodel.fast.newton.solve_address`), called through it.
+    (:func:`~umodel.fast.newton.solve_address`), called through it. Only that value
+    may be passed: the kernel cannot check an address, and any other number crashes
+    the process (:class:`~umodel.fast.FastIMC` passes it).
     """
     return step_s(S, I, y, r_next, I[I_P], I[I_M], I[I_DEG], I[I_N0], I[I_N], solve)
 
