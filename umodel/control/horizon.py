@@ -273,7 +273,8 @@ class UModelPredictor:
         Ly, Lu = Yh.shape[0], Uh.shape[0]
         ym = np.empty((N, p))
         S = np.zeros((N, p, N, m)) if sensitivities else None
-        Gy = None
+        flat = None if S is None else S.reshape(N, p, N * m)   # a view: np.dot as in
+        Gy = None                                              # _predict_linear
         for k in range(N):
             phi0 = model.features0(Yh, Uh, self.norm)
             u = U[k]
@@ -284,7 +285,6 @@ class UModelPredictor:
                     Gy = np.einsum("rn,nlq->rlq", th0, Dy)
                 Gu = np.einsum("rn,nlq->rlq", th0, Du)
                 s = S[k]
-                flat = S.reshape(N, p, N * m)      # np.dot as in _predict_linear
                 for l in range(min(Ly, k)):
                     flat[k] += np.dot(Gy[:, l, :], flat[k - l - 1])
                 for l in range(min(Lu, k)):
