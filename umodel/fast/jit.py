@@ -19,12 +19,12 @@ from pathlib import Path
 from .._jitcache import install_kernel_locator
 
 try:  # numba is a dependency; the import guard only keeps the error message readable
-    from numba import njit as _njit, prange
+    from numba import njit as _njit
 except ImportError as exc:  # pragma: no cover
     raise ImportError("umodel.fast needs numba (pip install numba)") from exc
 
-__all__ = ["njit", "prange", "INTERNAL", "jit_disabled", "KERNEL_FILES", "maxabs", "clip1",
-           "all_finite", "pairwise_sum"]
+__all__ = ["njit", "INTERNAL", "jit_disabled", "KERNEL_FILES", "maxabs", "clip1", "all_finite",
+           "pairwise_sum"]
 
 #: the files whose kernels (and the constants and layout they read) make one cache key:
 #: every module of :mod:`umodel.fast` that defines or feeds a compiled function
