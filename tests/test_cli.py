@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+from types import SimpleNamespace
 import subprocess
 import sys
 import time
@@ -417,6 +418,37 @@ def test_sigint_at_start_never_prints_a_traceback(delay):
     assert proc.returncode in (130, -signal.SIGINT), (proc.returncode, err)
     if proc.returncode == 130:
         assert err.strip().splitlines()[-1].endswith("interrupted")
+
+
+def test_a_ctrl_c_inside_a_c_callback_is_delivered_again_not_printed(capsys):
+    """A Ctrl-C that lands while C code has called back into Python (llvmlite does, while
+    numba compiles or loads a kernel) cannot propagate from there; under ``umodel``'s
+    hook it reaches the main thread right after, as an ordinary KeyboardInterrupt, and
+    no "Exception ignored ... Traceback" is printed. Here a ctypes callback raises it."""
+    import ctypes
+    from umodel.cli.main import _interrupt_hook
+
+    def callback():
+        raise KeyboardInterrupt
+
+    seen = []
+    hook = _interrupt_hook(seen.append)
+    cb = ctypes.CFUNCTYPE(None)(callback)
+    previous = sys.unraisablehook
+    sys.unraisablehook = hook
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            cb()
+            for _ in range(500):           # delivered a moment later, here
+                time.sleep(0.01)
+    finally:
+        sys.unraisablehook = previous
+    assert seen == []                      # not passed on to the printing hook
+    assert "Traceback" not in capsys.readouterr().err
+    # any other unraisable exception still goes to the previous hook
+    other = SimpleNamespace(exc_value=ValueError("x"))
+    hook(other)
+    assert seen == [other]
 
 
 def test_a_bare_import_reaches_every_subpackage():

@@ -8,6 +8,7 @@ and a one-line reason, or the traceback with ``--debug``.
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import importlib
 import signal
@@ -55,7 +56,34 @@ def _parser():
     return parser, handlers
 
 
+def _interrupt_hook(previous):
+    """``sys.unraisablehook`` for a command: a Ctrl-C that lands inside a callback from
+    C code (llvmlite calls Python back while numba compiles or loads a kernel) cannot
+    propagate there, and Python would print it as an ignored exception with a
+    traceback. It is delivered again to the main thread instead, at the next point where
+    it can propagate; anything else goes to ``previous``."""
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            # from another thread, a moment later: raised here, it would land in this
+            # hook (itself called from C) and be printed after all
+            later = threading.Timer(0.01, _thread.interrupt_main)
+            later.daemon = True
+            later.start()
+            return
+        previous(unraisable)
+    return hook
+
+
 def main(argv=None) -> int:
+    previous = sys.unraisablehook
+    sys.unraisablehook = _interrupt_hook(previous)
+    try:
+        return _main(argv)
+    finally:
+        sys.unraisablehook = previous
+
+
+def _main(argv) -> int:
     try:
         # the sub-commands import numpy, numba and the library: a Ctrl-C while they
         # load is an interruption like any other, not a traceback
