@@ -445,10 +445,22 @@ def test_a_ctrl_c_inside_a_c_callback_is_delivered_again_not_printed(capsys):
         sys.unraisablehook = previous
     assert seen == []                      # not passed on to the printing hook
     assert "Traceback" not in capsys.readouterr().err
+    # an interrupted compile's half-built LLVM object fails in its finalizer: dropped
+    from llvmlite.binding.ffi import ObjectRef
+    hook(SimpleNamespace(exc_value=AttributeError("'ValueRef' object has no attribute "
+                                                  "'_as_parameter_'"),
+                         object=ObjectRef.__del__))
+    assert seen == []
     # any other unraisable exception still goes to the previous hook
-    other = SimpleNamespace(exc_value=ValueError("x"))
+    other = SimpleNamespace(exc_value=ValueError("x"), object=None)
+    mine = SimpleNamespace(exc_value=AttributeError("x"), object=_an_object_of_this_module)
     hook(other)
-    assert seen == [other]
+    hook(mine)
+    assert seen == [other, mine]
+
+
+def _an_object_of_this_module():
+    """(not from llvmlite: its AttributeError is reported, for the test above)"""
 
 
 def test_a_bare_import_reaches_every_subpackage():

@@ -61,7 +61,10 @@ def _interrupt_hook(previous):
     C code (llvmlite calls Python back while numba compiles or loads a kernel) cannot
     propagate there, and Python would print it as an ignored exception with a
     traceback. It is delivered again to the main thread instead, at the next point where
-    it can propagate; anything else goes to ``previous``."""
+    it can propagate. An interrupt can also leave an LLVM object half built (llvmlite's
+    ``ObjectRef.__init__`` stopped before it set its handle), whose finalizer then fails
+    with an AttributeError when it is collected, a traceback about nothing the user can
+    act on: that one is dropped. Anything else goes to ``previous``."""
     def hook(unraisable):
         if isinstance(unraisable.exc_value, KeyboardInterrupt):
             # from another thread, a moment later: raised here, it would land in this
@@ -70,6 +73,9 @@ def _interrupt_hook(previous):
             later.daemon = True
             later.start()
             return
+        if (isinstance(unraisable.exc_value, AttributeError)
+                and str(getattr(unraisable.object, "__module__", "")).startswith("llvmlite")):
+            return
         previous(unraisable)
     return hook
 
@@ -77,10 +83,15 @@ def _interrupt_hook(previous):
 def main(argv=None) -> int:
     previous = sys.unraisablehook
     sys.unraisablehook = _interrupt_hook(previous)
+    code = 1
     try:
-        return _main(argv)
+        code = _main(argv)
+        return code
     finally:
-        sys.unraisablehook = previous
+        # after an interrupt the half-built objects may be collected at the exit: the
+        # hook stays for them
+        if code != 130:
+            sys.unraisablehook = previous
 
 
 def _main(argv) -> int:
