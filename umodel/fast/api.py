@@ -451,11 +451,8 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
 
 def _threads() -> int:
     """numba's thread count (``numba.set_num_threads``, ``NUMBA_NUM_THREADS``)."""
-    try:
-        import numba
-        return int(numba.get_num_threads())
-    except (ImportError, AttributeError):
-        return 1
+    import numba
+    return int(numba.get_num_threads())
 
 
 def batch_key(plant, controller: "FastIMC") -> tuple:

@@ -58,21 +58,31 @@ def _make_solve(p, m, deg):
 _MADE_SOLVE: dict = {}
 
 
+def _built(made, maker, shape, generic):
+    """The kernel ``maker(*shape)`` (kept in ``made``), or ``generic`` when the cache
+    folder cannot be created or numba finds no place for the cache; returns
+    ``(kernel, why)``, ``why`` the exception of a fallback made now, else None."""
+    if shape in made:
+        return made[shape], None
+    why = _cache_folder_error()
+    if why is None:
+        try:
+            made[shape] = maker(*shape)
+            return made[shape], None
+        except RuntimeError as err:            # numba found no place for the cache
+            why = err
+    made[shape] = generic
+    return generic, why
+
+
 def solve_for(p: int, m: int, deg: int):
     """The inverse specialised on ``p`` outputs, ``m`` inputs and degree ``deg``, for the
     specialised step (its address: :func:`umodel.fast.newton.solve_address`); the
     generic :func:`~umodel.fast.newton.solve_s` where :func:`step_for` gives the
-    generic step."""
+    generic step (which says why)."""
     if _jit_disabled():
         return solve_s
-    shape = (int(p), int(m), int(deg))
-    if shape not in _MADE_SOLVE:
-        try:
-            _MADE_SOLVE[shape] = (solve_s if _cache_folder_error()
-                                  else _make_solve(*shape))
-        except RuntimeError:                   # as step_for, which says so
-            _MADE_SOLVE[shape] = solve_s
-    return _MADE_SOLVE[shape]
+    return _built(_MADE_SOLVE, _make_solve, (int(p), int(m), int(deg)), solve_s)[0]
 
 
 def _cache_folder_error():
@@ -94,16 +104,9 @@ def step_for(p: int, m: int, deg: int, n0: int, n: int):
     if _jit_disabled():
         return imc_step
     shape = (int(p), int(m), int(deg), int(n0), int(n))
-    if shape not in _MADE:
-        exc = _cache_folder_error()
-        if exc is None:
-            try:
-                _MADE[shape] = _make(*shape)
-            except RuntimeError as err:        # numba found no place for the cache
-                exc = err
-        if exc is not None:
-            warnings.warn(f"umodel.fast: cannot build the step specialised on {shape} "
-                          f"({exc}); running the generic kernels", RuntimeWarning,
-                          stacklevel=2)
-            _MADE[shape] = imc_step
-    return _MADE[shape]
+    step, why = _built(_MADE, _make, shape, imc_step)
+    if why is not None:
+        warnings.warn(f"umodel.fast: cannot build the step specialised on {shape} "
+                      f"({why}); running the generic kernels", RuntimeWarning,
+                      stacklevel=2)
+    return step
