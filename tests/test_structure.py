@@ -15,6 +15,16 @@ def _staircase(rng, n, lo, hi, hold=4):
     return np.repeat(levels, hold)[:n]
 
 
+def _open_loop(plant, U):
+    """The plant's outputs ``y(0..len(U))`` under the inputs ``U``, open loop."""
+    x, Y = plant.initial_state(), []
+    for u in U:
+        Y.append(plant.output(x))
+        x = plant.step(x, u)
+    Y.append(plant.output(x))
+    return Y
+
+
 def test_selection_recovers_a_known_hammerstein_structure():
     """Data of a plant that is itself a U-model of degree 2 with two output lags and
     no input lag: the least structure that fits it exactly wins (T1's tie rule)."""
@@ -22,11 +32,7 @@ def test_selection_recovers_a_known_hammerstein_structure():
     plant = HammersteinPlant.from_arrays([[0.0, 1.0, 0.5]], [[[0.5]], [[-0.2]]],
                                          [[[1.0]]], [-1.0], [1.0])
     U = _staircase(rng, 200, -0.8, 0.8)[:, None]
-    x, Y = plant.initial_state(), []
-    for u in U:
-        Y.append(plant.output(x))
-        x = plant.step(x, u)
-    Y.append(plant.output(x))
+    Y = _open_loop(plant, U)
     choice = select_structure(np.array(Y), U, np.zeros(1), None, candidate_models(1, 1))
     d = describe(choice.model)
     assert (d["degree"], d["output_lags"], d["input_lags"],
@@ -115,11 +121,7 @@ def test_guard_keeps_the_configured_structure_unless_another_is_clearly_better()
     plant = HammersteinPlant.from_arrays([[0.0, 1.0, 0.0, 0.5]], [[[0.5]], [[-0.2]]],
                                          [[[1.0]]], [-1.0], [1.0])
     U = _staircase(rng, 200, -0.8, 0.8)[:, None]
-    x, Y = plant.initial_state(), []
-    for u in U:
-        Y.append(plant.output(x))
-        x = plant.step(x, u)
-    Y.append(plant.output(x))
+    Y = _open_loop(plant, U)
     Y = np.array(Y) + 0.01 * rng.standard_normal((len(Y), 1))
     free = select_structure(Y, U, np.zeros(1), None, candidate_models(1, 1))
     guarded = select_structure(Y, U, np.zeros(1), None, candidate_models(1, 1), fixed=fixed)
