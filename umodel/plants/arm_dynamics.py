@@ -48,7 +48,7 @@ from .._jitcache import install_kernel_locator, numba_cache
 from .arm_params import ArmParams
 
 __all__ = ["CONST_NAMES", "arm_constants", "arm_accel", "arm_rk4", "arm_energy",
-           "string_torque", "read_sensor", "fastest_rate"]
+           "string_torque", "hard_stop", "read_sensor", "fastest_rate"]
 
 # the disk cache keys these kernels on this file's contents (umodel._jitcache)
 install_kernel_locator(os.path.dirname(os.path.abspath(__file__)), ("arm_dynamics.py",))
@@ -97,6 +97,17 @@ def string_torque(q, k, r, d0):
 
 
 @_njit
+def hard_stop(q, w, lim):
+    """One joint's hard stops at ``+-lim`` (inelastic): ``q`` clamped, and any motion
+    into the stop stopped; returns ``(q, w)``."""
+    if q > lim:
+        return lim, min(w, 0.0)
+    if q < -lim:
+        return -lim, max(w, 0.0)
+    return q, w
+
+
+@_njit
 def arm_accel(q1, q2, w1, w2, u1, u2, c):
     """``q''`` of Eq. (1) at drive commands ``u`` (the constants ``c`` in the order of
     :data:`CONST_NAMES`)."""
@@ -142,19 +153,8 @@ def arm_rk4(q1, q2, w1, w2, u1, u2, c, h, n):
         q2 = q2 + h / 6.0 * (w2 + 2.0 * v2 + 2.0 * x2 + z2)
         w1 = w1 + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
         w2 = w2 + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        # hard stops (inelastic): clamp, and stop any motion into the stop
-        if q1 > lim1:
-            q1 = lim1
-            w1 = min(w1, 0.0)
-        elif q1 < -lim1:
-            q1 = -lim1
-            w1 = max(w1, 0.0)
-        if q2 > lim2:
-            q2 = lim2
-            w2 = min(w2, 0.0)
-        elif q2 < -lim2:
-            q2 = -lim2
-            w2 = max(w2, 0.0)
+        q1, w1 = hard_stop(q1, w1, lim1)
+        q2, w2 = hard_stop(q2, w2, lim2)
     return q1, q2, w1, w2
 
 
