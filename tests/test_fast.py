@@ -370,8 +370,10 @@ UNREACHABLE_2X2["steps"] = 210
 ])
 def test_cooldown_and_probing_match_reference(base, controller):
     """restart_cooldown (NewtonOptions) and probe_after (IMCConfig) on unreachable targets:
-    the compiled loop, and FastIMC step by step, against the reference."""
-    cfg = _cfg(base, **controller)
+    the compiled loop, and FastIMC step by step, against the reference. Probing moves an
+    input that rests on a limit, so the supervisor's hand-over test (S4) would see a loop
+    on its limits with the error persisting: it is off here (tests/test_handover.py)."""
+    cfg = _cfg(base, **controller, supervisor_handover=0)
     ref = run(cfg, record_parameters=True)
     fast = engine.run(cfg, "fast", record_parameters=True)
     _compare_results(ref, fast)

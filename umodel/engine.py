@@ -17,6 +17,15 @@ tuner) asks this module, so the choice is made in one place:
     ``fast`` where it covers the run, else ``python``, with one line through ``notify``
     saying why.
 
+**The hand-over (S4 of :mod:`umodel.control.supervisor`).** The supervisor of the
+default controller hands over to the receding horizon when the one-step inverse keeps an
+input on a limit with the error persisting. The kernels have no horizon: a compiled run
+is searched for that sample afterwards (:func:`~umodel.control.supervisor.handover_at`,
+the controller's own test on the recorded values), and a run where it comes is run again
+on the Python engine from the start, with one line through ``notify``; the Python run
+hands over at that sample. Runs where it does not come (every run of the heat exchanger
+and the minimum-phase benchmarks) stay compiled.
+
 Coverage itself is decided by :func:`umodel.fast.layout.supports_controller` and
 :func:`~umodel.fast.layout.supports_plant`, nowhere else. Results of the two engines
 agree within the tolerances of ``tests/test_fast.py`` and have the same
@@ -119,15 +128,56 @@ def simulate(plant, controller, reference, noise=None, steps=None, warmup: int =
         return fast.simulate_pid_fast(plant, controller, reference, noise, steps, warmup)
     if plan.kind == "compiled":
         fast.prepare(("closed_loop",), notify)
-        return fast.simulate_fast(plant, controller, reference, noise, steps, warmup,
-                                  record_parameters=record_parameters)
-    fast.prepare(("imc_step",), notify)
-    ctrl = controller
-    if not isinstance(ctrl, fast.FastIMC):
-        ctrl = fast.FastIMC.from_reference(controller, info=True)
-    from .simulation import simulate as loop
-    return loop(plant, ctrl, reference, noise, steps, warmup,
-                record_parameters=record_parameters)
+        res = fast.simulate_fast(plant, controller, reference, noise, steps, warmup,
+                                 record_parameters=record_parameters)
+        ctrl = controller
+    else:
+        fast.prepare(("imc_step",), notify)
+        ctrl = controller
+        if not isinstance(ctrl, fast.FastIMC):
+            ctrl = fast.FastIMC.from_reference(controller, info=True)
+        from .simulation import simulate as loop
+        res = loop(plant, ctrl, reference, noise, steps, warmup,
+                   record_parameters=record_parameters)
+    return _after_handover(res, plant, controller, ctrl, reference, noise, steps, warmup,
+                           record_parameters, engine, notify)
+
+
+def _handover_sample(res, ctrl) -> int | None:
+    """The sample at which the controller ``ctrl`` of a compiled run ``res`` would have
+    handed over to the receding horizon (S4), or ``None``."""
+    from .control.supervisor import handover_at
+    cfg = ctrl.config
+    if cfg.horizon.horizon > 1 or cfg.inverse == "coincidence":
+        return None
+    return handover_at(cfg.supervisor, res.measured, res.inputs, res.reference,
+                       res.flags["exciting"], res.flags["rejected"], ctrl.n_excitation, ctrl.u_min, ctrl.u_max,
+                       end=res.diverged_at)
+
+
+def _after_handover(res, plant, controller, ctrl, reference, noise, steps, warmup,
+                    record_parameters, engine, notify):
+    """``res``, or the run again on the Python engine where the controller hands over
+    (the module doc)."""
+    at = _handover_sample(res, ctrl)
+    if at is None:
+        return res
+    if engine == "fast":
+        raise ConfigError("--engine", f"'fast' cannot run this: the supervisor hands over "
+                                      f"to the receding horizon at sample {at}, which the "
+                                      f"kernels do not cover")
+    if notify:
+        notify(f"running the Python reference engine from the start: the supervisor hands "
+               f"over to the receding horizon (N = {ctrl.config.supervisor.handover}) at "
+               f"sample {at}, which the kernels do not cover")
+    if hasattr(controller, "reference_twin"):
+        python_ctrl = controller.reference_twin()
+    else:
+        python_ctrl = controller
+        python_ctrl.reset()
+    from .simulation import simulate as reference_simulate
+    return reference_simulate(plant, python_ctrl, reference, noise, steps, warmup,
+                              record_parameters=record_parameters)
 
 
 def simulator(engine: str = "auto", notify: Notify = None) -> Callable:
@@ -236,6 +286,7 @@ def run_many(cfgs, engine: str = "auto", notify: Notify = None) -> list:
                                   [b.noise for _, b, _ in members],
                                   members[0][1].config.steps,
                                   [b.warmup for _, b, _ in members])
-        for (k, _, _), r in zip(members, res):
-            out[k] = r
+        for (k, b, ctrl), r in zip(members, res):
+            out[k] = _after_handover(r, b.plant, b.controller, ctrl, b.reference, b.noise,
+                                     b.config.steps, b.warmup, False, engine, notify)
     return out

@@ -79,6 +79,8 @@ IMC_KEYS: dict[str, tuple[str, ...]] = {
     "supervisor_after": ("supervisor", "after"),
     "supervisor_tolerance": ("supervisor", "tolerance"),
     "supervisor_steps": ("supervisor", "steps"),
+    "supervisor_handover": ("supervisor", "handover"),
+    "supervisor_handover_window": ("supervisor", "handover_window"),
 }
 
 #: ``[controller] type = "pid"`` keys and their documentation (the PID's own reader is

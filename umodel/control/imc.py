@@ -52,7 +52,7 @@ is re-excited.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -62,7 +62,7 @@ from ..inversion import NewtonOptions, NewtonSolver, roots_inverse
 from ..model import A0Spec, Normalisation, UModel
 from ..params import MAX_STEPS, check_fields, param
 from .horizon import HorizonOptions, HorizonSolver, UModelPredictor
-from .supervisor import Supervisor, SupervisorOptions
+from .supervisor import HANDOVER_MOVE_WEIGHT, HandoverWatch, Supervisor, SupervisorOptions
 
 __all__ = ["IMCConfig", "UModelIMC", "StepInfo"]
 
@@ -308,6 +308,13 @@ class UModelIMC:
                                           cfg.newton.max_step)
         self._supervisor = (Supervisor(cfg.supervisor, self.u_min, self.u_max)
                             if cfg.supervisor.enabled else None)
+        self._watch = None
+        self.handover_at = None
+        if self._supervisor is not None and self._horizon is None \
+                and cfg.supervisor.handover > 0 and cfg.inverse != "coincidence":
+            self._watch = HandoverWatch(cfg.supervisor.handover_window,
+                                        cfg.supervisor.tolerance, self.u_min, self.u_max)
+        self._prev_exciting = True
         self._structure_pending = cfg.structure == "select"
         self.structure_choice = None
         self._rec_y, self._rec_u = [], []
@@ -317,8 +324,11 @@ class UModelIMC:
 
     @property
     def preview_length(self) -> int:
-        """Reference samples ahead the controller uses (``N``; 0 without a horizon)."""
-        return self.config.horizon.horizon if self._horizon is not None else 0
+        """Reference samples ahead the controller uses (``N``; 0 without a horizon; the
+        hand-over's ``N`` while the supervisor may hand over, S4)."""
+        if self._horizon is not None:
+            return self._horizon.options.horizon
+        return self.config.supervisor.handover if self._watch is not None else 0
 
     def set_preview(self, r_future) -> None:
         """The reference ``r(t+1), ..., r(t+N)`` for the next :meth:`step` (H2); without
@@ -340,7 +350,9 @@ class UModelIMC:
             from .structure import describe
             out["structure"] = describe(self.model)
         if self._horizon is not None:
-            out["horizon"] = int(self.config.horizon.horizon)
+            out["horizon"] = int(self._horizon.options.horizon)
+        if self.handover_at is not None:
+            out["handover_at"] = int(self.handover_at)
         if self.config.inverse == "coincidence":
             closed = max(self.t - self.n_excitation, 1)
             out["coincidence"] = {"held_fraction": self._held_steps / closed,
@@ -383,9 +395,18 @@ class UModelIMC:
         if self._horizon is not None:
             self._horizon.reset()
 
+    def _hand_over(self):
+        """S4: the receding horizon from this sample on (``N = handover``)."""
+        cfg = self.config
+        opts = replace(cfg.horizon, horizon=cfg.supervisor.handover,
+                       move_weight=HANDOVER_MOVE_WEIGHT)
+        self._horizon = HorizonSolver(self.u_min, self.u_max, opts, cfg.newton.max_step)
+        self._watch = None
+        self.handover_at = self.t
+
     def _plan(self, target, r_next, u_seed):
         """The receding-horizon input (H1-H4), from the one-step inverse's ``u_seed``."""
-        N = self.config.horizon.horizon
+        N = self._horizon.options.horizon
         pv = self._preview
         if pv is not None and pv.ndim == 2 and pv.shape[0] >= 1:
             r = pv[:N]
@@ -421,6 +442,12 @@ class UModelIMC:
                     y, self._r_now, self._y_range(), self.u_prev, self._u_prev2):
                 self._reopen()
             reexciting = self._supervisor.active
+            if self._watch is not None:
+                if self._prev_exciting:
+                    self._watch.pause()
+                elif self._watch.observe(y, self._r_now, self._y_range(), self.u_prev,
+                                         self._u_prev2):
+                    self._hand_over()
         self._r_now = r_next.copy()
         exciting = startup or reexciting
         if startup:
@@ -512,6 +539,7 @@ class UModelIMC:
             self._supervisor.tick()
         self._u_prev2 = self.u_prev
         self.u_prev = u
+        self._prev_exciting = exciting
         self.t += 1
         return u.copy(), StepInfo(y_m, e, mu, eta, yprime, target, updated, exciting,
                                   singular, unreachable, at_limit, False, reexciting)
@@ -556,6 +584,7 @@ class UModelIMC:
             self._ym_next = model.output(self.theta, phi_next)
             self._phi_prev, self._phi0_prev = phi_next, phi0
         exciting = self.exciting
+        self._prev_exciting = exciting
         self.t += 1
         return self.u_prev.copy(), StepInfo(y_m, nan_p, nan_p, np.nan, nan_p, nan_p, False,
                                             exciting, False, False, False, True)

@@ -38,6 +38,29 @@ correlation of input moves and the next output moves: on a non-minimum-phase pla
 first response has the sign opposite to the steady state's, so such a test fires on
 every undershoot.
 
+**Hand-over to the receding horizon (S4).** A re-excitation mends a model that is wrong;
+it cannot mend an inverse that is wrong for the plant. When the one-step inverse (Eq. 7)
+keeps an input on a limit while the error persists, even with the input moving, the
+plant is one it cannot control: a non-minimum-phase plant, whose one-step inverse drives
+the input the wrong way, or a slow one, where it asks for a full step in one sample. The
+supervisor keeps, over the last ``handover_window`` closed-loop samples ``t`` whose input
+``U(t-1)`` the inverse chose (not an excitation), whether an input ``U(t-1)`` sat on a
+limit and the error ``epsilon(t)`` of (S1). A sample of a pinned loop (S2) enters only
+when the error has grown by more than ``tolerance`` since the loop was pinned: an input
+resting on the limit nearest a target out of reach brings the output towards it (the
+error shrinks, and S3 is the remedy), where a one-step inverse that drove the input the
+wrong way into the limit takes the output away (probing, ``probe_after``, moves a
+resting input, so with it on a target out of reach can hand over). When the window is full, at least half
+of its samples have an input on a limit and its mean error exceeds ``tolerance``, the
+controller hands over, once and for the rest of the run, to the receding-horizon
+controller of :mod:`umodel.control.horizon` with ``N = handover`` and the move weight
+:data:`HANDOVER_MOVE_WEIGHT` (``handover = 0``: never). On the project's benchmarks the
+windows that qualify on tracking runs have a mean error of at most 0.03 (the heat
+exchanger, seeds 0-19) against 0.1-2.6 where the one-step inverse fails
+(docs/results-literature.md). :class:`HandoverWatch` holds the window; :func:`handover_at`
+finds the same sample in a recorded run (the compiled engine, which has no horizon, runs
+such a run again on the Python engine: :mod:`umodel.engine`).
+
 The logic is :func:`supervisor_observe`, a function of float arrays (the state is
 ``[streak, eps_ref, remaining, reexcitations]``), so that it can be compiled with the
 rest of the step; :class:`Supervisor` holds that state for the Python controller.
@@ -52,7 +75,8 @@ import numpy as np
 from ..params import check_fields, param
 
 __all__ = ["SupervisorOptions", "Supervisor", "supervisor_observe", "supervisor_state",
-           "pool_size", "STILL", "PROGRESS", "POOL_INTERVENTIONS"]
+           "pool_size", "HandoverWatch", "handover_at", "STILL", "PROGRESS",
+           "POOL_INTERVENTIONS", "HANDOVER_MOVE_WEIGHT"]
 
 #: an input counts as not moving when it moved at most this fraction of its range
 STILL = 1e-3
@@ -60,6 +84,9 @@ STILL = 1e-3
 PROGRESS = 0.8
 #: the pool of re-excitation levels holds the levels of this many interventions
 POOL_INTERVENTIONS = 32
+#: ``lambda`` of (H1) for the horizon the supervisor hands over to (S4): the value of
+#: the horizon rows of docs/results-literature.md
+HANDOVER_MOVE_WEIGHT = 0.01
 
 # the supervisor's state vector
 _STREAK, _EPS_REF, _REMAINING, _COUNT = range(4)
@@ -125,6 +152,11 @@ class SupervisorOptions:
                              "range of the start-up", min=0.0, strict_min=True)
     steps: int = param(40, doc="samples of re-excitation per intervention", min=1,
                        max=1_000_000)
+    handover: int = param(30, doc="`N` of the receding horizon the controller hands over "
+                          "to when the one-step inverse keeps an input on a limit with "
+                          "the error persisting (S4); 0: never", min=0, max=1000)
+    handover_window: int = param(100, doc="closed-loop samples the hand-over test (S4) "
+                                 "looks back over", min=2, max=1_000_000)
 
     def __post_init__(self):
         check_fields(self)
@@ -190,3 +222,96 @@ class Supervisor:
         """One sample of re-excitation done."""
         if self.state[_REMAINING] > 0:
             self.state[_REMAINING] -= 1
+
+
+class HandoverWatch:
+    """The window of the hand-over test (S4): per closed-loop sample, whether an input
+    sat on a limit and the error of (S1).
+
+    Parameters
+    ----------
+    window : int
+        ``handover_window``.
+    tolerance : float
+        The supervisor's ``tolerance``.
+    u_min, u_max : (m,) arrays
+    """
+
+    def __init__(self, window: int, tolerance: float, u_min, u_max):
+        self.window = int(window)
+        self.tolerance = float(tolerance)
+        self.u_min = np.asarray(u_min, float)
+        self.u_max = np.asarray(u_max, float)
+        self._on = np.zeros(self.window, bool)
+        self._eps = np.zeros(self.window)
+        self._n = 0
+        self._pinned_eps = None       # the error when the loop was last pinned (S2)
+
+    def pause(self) -> None:
+        """A sample left out (its input was an excitation): a pinned streak ends."""
+        self._pinned_eps = None
+
+    def observe(self, y, r_now, y_range, u_prev, u_prev2) -> bool:
+        """Take the closed-loop sample ``t`` (``y(t)``, its set point ``r(t)``, the inputs
+        ``U(t-1)``, which the inverse chose, and ``U(t-2)``); whether to hand over now."""
+        u = np.asarray(u_prev, float)
+        u2 = np.asarray(u_prev2, float)
+        lo, hi = self.u_min, self.u_max
+        still = np.abs(u - u2) <= STILL * (hi - lo)
+        same_limit = ((u <= lo) & (u2 <= lo)) | ((u >= hi) & (u2 >= hi))
+        eps = float(np.max(np.abs(np.asarray(r_now, float) - np.asarray(y, float))
+                           / np.maximum(y_range, 1e-12)))                           # S1
+        if np.all(still | same_limit):                                             # S2
+            if self._pinned_eps is None:
+                self._pinned_eps = eps
+            if eps <= self._pinned_eps + self.tolerance:
+                return False
+        else:
+            self._pinned_eps = None
+        k = self._n % self.window
+        self._on[k] = bool(np.any((u <= self.u_min) | (u >= self.u_max)))
+        self._eps[k] = eps
+        self._n += 1
+        return (self._n >= self.window and 2 * int(np.count_nonzero(self._on)) >= self.window
+                and float(np.mean(self._eps)) > self.tolerance)                    # S4
+
+
+def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting, rejected,
+                n_excitation: int, u_min, u_max, end: int | None = None) -> int | None:
+    """The sample at which a controller with these supervisor ``options`` hands over
+    (S4) in a recorded run, or ``None``.
+
+    ``outputs`` (steps, p) are the measured ``y(t)``, ``inputs`` (steps, m) the inputs
+    ``U(t)``, ``reference`` (>= steps, p) ``r(t)``, ``exciting`` and ``rejected``
+    (steps,) the flags of those names (a rejected sample holds the input and leaves the
+    controller's ``U(t-1)``, ``U(t-2)`` alone); the samples from ``end`` on are not looked
+    at (the controller left the loop). The same arithmetic as the controller's
+    :class:`HandoverWatch`, on the same values, so it finds the same sample.
+    """
+    if not options.enabled or options.handover <= 0:
+        return None
+    Y = np.asarray(outputs, float)
+    U = np.asarray(inputs, float)
+    R = np.asarray(reference, float)
+    ex = np.asarray(exciting, bool)
+    rej = np.asarray(rejected, bool)
+    steps = Y.shape[0] if end is None else min(int(end), Y.shape[0])
+    n0 = int(n_excitation)
+    if steps <= n0:
+        return None
+    start = np.where(rej[:n0, None], np.nan, Y[:n0])
+    with np.errstate(invalid="ignore"):
+        rng = np.fmax.reduce(start, axis=0) - np.fmin.reduce(start, axis=0)
+    y_range = np.where(np.isfinite(rng) & (rng > 0), rng, 1.0)
+    watch = HandoverWatch(options.handover_window, options.tolerance, u_min, u_max)
+    prev = prev2 = None              # the controller's U(t-1), U(t-2) (held when rejected)
+    for t in range(steps):
+        if rej[t]:
+            continue
+        if t >= n0 and t >= 1 and prev2 is not None:
+            if ex[t - 1]:
+                watch.pause()
+            elif watch.observe(Y[t], R[t], y_range, prev, prev2):
+                return t
+        prev, prev2 = U[t], prev
+    return None

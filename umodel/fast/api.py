@@ -173,6 +173,15 @@ class FastIMC:
         if hasattr(self, "_u"):
             self._bind()
 
+    def reference_twin(self) -> UModelIMC:
+        """A fresh :class:`UModelIMC` of the same model, settings, limits and random
+        generator state as this controller at construction (for the Python engine)."""
+        rng, state, u_rest, theta0 = self._args
+        twin = copy.deepcopy(rng)
+        twin.bit_generator.state = copy.deepcopy(state)
+        return UModelIMC(self.model, self.config, self.u_min, self.u_max, twin,
+                         u_rest=u_rest, theta0=theta0)
+
     @classmethod
     def from_reference(cls, ctrl: UModelIMC, info: bool = True,
                        specialise: bool = False) -> "FastIMC":

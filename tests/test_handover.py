@@ -1,0 +1,115 @@
+"""The supervisor's hand-over to the receding horizon (S4, umodel/control/supervisor.py):
+its window, the same sample found in a recorded run, and the engines' agreement."""
+
+import numpy as np
+import pytest
+
+from umodel.config import parse_config
+from umodel.control.supervisor import HandoverWatch, SupervisorOptions, handover_at
+from umodel.engine import run
+from umodel.errors import ConfigError
+
+LIMITS = (np.array([-1.0]), np.array([1.0]))
+
+
+def watch(window=4, tol=0.1):
+    return HandoverWatch(window, tol, *LIMITS)
+
+
+def feed(w, samples, u_before=0.3):
+    """``samples``: (input ``U(t-1)``, error) pairs, ``U(t-2)`` the input before (the
+    first: ``u_before``), the set point 0 and the output range 1, so that the error of
+    (S1) is the output itself."""
+    out, u2 = [], u_before
+    for u, e in samples:
+        out.append(w.observe(np.array([e]), np.array([0.0]), np.array([1.0]),
+                             np.array([u]), np.array([u2])))
+        u2 = u
+    return out
+
+
+def test_fires_when_half_the_window_is_on_a_limit_and_the_mean_error_is_large():
+    # S4 by hand: window 4, on a limit at samples 2 and 4 (2 of 4), mean error 0.2 > 0.1;
+    # not before the window is full
+    assert feed(watch(), [(0.0, 0.2), (1.0, 0.2), (0.5, 0.2), (-1.0, 0.2)]) \
+        == [False, False, False, True]
+
+
+@pytest.mark.parametrize("samples", [
+    [(0.0, 0.5), (0.2, 0.5), (0.5, 0.5), (-1.0, 0.5)],       # 1 of 4 on a limit
+    [(1.0, 0.1), (0.0, 0.1), (1.0, 0.1), (-1.0, 0.1)],       # mean error = tolerance
+    [(1.0, 0.9)] * 8,           # resting on a limit (pinned, S2): the supervisor's S3
+])
+def test_does_not_fire_on_a_loop_that_is_off_its_limits_tracks_or_is_pinned(samples):
+    assert not any(feed(watch(), samples))
+
+
+def test_the_window_slides():
+    # four tracking samples from limit to limit, then large errors: it fires once the
+    # mean of the last four exceeds 0.1 (0.4 / 4 at the fifth sample is not above it;
+    # 0.8 / 4 at the sixth is)
+    out = feed(watch(), [(1.0, 0.0), (-1.0, 0.0)] * 2 + [(1.0, 0.4), (-1.0, 0.4)])
+    assert out == [False] * 5 + [True]
+
+
+#: a SISO Hammerstein plant with a zero at z = 2 (b0 + b1 z^-1, b0 = -0.5, b1 = 1.0): its
+#: one-step inverse drives the input the wrong way
+NMP = {"type": "hammerstein", "poly": [[0.0, 1.0, 0.2]], "a": [[[0.8]]],
+       "b": [[[-0.5]], [[1.0]]], "u_min": [-1.0], "u_max": [1.0], "noise_snr_db": 30}
+
+
+def nmp_config(**controller):
+    return parse_config({"steps": 500, "seed": 0, "plant": dict(NMP),
+                         "reference": {"type": "reachable-steps", "hold": 200},
+                         "controller": {"supervisor_handover": 10, **controller}})
+
+
+def rmse(res, window):
+    return float(np.sqrt(np.mean((res.reference[window] - res.output[window]) ** 2)))
+
+
+def test_a_compiled_run_that_hands_over_is_run_again_on_the_python_engine():
+    from umodel.config.run import build
+    from umodel.fast import FastIMC, simulate_fast
+    cfg = nmp_config()
+    notes = []
+    res = run(cfg, engine="auto", notify=notes.append)
+    at = res.info["handover_at"]
+    assert res.summary()["handover_at"] == at
+    assert any("hands over to the receding horizon (N = 10) at sample" in n for n in notes)
+    # the compiled record alone, searched for S4, gives the sample the Python controller
+    # handed over at
+    b = build(cfg)
+    ctrl = FastIMC.from_reference(b.controller, info=False)
+    rec = simulate_fast(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup)
+    assert "handover_at" not in rec.info
+    assert handover_at(ctrl.config.supervisor, rec.measured, rec.inputs, rec.reference,
+                       rec.flags["exciting"], rec.flags["rejected"], ctrl.n_excitation,
+                       ctrl.u_min, ctrl.u_max) == at
+    # the records agree before the hand-over (the same bits), and from 20 samples after
+    # it the horizon tracks where the one-step inverse did not (RMSE 0.025 against 1.55)
+    np.testing.assert_array_equal(res.inputs[:at], rec.inputs[:at])
+    after = slice(at + 20, None)
+    assert rmse(res, after) < 0.1 * rmse(rec, after)
+
+
+def test_off_the_compiled_run_stands_and_fast_refuses_a_hand_over():
+    res = run(nmp_config(supervisor_handover=0), engine="fast")
+    assert "handover_at" not in res.summary()
+    with pytest.raises(ConfigError, match="hands over to the receding horizon"):
+        run(nmp_config(), engine="fast")
+
+
+def test_the_heat_exchanger_does_not_hand_over():
+    from umodel.config import load_config
+    from pathlib import Path
+    cfg = load_config(Path(__file__).resolve().parents[1] / "examples" / "heat_exchanger.toml")
+    res = run(cfg, engine="fast")      # "fast" would refuse a hand-over
+    assert "handover_at" not in res.summary()
+
+
+def test_handover_at_ignores_a_disabled_supervisor():
+    Y, no = np.zeros((10, 1)), np.zeros(10, bool)
+    assert handover_at(SupervisorOptions(enabled=False), Y, Y, Y, no, no, 2,
+                       *LIMITS) is None
+    assert handover_at(SupervisorOptions(handover=0), Y, Y, Y, no, no, 2, *LIMITS) is None
