@@ -339,6 +339,7 @@ def one_run(case, name, seed, gains, engine="auto"):
             "saturated": s["u_saturated_fraction"],
             "unreachable": s["unreachable_steps"], "reexcitations": s.get("reexcitations"),
             "structure": s.get("structure"), "coincidence": s.get("coincidence"),
+            "handover_at": s.get("handover_at"),
             "seconds": time.perf_counter() - t0,
             "stuck_end": stuck_at_end(res, plant)}
 
@@ -460,8 +461,9 @@ def print_table(rows, cases, names, seeds, took, workers):
     print(f"# literature benchmark: {len(cases)} plants x {seeds} seeds, 20 dB "
           f"({took:.0f} s, {workers} workers)\n")
     print("max relative RMSE over outputs; in brackets the ratio to anchor-mpc; "
-          "rN: N re-excitations; STUCK: the run ends on a limit with the error above "
-          "0.1 of the reference range\n")
+          "rN: N re-excitations; hK: the supervisor handed over to the receding horizon "
+          "at sample K; STUCK: the run ends on a limit with the error above 0.1 of the "
+          "reference range\n")
     print("| plant | seed | " + " | ".join(names) + " |")
     print("|---|---:|" + "---:|" * len(names))
     for c in cases:
@@ -481,6 +483,8 @@ def print_table(rows, cases, names, seeds, took, workers):
                     cell += f" ({v / anc:.1f}x)"
                 if rr[n].get("reexcitations"):
                     cell += f" r{rr[n]['reexcitations']}"
+                if rr[n].get("handover_at") is not None:
+                    cell += f" h{rr[n]['handover_at']}"
                 if rr[n].get("stuck_end"):
                     cell += " STUCK"
                 cells.append(cell)

@@ -96,8 +96,8 @@ def main(argv=None):
           f"{time.perf_counter() - t0:.0f} s)\n")
     sup = any(s is not None and "reexcitations" in s for _, _, s in rows)
     print("| plant | size | poly degree | lags a/b | minimum phase | max rel. RMSE | diverged |"
-          + (" reexcitations |" if sup else ""))
-    print("|---:|:---:|:---:|:---:|:---:|---:|:---:|" + ("---:|" if sup else ""))
+          + (" reexcitations | handover at |" if sup else ""))
+    print("|---:|:---:|:---:|:---:|:---:|---:|:---:|" + ("---:|---:|" if sup else ""))
     mp_worst, nmp = [], []
     for i, plant, s in rows:
         if s is None:
@@ -109,7 +109,7 @@ def main(argv=None):
         print(f"| {i} | {p}x{p} | {len(plant['poly'][0]) - 1} | {len(plant['a'])}/"
               f"{len(plant['b'])} | {'yes' if mp else 'no'} | {worst:.3f} | "
               f"{'yes' if s['diverged'] else 'no'} |"
-              + (f" {s['reexcitations']} |" if sup else ""))
+              + (f" {s['reexcitations']} | {s.get('handover_at', '-')} |" if sup else ""))
     if mp_worst:
         print(f"\nminimum-phase plants: {len(mp_worst)}, max rel. RMSE {max(mp_worst):.3f}, "
               f"median {np.median(mp_worst):.3f}, above 0.25: "

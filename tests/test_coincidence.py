@@ -7,6 +7,7 @@ from umodel.control import IMCConfig, UModelIMC
 from umodel.control.coincidence import (arx_blocks, coincidence_point, held_input_polynomial,
                                         held_inverse_polynomial, steady_state_gain)
 from umodel.control.horizon import UModelPredictor
+from umodel.control.supervisor import SupervisorOptions
 from umodel.errors import ParameterError
 from umodel.fast.layout import supports_controller
 from umodel.model import A0Spec, Normalisation, UModel
@@ -95,8 +96,10 @@ def _nmp_plant():
 
 def _run(inverse):
     model, theta = _siso(0.5, -0.5, 1.5)
+    # Eq. 7's inverse itself: the supervisor's hand-over to the horizon (S4) is off
     cfg = IMCConfig(degree=1, a0=model.a0, estimator="rls", learning_rate=0.999,
-                    excitation_steps=0, inverse=inverse)
+                    excitation_steps=0, inverse=inverse,
+                    supervisor=SupervisorOptions(handover=0))
     ctrl = UModelIMC(model, cfg, [-1.0], [1.0], np.random.default_rng(0),
                      u_rest=np.zeros(1), theta0=theta)
     ref = np.where(np.arange(401) < 200, 0.8, -0.8)[:, None]

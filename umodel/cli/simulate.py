@@ -131,6 +131,11 @@ def print_summary(s: dict, cfg):
     print(f"inputs on a limit: {sat} of samples; "
           f"singular Jacobians: {s['singular_jacobian_steps']}; "
           f"unreachable targets: {s['unreachable_steps']}")
+    if s.get("reexcitations"):
+        print(f"supervisor: {s['reexcitations']} re-excitation(s)")
+    if s.get("handover_at") is not None:
+        print(f"supervisor: handed over to the receding horizon (N = {s.get('horizon')}) "
+              f"at step {s['handover_at']}")
     if s["diverged"]:
         if s["steps_run"] < s["steps"] and s["diverged_at"] == s["steps_run"]:
             print(f"DIVERGED at step {s['diverged_at']}: the plant's output left every "

@@ -41,7 +41,9 @@ by default, the ``supervisor`` on (compiled in :mod:`umodel.fast` as well):
   (:meth:`UModelIMC.set_preview`; without preview ``r(t+1)`` is held); the one-step
   inverse's input is one of its starts.
 * ``supervisor`` (:mod:`umodel.control.supervisor`): a persisting tracking error while
-  the loop is stuck starts a short re-excitation and re-opens the RLS covariance.
+  the loop is stuck starts a short re-excitation and re-opens the RLS covariance (S1-S3);
+  a one-step inverse that keeps an input on a limit with the error persisting hands over
+  to the receding horizon, ``N = supervisor.handover``, for the rest of the run (S4).
 
 On a target the model holds out of reach, the inverse returns the input of least
 residual within the limits (the closest reachable output, a best-effort input), and
@@ -417,8 +419,12 @@ class UModelIMC:
         targets = r - self._d_f[None, :]
         pred = UModelPredictor(self.model, self.theta, self.norm, self._y_hist,
                                self._u_hist, self._d_f)
-        res = self._horizon.solve(pred, targets, self.u_prev, self._y_range(), seed=u_seed)
-        return res.u
+        # a diverging model's prediction can overflow in a trial plan, which the solver
+        # rejects (its cost is not lower); a plan that is not finite at all is not used
+        with np.errstate(over="ignore", invalid="ignore"):
+            res = self._horizon.solve(pred, targets, self.u_prev, self._y_range(),
+                                      seed=u_seed)
+        return res.u if np.all(np.isfinite(res.u)) else u_seed
 
     # ------------------------------------------------------------------- step
     def step(self, y: np.ndarray, r_next: np.ndarray) -> tuple[np.ndarray, StepInfo]:
