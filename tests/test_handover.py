@@ -52,6 +52,50 @@ def test_the_window_slides():
     assert out == [False] * 5 + [True]
 
 
+def watched(options, Y, U, R, ex, rej, n0, lo, hi):
+    """handover_at's reference: the controller's watch, one sample after another, with
+    the controller's U(t-1), U(t-2) (held across a rejected sample)."""
+    start = Y[:n0][~rej[:n0]]
+    y_range = (np.ptp(start, axis=0) if len(start) else np.zeros(Y.shape[1]))
+    y_range = np.where(y_range > 0, y_range, 1.0)
+    w = HandoverWatch(options.handover_window, options.tolerance, lo, hi)
+    prev = prev2 = None
+    for t in range(len(Y)):
+        if rej[t]:
+            continue
+        if t >= n0 and prev2 is not None:
+            if ex[t - 1]:
+                w.pause()
+            elif w.observe(Y[t], R[t], y_range, prev, prev2):
+                return t
+        prev, prev2 = U[t], prev
+    return None
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_handover_at_on_a_record_is_the_watch_sample_by_sample(seed):
+    """Random records with inputs that rest on, bang between and leave the limits,
+    excitation bursts and rejected samples: the vectorised search finds the sample the
+    sequential watch does (or none where it finds none)."""
+    g = np.random.default_rng(seed)
+    T, p, m = 400, 2, 2
+    lo, hi = np.array([-1.0, 0.0]), np.array([1.0, 2.0])
+    levels = g.choice([0, 1, 2], size=(T // 8, m), p=[0.3, 0.3, 0.4])
+    U = np.repeat(np.where(levels == 0, lo, np.where(levels == 1, hi,
+                                                     g.uniform(lo, hi, (T // 8, m)))), 8, 0)
+    U[g.random(T) < 0.2] = g.uniform(lo, hi, (1, m))       # moves inside the limits
+    Y = np.cumsum(g.normal(0, 0.05, (T, p)), axis=0)
+    R = Y + g.normal(0, g.uniform(0.02, 0.3), (T, p))
+    ex = g.random(T) < 0.02
+    ex[:30] = True
+    rej = g.random(T) < 0.03
+    opts = SupervisorOptions(handover_window=int(g.integers(10, 60)),
+                             tolerance=float(g.uniform(0.05, 0.4)))
+    Y[rej] = np.nan
+    want = watched(opts, Y, U, R, ex, rej, 30, lo, hi)
+    assert handover_at(opts, Y, U, R, ex, rej, 30, lo, hi) == want
+
+
 #: a SISO Hammerstein plant with a zero at z = 2 (b0 + b1 z^-1, b0 = -0.5, b1 = 1.0): its
 #: one-step inverse drives the input the wrong way
 NMP = {"type": "hammerstein", "poly": [[0.0, 1.0, 0.2]], "a": [[[0.8]]],

@@ -146,13 +146,13 @@ def simulate(plant, controller, reference, noise=None, steps=None, warmup: int =
 def _handover_sample(res, ctrl) -> int | None:
     """The sample at which the controller ``ctrl`` of a compiled run ``res`` would have
     handed over to the receding horizon (S4), or ``None``."""
+    from .control.imc import hands_over
     from .control.supervisor import handover_at
-    cfg = ctrl.config
-    if cfg.horizon.horizon > 1 or cfg.inverse == "coincidence":
+    if not hands_over(ctrl.config):
         return None
-    return handover_at(cfg.supervisor, res.measured, res.inputs, res.reference,
-                       res.flags["exciting"], res.flags["rejected"], ctrl.n_excitation, ctrl.u_min, ctrl.u_max,
-                       end=res.diverged_at)
+    return handover_at(ctrl.config.supervisor, res.measured, res.inputs, res.reference,
+                       res.flags["exciting"], res.flags["rejected"], ctrl.n_excitation,
+                       ctrl.u_min, ctrl.u_max, end=res.diverged_at)
 
 
 def _after_handover(res, plant, controller, ctrl, reference, noise, steps, warmup,

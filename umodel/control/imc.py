@@ -64,9 +64,10 @@ from ..inversion import NewtonOptions, NewtonSolver, roots_inverse
 from ..model import A0Spec, Normalisation, UModel
 from ..params import MAX_STEPS, check_fields, param
 from .horizon import HorizonOptions, HorizonSolver, UModelPredictor
-from .supervisor import HANDOVER_MOVE_WEIGHT, HandoverWatch, Supervisor, SupervisorOptions
+from .supervisor import (HANDOVER_MOVE_WEIGHT, HandoverWatch, Supervisor, SupervisorOptions,
+                         output_range)
 
-__all__ = ["IMCConfig", "UModelIMC", "StepInfo"]
+__all__ = ["IMCConfig", "UModelIMC", "StepInfo", "hands_over"]
 
 ESTIMATORS = ("lms", "nlms", "eq38", "eq36", "rls")
 
@@ -143,6 +144,15 @@ class IMCConfig:
             raise ParameterError("IMCConfig.learning_rate", f"rls forgetting factor must be "
                                                             f"in (0, 1], got "
                                                             f"{self.learning_rate}")
+
+
+def hands_over(config: IMCConfig) -> bool:
+    """Whether a controller of these settings may hand over to the receding horizon (S4
+    of :mod:`umodel.control.supervisor`): the supervisor on with ``handover > 0``, and
+    the one-step inverse (``horizon = 1``, not ``coincidence``)."""
+    sup = config.supervisor
+    return (sup.enabled and sup.handover > 0 and config.horizon.horizon == 1
+            and config.inverse != "coincidence")
 
 
 def require_excitation(estimator: str, excitation_steps: int | None):
@@ -312,8 +322,7 @@ class UModelIMC:
                             if cfg.supervisor.enabled else None)
         self._watch = None
         self.handover_at = None
-        if self._supervisor is not None and self._horizon is None \
-                and cfg.supervisor.handover > 0 and cfg.inverse != "coincidence":
+        if hands_over(cfg):
             self._watch = HandoverWatch(cfg.supervisor.handover_window,
                                         cfg.supervisor.tolerance, self.u_min, self.u_max)
         self._prev_exciting = True
@@ -362,8 +371,7 @@ class UModelIMC:
         return out
 
     def _y_range(self) -> np.ndarray:
-        rng = self._y_hi - self._y_lo
-        return np.where(np.isfinite(rng) & (rng > 0), rng, 1.0)
+        return output_range(self._y_lo, self._y_hi)
 
     def _select_structure(self, y):
         """End of the start-up: choose the structure (T1) and replay the estimator."""

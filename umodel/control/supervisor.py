@@ -68,6 +68,7 @@ rest of the step; :class:`Supervisor` holds that state for the Python controller
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,8 +76,8 @@ import numpy as np
 from ..params import check_fields, param
 
 __all__ = ["SupervisorOptions", "Supervisor", "supervisor_observe", "supervisor_state",
-           "pool_size", "HandoverWatch", "handover_at", "STILL", "PROGRESS",
-           "POOL_INTERVENTIONS", "HANDOVER_MOVE_WEIGHT"]
+           "pool_size", "HandoverWatch", "handover_at", "output_range", "tracking_error",
+           "is_pinned", "STILL", "PROGRESS", "POOL_INTERVENTIONS", "HANDOVER_MOVE_WEIGHT"]
 
 #: an input counts as not moving when it moved at most this fraction of its range
 STILL = 1e-3
@@ -90,6 +91,26 @@ HANDOVER_MOVE_WEIGHT = 0.01
 
 # the supervisor's state vector
 _STREAK, _EPS_REF, _REMAINING, _COUNT = range(4)
+
+
+def output_range(lo, hi) -> np.ndarray:
+    """S1's scale: the output range ``hi - lo`` seen in the start-up, 1 where it is not a
+    positive number."""
+    rng = np.asarray(hi, float) - np.asarray(lo, float)
+    return np.where(np.isfinite(rng) & (rng > 0), rng, 1.0)
+
+
+def tracking_error(y, r_now, y_range):
+    """``epsilon(t)`` of (S1), over the last axis (one sample, or one row per sample)."""
+    return np.max(np.abs(r_now - y) / np.maximum(y_range, 1e-12), axis=-1)
+
+
+def is_pinned(u_prev, u_prev2, u_min, u_max):
+    """(S2) over the last axis: every input did not move or stayed on one limit."""
+    still = np.abs(u_prev - u_prev2) <= STILL * (u_max - u_min)
+    same_limit = (((u_prev <= u_min) & (u_prev2 <= u_min))
+                  | ((u_prev >= u_max) & (u_prev2 >= u_max)))
+    return np.all(still | same_limit, axis=-1)
 
 
 def supervisor_state() -> np.ndarray:
@@ -118,12 +139,8 @@ def supervisor_observe(state, y, r_now, y_range, u_prev, u_prev2, u_min, u_max,
     """
     if state[_REMAINING] > 0:
         return False
-    eps = float(np.max(np.abs(r_now - y) / np.maximum(y_range, 1e-12)))            # S1
-    span = u_max - u_min
-    still = np.abs(u_prev - u_prev2) <= STILL * span
-    same_limit = (((u_prev <= u_min) & (u_prev2 <= u_min))
-                  | ((u_prev >= u_max) & (u_prev2 >= u_max)))
-    pinned = bool(np.all(still | same_limit))                                        # S2
+    eps = float(tracking_error(y, r_now, y_range))                                   # S1
+    pinned = bool(is_pinned(u_prev, u_prev2, u_min, u_max))                           # S2
     if eps <= tolerance or not pinned or eps < PROGRESS * state[_EPS_REF]:
         state[_STREAK], state[_EPS_REF] = 0.0, np.inf
         if eps > tolerance and pinned:
@@ -253,15 +270,13 @@ class HandoverWatch:
 
     def observe(self, y, r_now, y_range, u_prev, u_prev2) -> bool:
         """Take the closed-loop sample ``t`` (``y(t)``, its set point ``r(t)``, the inputs
-        ``U(t-1)``, which the inverse chose, and ``U(t-2)``); whether to hand over now."""
+        ``U(t-1)``, which the inverse chose, and ``U(t-2)``); whether to hand over now.
+        The window's error is summed by ``math.fsum``, exactly, so that the sum does not
+        depend on the order of the samples (:func:`handover_at` sums them in another)."""
         u = np.asarray(u_prev, float)
-        u2 = np.asarray(u_prev2, float)
-        lo, hi = self.u_min, self.u_max
-        still = np.abs(u - u2) <= STILL * (hi - lo)
-        same_limit = ((u <= lo) & (u2 <= lo)) | ((u >= hi) & (u2 >= hi))
-        eps = float(np.max(np.abs(np.asarray(r_now, float) - np.asarray(y, float))
-                           / np.maximum(y_range, 1e-12)))                           # S1
-        if np.all(still | same_limit):                                             # S2
+        eps = float(tracking_error(np.asarray(y, float), np.asarray(r_now, float),
+                                   y_range))                                        # S1
+        if is_pinned(u, np.asarray(u_prev2, float), self.u_min, self.u_max):        # S2
             if self._pinned_eps is None:
                 self._pinned_eps = eps
             if eps <= self._pinned_eps + self.tolerance:
@@ -273,7 +288,7 @@ class HandoverWatch:
         self._eps[k] = eps
         self._n += 1
         return (self._n >= self.window and 2 * int(np.count_nonzero(self._on)) >= self.window
-                and float(np.mean(self._eps)) > self.tolerance)                    # S4
+                and math.fsum(self._eps) > self.tolerance * self.window)           # S4
 
 
 def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting, rejected,
@@ -285,8 +300,12 @@ def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting
     ``U(t)``, ``reference`` (>= steps, p) ``r(t)``, ``exciting`` and ``rejected``
     (steps,) the flags of those names (a rejected sample holds the input and leaves the
     controller's ``U(t-1)``, ``U(t-2)`` alone); the samples from ``end`` on are not looked
-    at (the controller left the loop). The same arithmetic as the controller's
-    :class:`HandoverWatch`, on the same values, so it finds the same sample.
+    at (the controller left the loop).
+
+    :class:`HandoverWatch`'s test on every sample at once (a compiled run is searched
+    after every run of a sweep): the same values of (S1), (S2) and the pinned streaks,
+    the window's count of samples on a limit, and its error summed by ``math.fsum`` where
+    a running sum says the window may exceed the tolerance, so it finds the same sample.
     """
     if not options.enabled or options.handover <= 0:
         return None
@@ -295,23 +314,43 @@ def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting
     R = np.asarray(reference, float)
     ex = np.asarray(exciting, bool)
     rej = np.asarray(rejected, bool)
+    lo, hi = np.asarray(u_min, float), np.asarray(u_max, float)
     steps = Y.shape[0] if end is None else min(int(end), Y.shape[0])
     n0 = int(n_excitation)
     if steps <= n0:
         return None
     start = np.where(rej[:n0, None], np.nan, Y[:n0])
-    with np.errstate(invalid="ignore"):
-        rng = np.fmax.reduce(start, axis=0) - np.fmin.reduce(start, axis=0)
-    y_range = np.where(np.isfinite(rng) & (rng > 0), rng, 1.0)
-    watch = HandoverWatch(options.handover_window, options.tolerance, u_min, u_max)
-    prev = prev2 = None              # the controller's U(t-1), U(t-2) (held when rejected)
-    for t in range(steps):
-        if rej[t]:
-            continue
-        if t >= n0 and t >= 1 and prev2 is not None:
-            if ex[t - 1]:
-                watch.pause()
-            elif watch.observe(Y[t], R[t], y_range, prev, prev2):
-                return t
-        prev, prev2 = U[t], prev
+    y_range = output_range(np.fmin.reduce(start, axis=0), np.fmax.reduce(start, axis=0))
+    # the samples the controller stepped normally; at the k-th of them its U(t-1), U(t-2)
+    # are the inputs of the (k-1)-th and (k-2)-th
+    normal = np.flatnonzero(~rej[:steps])
+    k = np.arange(2, normal.size)
+    k = k[normal[k] >= max(n0, 1)]
+    paused = ex[normal[k] - 1]                 # the previous input was an excitation
+    seq = np.flatnonzero(~paused)              # the samples the watch observes
+    ko = k[seq]
+    t = normal[ko]
+    u1, u2 = U[normal[ko - 1]], U[normal[ko - 2]]
+    eps = tracking_error(Y[t], R[t], y_range)                                        # S1
+    pin = is_pinned(u1, u2, lo, hi)                                                  # S2
+    # a pinned streak starts at a pinned sample after an unpinned one or a pause; its
+    # samples enter when the error grew by more than the tolerance since its start
+    fresh = np.ones(t.size, bool)
+    fresh[1:] = ~pin[:-1] | (np.diff(seq) > 1)
+    first = np.maximum.accumulate(np.where(pin & fresh, np.arange(t.size), 0))
+    enter = ~pin | (eps > eps[first] + options.tolerance)
+    on = np.any((u1 <= lo) | (u1 >= hi), axis=1)[enter]
+    eps, t = eps[enter], t[enter]
+    W = int(options.handover_window)
+    if t.size < W:
+        return None
+    count = np.cumsum(on)
+    count = count[W - 1:] - np.concatenate([[0], count[:-W]])
+    total = np.cumsum(eps)
+    window = total[W - 1:] - np.concatenate([[0.0], total[:-W]])
+    limit = options.tolerance * W
+    slack = 1e-9 * (1.0 + total[-1])         # beyond the rounding of the running sums
+    for j in np.flatnonzero((2 * count >= W) & (window > limit - slack)):
+        if math.fsum(eps[j:j + W]) > limit:
+            return int(t[j + W - 1])
     return None
