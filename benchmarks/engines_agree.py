@@ -38,8 +38,11 @@ def compare(seed, steps, learning_rate, estimator="nlms"):
         "steps": steps, "seed": seed,
         "plant": {"type": "heat-exchanger", "noise_snr_db": 20},
         "reference": {"type": "reachable-steps", "hold": 300},
+        # the estimator at its stability edge, in a loop that does not track: the
+        # supervisor's hand-over to the receding horizon (S4), which the compiled engine
+        # does not cover, is off, so that both engines run the one-step inverse
         "controller": {"type": "umodel-imc", "estimator": estimator,
-                       "learning_rate": learning_rate}})
+                       "learning_rate": learning_rate, "supervisor_handover": 0}})
     ref = run_config(cfg, record_parameters=True)
     fast = engine.run(cfg, "fast", True)
     firsts = [_first_difference(getattr(ref, k), getattr(fast, k))
