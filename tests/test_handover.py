@@ -144,6 +144,20 @@ def test_off_the_compiled_run_stands_and_fast_refuses_a_hand_over():
         run(nmp_config(), engine="fast")
 
 
+@pytest.mark.parametrize("estimator", ["nlms", "eq36"])
+def test_the_paper_s_lms_loops_do_not_hand_over(estimator):
+    """Only RLS hands over (umodel.control.imc.hands_over): the plant that hands over
+    above, with NLMS or the Eq. 36 rate, stays on the one-step inverse, and so may run
+    on "fast"."""
+    from umodel.config.run import build
+    from umodel.control.imc import hands_over
+    cfg = nmp_config(estimator=estimator, learning_rate=0.5)
+    assert not hands_over(build(cfg).controller.config)
+    assert hands_over(build(nmp_config()).controller.config)
+    res = run(cfg, engine="fast")
+    assert "handover_at" not in res.summary()
+
+
 def test_the_heat_exchanger_does_not_hand_over():
     from umodel.config import load_config
     from pathlib import Path

@@ -43,7 +43,8 @@ by default, the ``supervisor`` on (compiled in :mod:`umodel.fast` as well):
 * ``supervisor`` (:mod:`umodel.control.supervisor`): a persisting tracking error while
   the loop is stuck starts a short re-excitation and re-opens the RLS covariance (S1-S3);
   a one-step inverse that keeps an input on a limit with the error persisting hands over
-  to the receding horizon, ``N = supervisor.handover``, for the rest of the run (S4).
+  to the receding horizon, ``N = supervisor.handover``, for the rest of the run (S4;
+  with RLS, :func:`hands_over`).
 
 On a target the model holds out of reach, the inverse returns the input of least
 residual within the limits (the closest reachable output, a best-effort input), and
@@ -148,11 +149,12 @@ class IMCConfig:
 
 def hands_over(config: IMCConfig) -> bool:
     """Whether a controller of these settings may hand over to the receding horizon (S4
-    of :mod:`umodel.control.supervisor`): the supervisor on with ``handover > 0``, and
-    the one-step inverse (``horizon = 1``, not ``coincidence``)."""
+    of :mod:`umodel.control.supervisor`): the supervisor on with ``handover > 0``, the
+    one-step inverse (``horizon = 1``, not ``coincidence``), and RLS (the paper's LMS
+    loops, whose rates Sections 4-5 bound for the one-step inverse, stay that loop)."""
     sup = config.supervisor
     return (sup.enabled and sup.handover > 0 and config.horizon.horizon == 1
-            and config.inverse != "coincidence")
+            and config.inverse != "coincidence" and config.estimator == "rls")
 
 
 def require_excitation(estimator: str, excitation_steps: int | None):

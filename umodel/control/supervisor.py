@@ -43,23 +43,36 @@ it cannot mend an inverse that is wrong for the plant. When the one-step inverse
 keeps an input on a limit while the error persists, even with the input moving, the
 plant is one it cannot control: a non-minimum-phase plant, whose one-step inverse drives
 the input the wrong way, or a slow one, where it asks for a full step in one sample. The
-supervisor keeps, over the last ``handover_window`` closed-loop samples ``t`` whose input
-``U(t-1)`` the inverse chose (not an excitation), whether an input ``U(t-1)`` sat on a
-limit and the error ``epsilon(t)`` of (S1). A sample of a pinned loop (S2) enters only
-when the error has grown by more than ``tolerance`` since the loop was pinned: an input
-resting on the limit nearest a target out of reach brings the output towards it (the
-error shrinks, and S3 is the remedy), where a one-step inverse that drove the input the
-wrong way into the limit takes the output away (probing, ``probe_after``, moves a
-resting input, so with it on a target out of reach can hand over). When the window is full, at least half
-of its samples have an input on a limit and its mean error exceeds ``tolerance``, the
-controller hands over, once and for the rest of the run, to the receding-horizon
-controller of :mod:`umodel.control.horizon` with ``N = handover`` and the move weight
-:data:`HANDOVER_MOVE_WEIGHT` (``handover = 0``: never). On the project's benchmarks the
-windows that qualify on tracking runs have a mean error of at most 0.03 (the heat
-exchanger, seeds 0-19) against 0.1-2.6 where the one-step inverse fails
-(docs/results-literature.md). :class:`HandoverWatch` holds the window; :func:`handover_at`
-finds the same sample in a recorded run (the compiled engine, which has no horizon, runs
-such a run again on the Python engine: :mod:`umodel.engine`).
+supervisor keeps, over the last ``handover_window`` closed-loop samples ``t`` whose
+input ``U(t-1)`` the inverse chose (not an excitation), whether an input ``U(t-1)`` sat
+on a limit and the error ``epsilon(t)`` of (S1). A sample of a pinned loop (S2) enters
+only when the error has grown by more than ``tolerance`` since the loop was pinned: an
+input resting on the limit nearest a target out of reach brings the output towards it
+(the error shrinks, and S3 is the remedy), where a one-step inverse that drove the input
+the wrong way into the limit takes the output away (probing, ``probe_after``, moves a
+resting input, so with it on a target out of reach can hand over). When the window is
+full, at least half of its samples have an input on a limit and its mean error exceeds
+``tolerance``, the controller hands over, once and for the rest of the run, to the
+receding-horizon controller of :mod:`umodel.control.horizon` with ``N = handover`` and
+the move weight :data:`HANDOVER_MOVE_WEIGHT` (``handover = 0``: never). Only an RLS
+controller hands over (:func:`umodel.control.imc.hands_over`): the LMS and NLMS loops
+are those whose rates the paper bounds (Eq. 28, Eq. 36), for the IMC loop with the
+one-step inverse, and on the heat exchanger with NLMS, a loop that never tracks, a
+hand-over came in 39 of 64 runs of docs/sweeps.md's map, took the sweep from seconds to
+minutes, and the horizon drove models to divergence inside the Eq. 36 bound. (Why not
+ask instead that the model predict well, its mean one-step prediction error over the
+window below a fraction of the mean tracking error? Where the inverse reaches its
+targets in the model, the model's output follows the target and the two errors are the
+same, so such a test keeps a loop whose model is wrong from handing over; but output
+noise is in the prediction error too, and a factor of 0.7 (which lets 2 of the NLMS
+map's 40 runs at ``mu/eta <= 1.5`` hand over, against 21 with a factor of 1) also keeps
+the non-minimum-phase random plants at 10 dB from handing over:
+docs/results-random-plants.md's plant 14 at offset 7000 goes 0.38 -> 0.62.) On the
+project's benchmarks the windows that qualify on tracking runs have a mean error of at
+most 0.03 (the heat exchanger, seeds 0-19) against 0.1-2.6 where the one-step inverse
+fails (docs/results-literature.md). :class:`HandoverWatch` holds the window;
+:func:`handover_at` finds the same sample in a recorded run (the compiled engine, which
+has no horizon, runs such a run again on the Python engine: :mod:`umodel.engine`).
 
 The logic is :func:`supervisor_observe`, a function of float arrays (the state is
 ``[streak, eps_ref, remaining, reexcitations]``), so that it can be compiled with the
@@ -171,7 +184,8 @@ class SupervisorOptions:
                        max=1_000_000)
     handover: int = param(30, doc="`N` of the receding horizon the controller hands over "
                           "to when the one-step inverse keeps an input on a limit with "
-                          "the error persisting (S4); 0: never", min=0, max=1000)
+                          "the error persisting (S4; with RLS only); 0: never",
+                          min=0, max=1000)
     handover_window: int = param(100, doc="closed-loop samples the hand-over test (S4) "
                                  "looks back over", min=2, max=1_000_000)
 
