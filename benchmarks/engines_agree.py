@@ -38,9 +38,10 @@ def compare(seed, steps, learning_rate, estimator="nlms"):
         "steps": steps, "seed": seed,
         "plant": {"type": "heat-exchanger", "noise_snr_db": 20},
         "reference": {"type": "reachable-steps", "hold": 300},
-        # the estimator at its stability edge, in a loop that does not track: the
-        # supervisor's hand-over to the receding horizon (S4), which the compiled engine
-        # does not cover, is off, so that both engines run the one-step inverse
+        # the estimator at its stability edge, in a loop that does not track; both
+        # engines run the one-step inverse (an NLMS or LMS loop never hands over to the
+        # receding horizon, S4, and with --estimator rls the hand-over, which the compiled
+        # engine does not cover, is turned off)
         "controller": {"type": "umodel-imc", "estimator": estimator,
                        "learning_rate": learning_rate, "supervisor_handover": 0}})
     ref = run_config(cfg, record_parameters=True)

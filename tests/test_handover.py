@@ -144,18 +144,22 @@ def test_off_the_compiled_run_stands_and_fast_refuses_a_hand_over():
         run(nmp_config(), engine="fast")
 
 
-@pytest.mark.parametrize("estimator", ["nlms", "eq36"])
-def test_the_paper_s_lms_loops_do_not_hand_over(estimator):
+@pytest.mark.parametrize("estimator, rate", [("lms", 0.05), ("nlms", 0.5), ("eq38", 0.95),
+                                             ("eq36", 0.5)])
+def test_the_paper_s_lms_loops_do_not_hand_over(estimator, rate):
     """Only RLS hands over (umodel.control.imc.hands_over): the plant that hands over
-    above, with NLMS or the Eq. 36 rate, stays on the one-step inverse, and so may run
-    on "fast"."""
+    above, with the LMS rules, stays on the one-step inverse (no watch, so no preview),
+    and so may run on "fast", to its last sample."""
     from umodel.config.run import build
     from umodel.control.imc import hands_over
-    cfg = nmp_config(estimator=estimator, learning_rate=0.5)
-    assert not hands_over(build(cfg).controller.config)
-    assert hands_over(build(nmp_config()).controller.config)
+    cfg = nmp_config(estimator=estimator, learning_rate=rate)
+    ctrl = build(cfg).controller
+    assert not hands_over(ctrl.config) and ctrl.preview_length == 0
+    rls = build(nmp_config()).controller
+    assert hands_over(rls.config) and rls.preview_length == 10
     res = run(cfg, engine="fast")
     assert "handover_at" not in res.summary()
+    assert res.steps == cfg.steps
 
 
 def test_the_heat_exchanger_does_not_hand_over():

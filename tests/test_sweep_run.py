@@ -166,12 +166,12 @@ def test_fast_engine_rows_are_what_the_fast_path_returns(local_table, sweep_file
 def test_unreachable_scheduler_exits_1(sweep_file, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(runner_mod, "CONNECT_TIMEOUT_S", 1.0)
     import socket
-    with socket.socket() as s:  # a port nobody listens on
+    with socket.socket() as s:  # a port held (nobody else takes it) and not listened on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    out = tmp_path / "r.parquet"
-    rc = cli(["sweep", str(sweep_file), "--out", str(out), "--scheduler",
-              f"tcp://127.0.0.1:{port}", "--no-progress"])
+        out = tmp_path / "r.parquet"
+        rc = cli(["sweep", str(sweep_file), "--out", str(out), "--scheduler",
+                  f"tcp://127.0.0.1:{port}", "--no-progress"])
     assert rc == 1
     err = capsys.readouterr().err
     assert "scheduler" in err and "Traceback" not in err

@@ -18,8 +18,9 @@ tuner) asks this module, so the choice is made in one place:
     saying why.
 
 **The hand-over (S4 of :mod:`umodel.control.supervisor`).** The supervisor of the
-default controller hands over to the receding horizon when the one-step inverse keeps an
-input on a limit with the error persisting. The kernels have no horizon: a compiled run
+default controller (RLS: :func:`umodel.control.imc.hands_over`) hands over to the
+receding horizon when the one-step inverse keeps an input on a limit with the error
+persisting. The kernels have no horizon: a compiled run
 is searched for that sample afterwards (:func:`~umodel.control.supervisor.handover_at`,
 the controller's own test on the recorded values), and a run where it comes is run again
 on the Python engine from the start, with one line through ``notify``; the Python run

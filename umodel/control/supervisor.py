@@ -56,23 +56,18 @@ full, at least half of its samples have an input on a limit and its mean error e
 receding-horizon controller of :mod:`umodel.control.horizon` with ``N = handover`` and
 the move weight :data:`HANDOVER_MOVE_WEIGHT` (``handover = 0``: never). Only an RLS
 controller hands over (:func:`umodel.control.imc.hands_over`): the LMS and NLMS loops
-are those whose rates the paper bounds (Eq. 28, Eq. 36), for the IMC loop with the
-one-step inverse, and on the heat exchanger with NLMS, a loop that never tracks, a
-hand-over came in 39 of 64 runs of docs/sweeps.md's map, took the sweep from seconds to
-minutes, and the horizon drove models to divergence inside the Eq. 36 bound. (Why not
-ask instead that the model predict well, its mean one-step prediction error over the
-window below a fraction of the mean tracking error? Where the inverse reaches its
-targets in the model, the model's output follows the target and the two errors are the
-same, so such a test keeps a loop whose model is wrong from handing over; but output
-noise is in the prediction error too, and a factor of 0.7 (which lets 2 of the NLMS
-map's 40 runs at ``mu/eta <= 1.5`` hand over, against 21 with a factor of 1) also keeps
-the non-minimum-phase random plants at 10 dB from handing over:
-docs/results-random-plants.md's plant 14 at offset 7000 goes 0.38 -> 0.62.) On the
-project's benchmarks the windows that qualify on tracking runs have a mean error of at
-most 0.03 (the heat exchanger, seeds 0-19) against 0.1-2.6 where the one-step inverse
-fails (docs/results-literature.md). :class:`HandoverWatch` holds the window;
-:func:`handover_at` finds the same sample in a recorded run (the compiled engine, which
-has no horizon, runs such a run again on the Python engine: :mod:`umodel.engine`).
+are those whose rates the paper bounds (Eq. 28, Eq. 36) for the IMC loop with the
+one-step inverse, and a horizon is not that loop; on the heat exchanger with NLMS, a
+loop that never tracks (docs/sweeps.md), the window's test is met on most runs, and the
+horizon adds divergences within the Eq. 28 bound. (A test that the model predict well,
+its prediction error over the window small against the tracking error, would not tell
+those loops from a noisy non-minimum-phase plant: output noise is in the prediction
+error too.) On the project's benchmarks the windows that qualify on tracking runs have a
+mean error of at most 0.03 (the heat exchanger, seeds 0-19) against 0.1-2.6 where the
+one-step inverse fails (docs/results-literature.md). :class:`HandoverWatch` holds the
+window; :func:`handover_at` finds the same sample in a recorded run (the compiled
+engine, which has no horizon, runs such a run again on the Python engine:
+:mod:`umodel.engine`).
 
 The logic is :func:`supervisor_observe`, a function of float arrays (the state is
 ``[streak, eps_ref, remaining, reexcitations]``), so that it can be compiled with the
@@ -308,7 +303,9 @@ class HandoverWatch:
 def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting, rejected,
                 n_excitation: int, u_min, u_max, end: int | None = None) -> int | None:
     """The sample at which a controller with these supervisor ``options`` hands over
-    (S4) in a recorded run, or ``None``.
+    (S4) in a recorded run, or ``None``; only for a controller that may hand over at all
+    (:func:`umodel.control.imc.hands_over`, which the caller checks: this function
+    looks at the options and the record alone).
 
     ``outputs`` (steps, p) are the measured ``y(t)``, ``inputs`` (steps, m) the inputs
     ``U(t)``, ``reference`` (>= steps, p) ``r(t)``, ``exciting`` and ``rejected``
