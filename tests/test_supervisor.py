@@ -61,6 +61,52 @@ def test_supervisor_reexcites_a_locked_run_and_it_recovers():
     assert res.parameters[-1][0, -1] > 0
 
 
+def test_the_tracking_figure_tells_the_start_up_from_a_re_excitation():
+    """umodel.analysis.figures.tracking_figure: one shaded span per run of excited
+    samples, labelled as the start-up (from sample 0) or a re-excitation, so that a
+    re-excitation does not stretch a start-up band over the closed loop. The locked run
+    above has no start-up (its parameters are given) and re-excites; the same plant
+    with a start-up excitation has a start-up band that ends where it ends."""
+    import matplotlib.pyplot as plt
+    from umodel.analysis.figures import tracking_figure
+
+    def spans(res):
+        exc = res.flags["exciting"].astype(int)
+        d = np.diff(np.concatenate([[0], exc, [0]]))
+        return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+    def drawn(fig):
+        ax = fig.axes[0]
+        # a span is a Rectangle (matplotlib >= 3.9) or a Polygon: its x extent in data
+        xs = sorted((float(v[:, 0].min()), float(v[:, 0].max())) for v in
+                    (p.get_patch_transform().transform(p.get_path().vertices)
+                     if hasattr(p, "get_width") else np.asarray(p.get_xy())
+                     for p in ax.patches))
+        return xs, [a.get_text().strip() for a in ax.texts]
+
+    res = simulate(_plant(), _controller(True, -1.0), _reference(), warmup=0)
+    runs = spans(res)
+    assert runs and runs[0][0] > 0                   # re-excitations only
+    fig = tracking_figure(res)
+    xs, labels = drawn(fig)
+    plt.close(fig)
+    assert [x[0] for x in xs] == [res.time[i0] for i0, _ in runs]
+    assert "start-up excitation" not in labels and labels.count("re-excitation") == 1
+
+    model = UModel(1, 1, 1, A0Spec("arx", 1, 0))
+    cfg = IMCConfig(degree=1, a0=model.a0, estimator="rls", excitation_steps=40)
+    ctrl = UModelIMC(model, cfg, [-1.0], [1.0], np.random.default_rng(0),
+                     u_rest=np.zeros(1))
+    res = simulate(_plant(), ctrl, _reference(), warmup=0)
+    runs = spans(res)
+    assert runs[0] == (0, 40)
+    fig = tracking_figure(res)
+    xs, labels = drawn(fig)
+    plt.close(fig)
+    assert xs[0] == (res.time[0], res.time[40])
+    assert labels.count("start-up excitation") == 1
+
+
 def test_supervisor_leaves_a_tracking_loop_alone():
     res = simulate(_plant(), _controller(True, 1.0), _reference(), warmup=0)
     assert res.summary()["reexcitations"] == 0

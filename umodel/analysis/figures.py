@@ -50,12 +50,20 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
         ax.plot(t, result.inputs[:, j], lw=0.9, label=name)
     exc = result.flags.get("exciting")
     if exc is not None and np.any(exc):
-        end = t[np.flatnonzero(exc)[-1]]
-        for a in axes:
-            a.axvspan(t[0], end, color="0.85", lw=0, zorder=0)
-        axes[0].annotate(" start-up excitation", (t[0], 0.96),
-                         xycoords=("data", "axes fraction"), fontsize=7, color="0.4",
-                         va="top")
+        # each run of excited samples: the first, from sample 0, is the start-up; the
+        # later ones are the supervisor's re-excitations (S3)
+        on = np.asarray(exc, bool)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(np.int8), [0]])))
+        for k, (i0, i1) in enumerate(zip(edges[::2], edges[1::2])):
+            startup = i0 == 0
+            lo, hi = t[i0], t[min(i1, len(t) - 1)]
+            for a in axes:
+                a.axvspan(lo, hi, color="0.85" if startup else "#f3e0c0", lw=0, zorder=0)
+            if startup or k == (1 if edges[0] == 0 else 0):
+                axes[0].annotate(" start-up excitation" if startup else " re-excitation",
+                                 (lo, 0.96 if startup else 0.88),
+                                 xycoords=("data", "axes fraction"), fontsize=7,
+                                 color="0.4", va="top")
     if 0 < warmup < len(t):
         for a in axes:
             a.axvline(t[warmup], color="0.5", lw=0.8, ls=":")
