@@ -142,6 +142,31 @@ def test_reachable_steps_and_the_tuned_pid_work_on_a_function_plant():
     assert res.metrics["relative_rmse"][0] < 0.5 and not res.diverged
 
 
+def test_tuning_on_the_python_engine_says_how_many_runs_and_counts_them():
+    """A plant the kernels do not cover is tuned on the Python engine: one line saying
+    how many closed-loop runs at most (the grid's 24 and Nelder-Mead's 150 evaluations,
+    umodel.tuning.pid), and the progress callback sees every run, in order."""
+    from umodel.engine import pid_tuner
+    from umodel.tuning.pid import GRID_POINTS, tune_pid
+    plant = FunctionPlant(lambda x, u: 0.8 * x + 0.2 * (u + 0.5 * u ** 3), lambda x: x,
+                          x0=[0.0], u_min=[-1], u_max=[1])
+    r = np.repeat([[0.0], [0.5], [-0.3]], 20, axis=0)
+    seen = []
+    tune_pid(plant, r, max_evals=20, progress=lambda k, n: seen.append((k, n)))
+    ks = [k for k, _ in seen]
+    total = GRID_POINTS + 20
+    assert all(n == total for _, n in seen) and len(seen) > GRID_POINTS
+    assert ks[:GRID_POINTS] == list(range(1, GRID_POINTS + 1))   # the grid, one by one
+    assert ks == sorted(ks) and ks[-1] <= total   # then Nelder-Mead, never past the total
+    notes = []
+    tune = pid_tuner("auto", notes.append)
+    if tune is None:
+        pytest.skip("no compiled engine: the Python tuner is the only one")
+    tune(plant, r, max_evals=20)
+    assert any(f"up to {GRID_POINTS + 20} closed-loop runs of 59 samples" in n
+               for n in notes), notes
+
+
 # ------------------------------------------------------------- python-control
 def _zoh_reference(sys, x0, U, dt):
     """python-control's own ``input_output_response``, one sample at a time with the

@@ -35,6 +35,8 @@ agree within the tolerances of ``tests/test_fast.py`` and have the same
 
 from __future__ import annotations
 
+import sys
+import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -214,14 +216,49 @@ def pid_tuner(engine: str = "auto", notify: Notify = None) -> Callable | None:
             if engine == "fast":
                 raise ConfigError("--engine", f"'fast' cannot tune a PID on the "
                                               f"{type(plant).__name__} plant")
+            from .tuning.pid import GRID_POINTS, tune_pid
+            runs = GRID_POINTS + kwargs.get("max_evals", 150)
             if notify:
-                notify(f"tuning the PID on the Python reference engine: no compiled form "
-                       f"of the {type(plant).__name__} plant")
-            from .tuning.pid import tune_pid
-            return tune_pid(plant, reference, warmup, decouple, **kwargs)
+                notify(f"tuning the PID on the Python reference engine (no compiled form "
+                       f"of the {type(plant).__name__} plant): up to {runs} closed-loop "
+                       f"runs of {len(reference) - 1} samples")
+            ticker = _TuningTicker(sys.stderr) if notify else None
+            try:
+                return tune_pid(plant, reference, warmup, decouple, progress=ticker,
+                                **kwargs)
+            finally:
+                if ticker is not None:
+                    ticker.close()
         return fast.tune_pid_fast(plant, reference, warmup, decouple, notify=notify,
                                   **kwargs)
     return tune
+
+
+class _TuningTicker:
+    """``  tuning: run 37 of at most 174, 12 s`` rewritten in place on a terminal, at most
+    twice a second (nothing where the stream is not a terminal: the notify line says
+    what runs)."""
+
+    def __init__(self, stream):
+        try:
+            self.stream = stream if stream.isatty() else None
+        except (AttributeError, ValueError):
+            self.stream = None
+        self.t0 = self.last = time.perf_counter()
+
+    def __call__(self, k, total):
+        now = time.perf_counter()
+        if self.stream is not None and now - self.last >= 0.5:
+            self.last = now
+            self.stream.write(f"\r  tuning: run {k} of at most {total}, "
+                              f"{now - self.t0:.0f} s ")
+            self.stream.flush()
+
+    def close(self):
+        if self.stream is not None and self.last > self.t0:
+            self.stream.write(f"\r  tuned in {time.perf_counter() - self.t0:.0f} s"
+                              f"{' ' * 30}\n")
+            self.stream.flush()
 
 
 def _with_tuner(cfg, engine, notify):

@@ -12,11 +12,15 @@ import numpy as np
 from ..control.pid import PIDController, PIDGains, static_decoupler
 from ..errors import DimensionError
 
-__all__ = ["tune_pid"]
+__all__ = ["tune_pid", "GRID_POINTS"]
+
+
+#: the coarse grid's points (8 proportional gains x 3 integral ratios) before Nelder-Mead
+GRID_POINTS = 24
 
 
 def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = True,
-             u0=None, max_evals: int = 150, simulate_fn=None) -> PIDGains:
+             u0=None, max_evals: int = 150, simulate_fn=None, progress=None) -> PIDGains:
     """Tune the decoupled PID on ``plant`` by minimising ITAE on ``reference`` (noise-free).
 
     Parameters
@@ -27,6 +31,9 @@ def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = Tru
     decouple : bool
         Use the inverse steady-state gain at ``u0`` as a static decoupler (needs
         ``plant.steady_state``; falls back to identity if unavailable or singular).
+    progress : callable, optional
+        ``progress(k, total)`` after the ``k``-th closed-loop run of at most ``total``
+        (:data:`GRID_POINTS` + ``max_evals``).
     """
     from scipy.optimize import minimize
 
@@ -42,7 +49,13 @@ def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = Tru
     tw = np.arange(n) * plant.dt
     scale = np.maximum(np.std(reference[:n], axis=0), 1e-12)
 
+    runs = [0]
+    total = GRID_POINTS + max_evals
+
     def cost(logg):
+        runs[0] += 1
+        if progress is not None:
+            progress(min(runs[0], total), total)
         kp, ki, kd = np.exp(logg)
         g = PIDGains(np.full(p, kp), np.full(p, ki), np.full(p, kd), decoupler=K, u0=u0)
         res = simulate_fn(plant, PIDController(g, plant.u_min, plant.u_max), reference, None,
