@@ -420,6 +420,34 @@ def test_sigint_at_start_never_prints_a_traceback(delay):
         assert err.strip().splitlines()[-1].endswith("interrupted")
 
 
+def test_a_ctrl_c_lost_on_its_way_still_ends_the_command_as_interrupted(monkeypatch,
+                                                                       capsys):
+    """A KeyboardInterrupt that C code clears (here: a command that swallows it, as a
+    C attribute lookup can) would let the command finish with exit 0, as if no Ctrl-C
+    had come; umodel's SIGINT handler notes the signal, and the command ends with one
+    line and exit 130 (its work kept)."""
+    import importlib
+    cli_main = importlib.import_module("umodel.cli.main")   # the module, not main()
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        pytest.skip("this process does not run Python's own SIGINT handler")
+
+    def swallowing(handlers, args, debug):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            pass                          # lost: the command goes on and succeeds
+        return 0
+
+    monkeypatch.setattr(cli_main, "_dispatch", swallowing)
+    assert cli_main.main(["simulate", "examples/heat_exchanger.toml"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["umodel: interrupted"]
+    # the handler is Python's own again afterwards, and a command that is not
+    # interrupted is left alone
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    monkeypatch.setattr(cli_main, "_dispatch", lambda handlers, args, debug: 0)
+    assert cli_main.main(["simulate", "examples/heat_exchanger.toml"]) == 0
+
+
 def test_a_ctrl_c_inside_a_c_callback_is_delivered_again_not_printed(capsys):
     """A Ctrl-C that lands while C code has called back into Python (llvmlite does, while
     numba compiles or loads a kernel) cannot propagate from there; under ``umodel``'s

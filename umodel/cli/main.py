@@ -80,14 +80,40 @@ def _interrupt_hook(previous):
     return hook
 
 
+class _SigintRecorder:
+    """The SIGINT handler of a command: Python's own (it raises KeyboardInterrupt), and
+    a note that it ran. A KeyboardInterrupt raised while C code runs Python code and then
+    clears the error (an attribute lookup from C may) is lost without a trace, and the
+    command would finish as if no Ctrl-C had come; with the note, :func:`main` still
+    ends it as interrupted."""
+
+    def __init__(self):
+        self.seen = False
+
+    def __call__(self, signum, frame):
+        self.seen = True
+        raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     previous = sys.unraisablehook
     sys.unraisablehook = _interrupt_hook(previous)
+    recorder, old_int = _SigintRecorder(), None
+    if (threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+        old_int = signal.signal(signal.SIGINT, recorder)
     code = 1
     try:
         code = _main(argv)
+        if recorder.seen and code != 130:
+            # the interrupt was lost on its way (the class doc): the work done is kept,
+            # and the command ends as an interrupted one does
+            print("umodel: interrupted", file=sys.stderr)
+            code = 130
         return code
     finally:
+        if old_int is not None:
+            signal.signal(signal.SIGINT, old_int)
         # after an interrupt the half-built objects may be collected at the exit: the
         # hook stays for them
         if code != 130:
