@@ -32,8 +32,8 @@ def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = Tru
         Use the inverse steady-state gain at ``u0`` as a static decoupler (needs
         ``plant.steady_state``; falls back to identity if unavailable or singular).
     progress : callable, optional
-        ``progress(k, total)`` after the ``k``-th closed-loop run of at most ``total``
-        (:data:`GRID_POINTS` + ``max_evals``).
+        ``progress(k, total)`` as the ``k``-th closed-loop run of at most ``total``
+        (:data:`GRID_POINTS` + ``max_evals``) starts.
     """
     from scipy.optimize import minimize
 
