@@ -36,7 +36,6 @@ agree within the tolerances of ``tests/test_fast.py`` and have the same
 from __future__ import annotations
 
 import sys
-import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -222,43 +221,18 @@ def pid_tuner(engine: str = "auto", notify: Notify = None) -> Callable | None:
                 notify(f"tuning the PID on the Python reference engine (no compiled form "
                        f"of the {type(plant).__name__} plant): up to {runs} closed-loop "
                        f"runs of {len(reference) - 1} samples")
-            ticker = _TuningTicker(sys.stderr) if notify else None
+            # the project's progress bar (tqdm, as reproduce and sweep), on a terminal only
+            from tqdm import tqdm
+            bar = tqdm(total=runs, desc="tuning the PID", unit="run", file=sys.stderr,
+                       disable=None if notify else True, leave=False)
             try:
-                return tune_pid(plant, reference, warmup, decouple, progress=ticker,
-                                **kwargs)
+                return tune_pid(plant, reference, warmup, decouple,
+                                progress=lambda k, _: bar.update(k - bar.n), **kwargs)
             finally:
-                if ticker is not None:
-                    ticker.close()
+                bar.close()
         return fast.tune_pid_fast(plant, reference, warmup, decouple, notify=notify,
                                   **kwargs)
     return tune
-
-
-class _TuningTicker:
-    """``  tuning: run 37 of at most 174, 12 s`` rewritten in place on a terminal, at most
-    twice a second (nothing where the stream is not a terminal: the notify line says
-    what runs)."""
-
-    def __init__(self, stream):
-        try:
-            self.stream = stream if stream.isatty() else None
-        except (AttributeError, ValueError):
-            self.stream = None
-        self.t0 = self.last = time.perf_counter()
-
-    def __call__(self, k, total):
-        now = time.perf_counter()
-        if self.stream is not None and now - self.last >= 0.5:
-            self.last = now
-            self.stream.write(f"\r  tuning: run {k} of at most {total}, "
-                              f"{now - self.t0:.0f} s ")
-            self.stream.flush()
-
-    def close(self):
-        if self.stream is not None and self.last > self.t0:
-            self.stream.write(f"\r  tuned in {time.perf_counter() - self.t0:.0f} s"
-                              f"{' ' * 30}\n")
-            self.stream.flush()
 
 
 def _with_tuner(cfg, engine, notify):
