@@ -54,12 +54,14 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
         # later ones are the supervisor's re-excitations (S3)
         on = np.asarray(exc, bool)
         edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(np.int8), [0]])))
-        for k, (i0, i1) in enumerate(zip(edges[::2], edges[1::2])):
+        labelled = set()                 # each kind of span is labelled once
+        for i0, i1 in zip(edges[::2], edges[1::2]):
             startup = i0 == 0
             lo, hi = t[i0], t[min(i1, len(t) - 1)]
             for a in axes:
                 a.axvspan(lo, hi, color="0.85" if startup else "#f3e0c0", lw=0, zorder=0)
-            if startup or k == (1 if edges[0] == 0 else 0):
+            if startup not in labelled:
+                labelled.add(startup)
                 axes[0].annotate(" start-up excitation" if startup else " re-excitation",
                                  (lo, 0.96 if startup else 0.88),
                                  xycoords=("data", "axes fraction"), fontsize=7,
