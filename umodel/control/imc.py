@@ -454,14 +454,15 @@ class UModelIMC:
                 model = self.model
         reexciting = False
         if self._supervisor is not None and not startup:
+            y_range = self._y_range()          # S1's scale, for both tests below
             if self._r_now is not None and self._supervisor.observe(
-                    y, self._r_now, self._y_range(), self.u_prev, self._u_prev2):
+                    y, self._r_now, y_range, self.u_prev, self._u_prev2):
                 self._reopen()
             reexciting = self._supervisor.active
             if self._watch is not None:
                 if self._prev_exciting:
                     self._watch.pause()
-                elif self._watch.observe(y, self._r_now, self._y_range(), self.u_prev,
+                elif self._watch.observe(y, self._r_now, y_range, self.u_prev,
                                          self._u_prev2):
                     self._hand_over()
         self._r_now = r_next.copy()
