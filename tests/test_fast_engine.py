@@ -16,6 +16,7 @@ from umodel.control.pid import PIDController, PIDGains
 from umodel.tuning.pid import tune_pid
 from umodel.errors import ConfigError
 from umodel.fast import pid as fast_pid
+from umodel.tuning import cache as pid_cache
 from umodel.simulation import simulate
 
 HX = {"steps": 400, "seed": 1, "plant": {"type": "heat-exchanger", "noise_snr_db": 20},
@@ -121,7 +122,7 @@ def test_compiled_pid_tuning_gives_the_reference_gains(tmp_path, monkeypatch):
     """tune_pid_fast is tune_pid with the compiled loop as simulator: on a short tuning
     reference, the same gains; then cached (no second tuning, in memory or on disk)."""
     monkeypatch.setenv("UMODEL_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(fast_pid, "_MEMORY", {})
+    monkeypatch.setattr(pid_cache, "MEMORY", {})
     plant = parse_config(HX).plant
     from umodel.config.run import pid_tuning_reference
     reference = pid_tuning_reference(plant, 50)
@@ -137,7 +138,7 @@ def test_compiled_pid_tuning_gives_the_reference_gains(tmp_path, monkeypatch):
     monkeypatch.setattr(fast_pid, "tune_pid", no_tuning)
     again = fast_pid.tune_pid_fast(plant, reference, warmup=20, max_evals=25)
     assert np.array_equal(again.kp, got.kp)
-    monkeypatch.setattr(fast_pid, "_MEMORY", {})           # a new process: from disk
+    monkeypatch.setattr(pid_cache, "MEMORY", {})           # a new process: from disk
     from_disk = fast_pid.tune_pid_fast(plant, reference, warmup=20, max_evals=25)
     assert np.array_equal(from_disk.ki, got.ki)
     assert np.array_equal(from_disk.decoupler, got.decoupler)

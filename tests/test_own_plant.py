@@ -142,11 +142,15 @@ def test_reachable_steps_and_the_tuned_pid_work_on_a_function_plant():
     assert res.metrics["relative_rmse"][0] < 0.5 and not res.diverged
 
 
-def test_tuning_on_the_python_engine_says_how_many_runs_and_counts_them():
+def test_tuning_on_the_python_engine_says_how_many_runs_and_counts_them(tmp_path,
+                                                                         monkeypatch):
     """A plant the kernels do not cover is tuned on the Python engine: one line saying
     how many closed-loop runs at most (the grid's 24 and Nelder-Mead's 150 evaluations,
     umodel.tuning.pid), and the progress callback sees every run, in order."""
     from umodel.engine import pid_tuner
+    from umodel.tuning import cache
+    monkeypatch.setenv("UMODEL_CACHE_DIR", str(tmp_path))          # not tuned before
+    monkeypatch.setattr(cache, "MEMORY", {})
     from umodel.tuning.pid import GRID_POINTS, tune_pid
     plant = FunctionPlant(lambda x, u: 0.8 * x + 0.2 * (u + 0.5 * u ** 3), lambda x: x,
                           x0=[0.0], u_min=[-1], u_max=[1])
@@ -159,12 +163,58 @@ def test_tuning_on_the_python_engine_says_how_many_runs_and_counts_them():
     assert ks[:GRID_POINTS] == list(range(1, GRID_POINTS + 1))   # the grid, one by one
     assert ks == sorted(ks) and ks[-1] <= total   # then Nelder-Mead, never past the total
     notes = []
-    tune = pid_tuner("auto", notes.append)
-    if tune is None:
-        pytest.skip("no compiled engine: the Python tuner is the only one")
-    tune(plant, r, max_evals=20)
+    pid_tuner("auto", notes.append)(plant, r, max_evals=20)
     assert any(f"up to {GRID_POINTS + 20} closed-loop runs of 59 samples" in n
                for n in notes), notes
+
+
+def test_a_python_plant_s_tuning_is_kept_by_its_response(tmp_path, monkeypatch):
+    """The gains tuned on a plant without a compiled form are kept under its response to
+    a fixed probe (umodel.tuning.cache): the same plant built again is not tuned twice (in
+    memory, then from disk as in a new process); a changed gain is tuned anew; a plant
+    that fails on the probe is tuned (and fails there) rather than cached."""
+    from umodel.engine import pid_tuner
+    from umodel.tuning import cache
+    from umodel.tuning import pid as tuning_pid
+    monkeypatch.setenv("UMODEL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(cache, "MEMORY", {})
+    real, calls = tuning_pid.tune_pid, []
+
+    def counted(*a, **k):
+        calls.append(a[0])
+        return real(*a, **k)
+    monkeypatch.setattr(tuning_pid, "tune_pid", counted)
+
+    def lag(gain):
+        return FunctionPlant(lambda x, u: 0.8 * x + gain * (u + 0.5 * u ** 3), lambda x: x,
+                             x0=[0.0], u_min=[-1], u_max=[1])
+    r = np.repeat([[0.0], [0.5], [-0.3]], 20, axis=0)
+    for engine_name in ("python", "auto"):
+        tune = pid_tuner(engine_name)
+        first = tune(lag(0.2), r, max_evals=10)
+        assert len(calls) == 1
+        again = tune(lag(0.2), r, max_evals=10)                  # a new object, same plant
+        monkeypatch.setattr(cache, "MEMORY", {})
+        from_disk = tune(lag(0.2), r, max_evals=10)
+        assert len(calls) == 1 and list((tmp_path / "pid").glob("*.json"))
+        for g in (again, from_disk):
+            assert np.array_equal(g.kp, first.kp) and np.array_equal(g.ki, first.ki)
+        tune(lag(0.25), r, max_evals=10)                          # another plant: tuned
+        assert len(calls) == 2
+        calls.clear()
+        monkeypatch.setattr(cache, "MEMORY", {})
+        for f in (tmp_path / "pid").glob("*.json"):
+            f.unlink()
+
+    def fails(x, u):                      # a valve that jams open (the probe reaches it)
+        if u[0] > 0.5:
+            raise RuntimeError("valve jammed")
+        return 0.8 * x + 0.2 * u
+    broken = FunctionPlant(fails, lambda x: x, x0=[0.0], u_min=[-1], u_max=[1])
+    assert cache.response_fingerprint(broken, 59) is None
+    with pytest.raises(Exception, match="valve jammed"):
+        pid_tuner("python")(broken, r, max_evals=10)
+    assert calls and not list((tmp_path / "pid").glob("*.json"))
 
 
 # ------------------------------------------------------------- python-control

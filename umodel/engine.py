@@ -195,44 +195,63 @@ def simulator(engine: str = "auto", notify: Notify = None) -> Callable:
 
 
 # ------------------------------------------------------------ configurations
-def pid_tuner(engine: str = "auto", notify: Notify = None) -> Callable | None:
+def pid_tuner(engine: str = "auto", notify: Notify = None) -> Callable:
     """The PID tuning function of ``engine`` for :func:`umodel.config.run.tuned_pid`:
-    :func:`umodel.fast.tune_pid_fast` (the ITAE tuning on the compiled loop, cached per
-    plant and tuning reference), or ``None`` for the reference
-    :func:`~umodel.control.pid.tune_pid`."""
+    :func:`umodel.fast.tune_pid_fast` (the ITAE tuning on the compiled loop), or the
+    reference :func:`~umodel.tuning.pid.tune_pid` where the kernels do not run (``python``,
+    numba missing, a plant without a compiled form). Both keep their gains
+    (:mod:`umodel.tuning.cache`)."""
     _check_engine(engine)
-    if engine == "python":
-        return None
-    fast, why = _fast()
-    if fast is None:
-        if engine == "fast":
-            raise ConfigError("--engine", f"'fast' cannot run this: {why}")
-        return None
+    fast, why = (None, "--engine python") if engine == "python" else _fast()
+    if fast is None and engine == "fast":
+        raise ConfigError("--engine", f"'fast' cannot run this: {why}")
 
     def tune(plant, reference, warmup=0, decouple=True, **kwargs):
-        from .fast.layout import supports_plant
-        if not supports_plant(plant):
+        if fast is not None:
+            from .fast.layout import supports_plant
+            if supports_plant(plant):
+                return fast.tune_pid_fast(plant, reference, warmup, decouple,
+                                          notify=notify, **kwargs)
             if engine == "fast":
                 raise ConfigError("--engine", f"'fast' cannot tune a PID on the "
                                               f"{type(plant).__name__} plant")
-            from .tuning.pid import GRID_POINTS, tune_pid
-            runs = GRID_POINTS + kwargs.get("max_evals", 150)
-            if notify:
-                notify(f"tuning the PID on the Python reference engine (no compiled form "
-                       f"of the {type(plant).__name__} plant): up to {runs} closed-loop "
-                       f"runs of {len(reference) - 1} samples")
-            # the project's progress bar (tqdm, as reproduce and sweep), on a terminal only
-            from tqdm import tqdm
-            bar = tqdm(total=runs, desc="tuning the PID", unit="run", file=sys.stderr,
-                       disable=None if notify else True, leave=False)
-            try:
-                return tune_pid(plant, reference, warmup, decouple,
-                                progress=lambda k, _: bar.update(k - bar.n), **kwargs)
-            finally:
-                bar.close()
-        return fast.tune_pid_fast(plant, reference, warmup, decouple, notify=notify,
-                                  **kwargs)
+            why_python = f"no compiled form of the {type(plant).__name__} plant"
+        else:
+            why_python = why
+        return _tune_pid_python(plant, reference, warmup, decouple, notify, why_python,
+                                **kwargs)
     return tune
+
+
+def _tune_pid_python(plant, reference, warmup, decouple, notify, why, u0=None,
+                     max_evals=150):
+    """:func:`~umodel.tuning.pid.tune_pid` on the Python reference engine, with a line and
+    a progress bar, keyed by the plant's response (:mod:`umodel.tuning.cache`)."""
+    import numpy as np
+
+    from .tuning import cache
+    from .tuning.pid import GRID_POINTS, tune_pid
+    reference = np.asarray(reference, float)
+    n = len(reference) - 1
+    probe = cache.response_fingerprint(plant, n)
+    key = None if probe is None else cache.tuning_key(
+        "response", plant, reference, warmup, decouple, u0, max_evals, (probe,))
+
+    def tune():
+        runs = GRID_POINTS + max_evals
+        if notify:
+            notify(f"tuning the PID on the Python reference engine ({why}): up to {runs} "
+                   f"closed-loop runs of {n} samples, kept in {cache.pid_cache_dir()}")
+        # the project's progress bar (tqdm, as reproduce and sweep), on a terminal only
+        from tqdm import tqdm
+        bar = tqdm(total=runs, desc="tuning the PID", unit="run", file=sys.stderr,
+                   disable=None if notify else True, leave=False)
+        try:
+            return tune_pid(plant, reference, warmup, decouple, u0, max_evals,
+                            progress=lambda k, _: bar.update(k - bar.n))
+        finally:
+            bar.close()
+    return tune() if key is None else cache.cached_gains(key, tune)
 
 
 def _with_tuner(cfg, engine, notify):

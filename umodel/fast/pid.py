@@ -10,29 +10,20 @@ table, a test suite or a second command does not tune the same baseline twice.
 
 from __future__ import annotations
 
-import hashlib
-import json
-import os
-import tempfile
 import time
 
 import numpy as np
 
-from .._jitcache import user_cache_root
 from ..control.imc import DIVERGENCE_FACTOR
 from ..control.pid import PIDController, PIDGains
-from ..tuning.pid import tune_pid
 from ..simulation.closed_loop import SimulationResult
 from ..simulation.metrics import tracking_metrics
+from ..tuning.cache import cached_gains, pid_cache_dir, tuning_key
+from ..tuning.pid import tune_pid
 from . import pid_kernels as PK
 from .layout import pack_plant, supports_plant
 
 __all__ = ["simulate_pid_fast", "tune_pid_fast", "pid_supported", "pid_cache_dir"]
-
-#: bump when the tuning procedure changes: cached gains of another version are not used
-_TUNING_VERSION = 1
-
-_MEMORY: dict = {}
 
 
 def pid_supported(controller) -> bool:
@@ -95,56 +86,9 @@ def simulate_pid_fast(plant, controller: PIDController, reference, noise=None, s
         input_names=plant.input_names_or_default(), steps_requested=steps)
 
 
-def pid_cache_dir():
-    """Where tuned gains are kept: ``$UMODEL_CACHE_DIR/pid`` (see
-    :func:`umodel._jitcache.user_cache_root`)."""
-    return user_cache_root() / "pid"
-
-
 def _key(plant, reference, warmup, decouple, u0, max_evals) -> str:
-    PS, PI = pack_plant(plant)
-    h = hashlib.sha256()
-    h.update(json.dumps([_TUNING_VERSION, type(plant).__name__, float(plant.dt), int(warmup),
-                         bool(decouple), int(max_evals)]).encode())
-    for a in (PS, PI, plant.u_min, plant.u_max, reference,
-              np.zeros(0) if u0 is None else u0):
-        a = np.ascontiguousarray(np.asarray(a, float))
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()[:32]
-
-
-def _gains_to_json(g: PIDGains) -> dict:
-    return {"kp": g.kp.tolist(), "ki": g.ki.tolist(), "kd": g.kd.tolist(),
-            "derivative_filter": g.derivative_filter,
-            "decoupler": None if g.decoupler is None else np.asarray(g.decoupler).tolist(),
-            "u0": None if g.u0 is None else np.asarray(g.u0).tolist()}
-
-
-def _gains_from_json(d: dict) -> PIDGains:
-    arr = (lambda v: None if v is None else np.asarray(v, float))
-    return PIDGains(arr(d["kp"]), arr(d["ki"]), arr(d["kd"]), float(d["derivative_filter"]),
-                    arr(d["decoupler"]), arr(d["u0"]))
-
-
-def _read_cached(key):
-    path = pid_cache_dir() / f"{key}.json"
-    try:
-        return _gains_from_json(json.loads(path.read_text(encoding="utf-8")))
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
-def _write_cached(key, gains):
-    folder = pid_cache_dir()
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(_gains_to_json(gains), fh)
-        os.replace(tmp, folder / f"{key}.json")
-    except OSError:       # a read-only cache: the gains are still returned
-        pass
+    return tuning_key("compiled", plant, reference, warmup, decouple, u0, max_evals,
+                      pack_plant(plant))
 
 
 def tune_pid_fast(plant, reference, warmup: int = 0, decouple: bool = True, u0=None,
@@ -167,19 +111,13 @@ def tune_pid_fast(plant, reference, warmup: int = 0, decouple: bool = True, u0=N
                              f"no compiled form of {type(plant).__name__}")
     reference = np.asarray(reference, float)
     key = _key(plant, reference, warmup, decouple, u0, max_evals)
-    if cache:
-        gains = _MEMORY.get(key) or _read_cached(key)
-        if gains is not None:
-            _MEMORY[key] = gains
-            return gains
-    from . import prepare
-    prepare(("pid_loop",), notify)
-    if notify:
-        notify("tuning the PID baseline on the compiled loop (ITAE, about 1 s; kept in "
-               f"{pid_cache_dir()})")
-    gains = tune_pid(plant, reference, warmup, decouple, u0, max_evals,
-                     simulate_fn=simulate_pid_fast)
-    if cache:
-        _MEMORY[key] = gains
-        _write_cached(key, gains)
-    return gains
+
+    def tune():
+        from . import prepare
+        prepare(("pid_loop",), notify)
+        if notify:
+            notify("tuning the PID baseline on the compiled loop (ITAE, about 1 s; kept in "
+                   f"{pid_cache_dir()})")
+        return tune_pid(plant, reference, warmup, decouple, u0, max_evals,
+                        simulate_fn=simulate_pid_fast)
+    return cached_gains(key, tune, cache)

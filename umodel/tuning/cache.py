@@ -1,0 +1,137 @@
+"""Tuned PID gains kept in memory and on disk (``$UMODEL_CACHE_DIR/pid``), so that a table,
+a test suite or a second command does not tune the same baseline twice.
+
+Each entry is one JSON file named by a key. The compiled engine keys a built-in plant by
+its packed arrays (:mod:`umodel.fast.pid`). A plant without a compiled form (a Python
+class or functions, a python-control system, an FMU) is keyed by what it does:
+:func:`response_fingerprint`, its outputs under a fixed probe input as long as the
+tuning run. An edit to such a plant that changes that response tunes anew; one that does
+not (a comment, a renamed variable) keeps the gains.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+
+import numpy as np
+
+from .._jitcache import user_cache_root
+from ..control.pid import PIDGains
+
+__all__ = ["pid_cache_dir", "cached_gains", "response_fingerprint", "TUNING_VERSION"]
+
+#: bump when the tuning procedure changes: cached gains of another version are not used
+TUNING_VERSION = 1
+
+#: gains read or tuned in this process, by key
+MEMORY: dict = {}
+
+#: samples each probe level is held (slow plants move between levels)
+PROBE_HOLD = 10
+
+
+def pid_cache_dir():
+    """Where tuned gains are kept: ``$UMODEL_CACHE_DIR/pid`` (see
+    :func:`umodel._jitcache.user_cache_root`)."""
+    return user_cache_root() / "pid"
+
+
+def hash_arrays(h, arrays) -> None:
+    """Feed each array's shape and float64 bytes to the hash ``h``."""
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a, float))
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+
+
+def response_fingerprint(plant, n: int) -> np.ndarray | None:
+    """The plant's outputs over ``n`` samples (at least one probe level) of a fixed probe
+    input; ``None`` where the plant fails on it (the tuning then reports that).
+
+    The probe is a seeded staircase of levels uniform between the limits, each held
+    :data:`PROBE_HOLD` samples: it reaches every input and any part of the plant that
+    changes within the tuning run's length.
+    """
+    rng = np.random.default_rng(20261217)
+    lo, hi = np.asarray(plant.u_min, float), np.asarray(plant.u_max, float)
+    n = max(int(n), PROBE_HOLD)
+    levels = lo + (hi - lo) * rng.random((n // PROBE_HOLD + 1, len(lo)))
+    out = np.empty((n, plant.p))
+    state = None
+    try:
+        state = plant.initial_state()
+        for k in range(n):
+            out[k] = plant.output(state)
+            state = plant.step(state, levels[k // PROBE_HOLD])
+    except Exception:           # the tuning itself runs the plant and says what is wrong
+        return None
+    finally:
+        if state is not None:
+            try:
+                plant.release(state)
+            except Exception:
+                pass
+    return out
+
+
+def _to_json(g: PIDGains) -> dict:
+    return {"kp": g.kp.tolist(), "ki": g.ki.tolist(), "kd": g.kd.tolist(),
+            "derivative_filter": g.derivative_filter,
+            "decoupler": None if g.decoupler is None else np.asarray(g.decoupler).tolist(),
+            "u0": None if g.u0 is None else np.asarray(g.u0).tolist()}
+
+
+def _from_json(d: dict) -> PIDGains:
+    arr = (lambda v: None if v is None else np.asarray(v, float))
+    return PIDGains(arr(d["kp"]), arr(d["ki"]), arr(d["kd"]), float(d["derivative_filter"]),
+                    arr(d["decoupler"]), arr(d["u0"]))
+
+
+def _read(key: str) -> PIDGains | None:
+    path = pid_cache_dir() / f"{key}.json"
+    try:
+        return _from_json(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _write(key: str, gains: PIDGains) -> None:
+    folder = pid_cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(_to_json(gains), fh)
+        os.replace(tmp, folder / f"{key}.json")
+    except OSError:       # a read-only cache: the gains are still returned
+        pass
+
+
+def cached_gains(key: str, tune, cache: bool = True) -> PIDGains:
+    """The gains kept under ``key``, else ``tune()``'s, then kept (``cache=False``: tune
+    anew and keep nothing)."""
+    if not cache:
+        return tune()
+    gains = MEMORY.get(key) or _read(key)
+    if gains is None:
+        gains = tune()
+        _write(key, gains)
+    MEMORY[key] = gains
+    return gains
+
+
+def tuning_key(kind: str, plant, reference, warmup, decouple, u0, max_evals,
+               arrays=()) -> str:
+    """The cache key of one tuning: the procedure's version, ``kind`` (who keyed the
+    plant), the plant's class, step, limits and ``arrays``, the tuning reference and the
+    settings."""
+    h = hashlib.sha256()
+    h.update(json.dumps([TUNING_VERSION, kind, type(plant).__module__,
+                         type(plant).__qualname__, float(plant.dt), int(warmup),
+                         bool(decouple), int(max_evals)]).encode())
+    hash_arrays(h, (plant.u_min, plant.u_max, reference,
+                    np.zeros(0) if u0 is None else u0, *arrays))
+    return h.hexdigest()[:32]
