@@ -598,3 +598,34 @@ def test_the_compiled_controller_keeps_the_protocol_too():
     assert a.regressors is not None and isinstance(ctl, umodel.Controller)
     ref = umodel.simulate(plant, umodel.default_controller(plant, hold=200, seed=1), r)
     np.testing.assert_allclose(a.inputs, ref.inputs, atol=1e-9)
+
+
+def test_a_plant_whose_output_turns_nan_mid_run_is_named_as_the_reason(tmp_path, run_cli):
+    """The simulator stops where the plant's own output is not finite (closed_loop.py);
+    exit status 1, and the one line says that the plant did it, at which sample, and how
+    much of the run there is."""
+    (tmp_path / "leaky.py").write_text(
+        "import numpy as np\nfrom umodel.plants import FunctionPlant\n"
+        "def make():\n"
+        "    return FunctionPlant(lambda x, u: np.array([np.nan if x[0] > 0.3 else "
+        "0.5 * x[0] + u[0]]), lambda x: np.array([x[0]]), x0=[0.0], u_min=[0.0], "
+        "u_max=[1.0])\n")
+    cfg = _write(tmp_path, """
+        steps = 300
+        [plant]
+        type = "python"
+        factory = "leaky:make"
+        [reference]
+        type = "sine"
+        offset = [0.2]
+        amplitude = [0.2]
+        period = 50
+    """)
+    status, out, err = run_cli("simulate", cfg, "--json")
+    s = json.loads(out)
+    assert status == 1 and s["diverged"] and s["steps_run"] < 300
+    assert err.strip().splitlines() == [
+        f"umodel simulate: failed: the run's results are invalid (the plant's output was "
+        f"not finite, or beyond the divergence bound 1e+06 (1 + max |r|), at sample "
+        f"{s['steps_run']}: the run stopped after {s['steps_run']} of 300 samples; some "
+        f"metrics are not finite numbers)"]

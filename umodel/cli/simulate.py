@@ -9,6 +9,7 @@ import sys
 
 from ..config import load_config
 from ..config.run import MAX_STEPS
+from ..control.imc import DIVERGENCE_FACTOR
 from .common import (LOG_FORMATS, check_output_path, print_json, replaced_atomically,
                      write_log)
 
@@ -105,6 +106,12 @@ def main(args: argparse.Namespace) -> int:
 def invalid_reason(s: dict) -> str:
     """Why a summary is ``invalid`` (docs/contract.md section 2), in words."""
     why = []
+    run, steps = s.get("steps_run"), s.get("steps")
+    if s.get("diverged") and run is not None and steps is not None and run < steps:
+        # the simulator stops when the plant's own output leaves the finite range
+        why.append(f"the plant's output was not finite, or beyond the divergence bound "
+                   f"{DIVERGENCE_FACTOR:g} (1 + max |r|), at sample {run}: the run stopped "
+                   f"after {run} of {steps} samples")
     if s.get("rejected_samples"):
         why.append(f"{s['rejected_samples']} of {s['steps_run']} measurements were not "
                    f"finite and were rejected")

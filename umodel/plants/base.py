@@ -115,7 +115,7 @@ def simulated_steady_state(plant, u, max_steps: int = SETTLE_MAX_STEPS,
             y = np.asarray(plant.output(state), float)
             if not np.all(np.isfinite(y)):
                 raise UnreachableError(f"{plant.kind}: the output is not finite after "
-                                       f"{t} samples at the constant input "
+                                       f"{t} sample{'s' * (t != 1)} at the constant input "
                                        f"{np.round(u, 6).tolist()}: no steady state")
             if t % window == 0:
                 marks.append(y)
