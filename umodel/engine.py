@@ -218,40 +218,10 @@ def pid_tuner(engine: str = "auto", notify: Notify = None) -> Callable:
             why_python = f"no compiled form of the {type(plant).__name__} plant"
         else:
             why_python = why
-        return _tune_pid_python(plant, reference, warmup, decouple, notify, why_python,
-                                **kwargs)
+        from .tuning.cache import tune_pid_cached
+        return tune_pid_cached(plant, reference, warmup, decouple, notify=notify,
+                               why=why_python, **kwargs)
     return tune
-
-
-def _tune_pid_python(plant, reference, warmup, decouple, notify, why, u0=None,
-                     max_evals=150):
-    """:func:`~umodel.tuning.pid.tune_pid` on the Python reference engine, with a line and
-    a progress bar, keyed by the plant's response (:mod:`umodel.tuning.cache`)."""
-    import numpy as np
-
-    from .tuning import cache
-    from .tuning.pid import GRID_POINTS, tune_pid
-    reference = np.asarray(reference, float)
-    n = len(reference) - 1
-    probe = cache.response_fingerprint(plant, n)
-    key = None if probe is None else cache.tuning_key(
-        "response", plant, reference, warmup, decouple, u0, max_evals, (probe,))
-
-    def tune():
-        runs = GRID_POINTS + max_evals
-        if notify:
-            notify(f"tuning the PID on the Python reference engine ({why}): up to {runs} "
-                   f"closed-loop runs of {n} samples, kept in {cache.pid_cache_dir()}")
-        # the project's progress bar (tqdm, as reproduce and sweep), on a terminal only
-        from tqdm import tqdm
-        bar = tqdm(total=runs, desc="tuning the PID", unit="run", file=sys.stderr,
-                   disable=None if notify else True, leave=False)
-        try:
-            return tune_pid(plant, reference, warmup, decouple, u0, max_evals,
-                            progress=lambda k, _: bar.update(k - bar.n))
-        finally:
-            bar.close()
-    return tune() if key is None else cache.cached_gains(key, tune)
 
 
 def _with_tuner(cfg, engine, notify):

@@ -12,7 +12,7 @@ from ..control.pid import PIDController, PIDGains, static_decoupler
 from ..errors import ConfigError, UnreachableError
 from ..model import UModel
 from ..signals import steps as steps_reference
-from ..tuning.pid import tune_pid
+from ..tuning.cache import tune_pid_cached
 from .schema import Table
 
 __all__ = ["default_controller", "make_controller", "controller_rng", "make_pid",
@@ -96,10 +96,11 @@ def default_controller(plant, hold: int | None = None, seed: int = 0, **override
 
 
 def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDController:
-    """A PID from explicit gains, or tuned by :func:`tune_pid` (or the plant's own tuner).
+    """A PID from explicit gains, or tuned by :func:`tuned_pid`.
 
-    ``spec["tuner"]``, if given, replaces :func:`tune_pid` (same arguments; the compiled
-    engine's :func:`umodel.fast.tune_pid_fast` through :func:`umodel.engine.pid_tuner`).
+    ``spec["tuner"]``, if given, replaces :func:`~umodel.tuning.cache.tune_pid_cached`
+    (same arguments; the compiled engine's :func:`umodel.fast.tune_pid_fast` through
+    :func:`umodel.engine.pid_tuner`).
     """
     if "kp" in spec:
         gains = PIDGains(spec["kp"], spec["ki"], spec["kd"], spec["derivative_filter"])
@@ -116,7 +117,8 @@ def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDContro
 def tuned_pid(plant, reference, warmup, decouple=True, tune=None) -> PIDGains:
     """The project's tuned baseline: the plant's own tuner if it has one, else ITAE over
     :func:`pid_tuning_reference` (steps between steady states of the operating range);
-    ``tune`` (default :func:`tune_pid`) does the tuning.
+    ``tune`` (default :func:`~umodel.tuning.cache.tune_pid_cached`, the reference
+    :func:`~umodel.tuning.pid.tune_pid` with its gains kept) does the tuning.
 
     Raises
     ------
@@ -125,7 +127,7 @@ def tuned_pid(plant, reference, warmup, decouple=True, tune=None) -> PIDGains:
         settle there): fixed gains cannot be tuned over that range, and the tuner says so
         rather than tune on something else.
     """
-    tune = tune_pid if tune is None else tune
+    tune = tune_pid_cached if tune is None else tune
     from ..tuning import PID_TUNERS
     tuner = PID_TUNERS.get(getattr(plant, "kind", None))
     if tuner is not None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import tempfile
 
 import numpy as np
@@ -21,7 +22,8 @@ import numpy as np
 from .._jitcache import user_cache_root
 from ..control.pid import PIDGains
 
-__all__ = ["pid_cache_dir", "cached_gains", "response_fingerprint", "TUNING_VERSION"]
+__all__ = ["TUNING_VERSION", "cached_gains", "pid_cache_dir", "response_fingerprint",
+           "tune_pid_cached"]
 
 #: bump when the tuning procedure changes: cached gains of another version are not used
 TUNING_VERSION = 1
@@ -135,3 +137,35 @@ def tuning_key(kind: str, plant, reference, warmup, decouple, u0, max_evals,
     hash_arrays(h, (plant.u_min, plant.u_max, reference,
                     np.zeros(0) if u0 is None else u0, *arrays))
     return h.hexdigest()[:32]
+
+
+def tune_pid_cached(plant, reference, warmup: int = 0, decouple: bool = True, u0=None,
+                    max_evals: int = 150, notify=None, why: str | None = None) -> PIDGains:
+    """:func:`~umodel.tuning.pid.tune_pid` on the Python reference engine, kept under the
+    plant's response (:func:`response_fingerprint`) with the tuning reference and
+    settings. A tuning that is not kept yet tells ``notify`` (if given) how many
+    closed-loop runs it takes at most, ``why`` the Python engine runs it, and shows a
+    progress bar on a terminal."""
+    from .pid import GRID_POINTS, tune_pid
+    reference = np.asarray(reference, float)
+    n = len(reference) - 1
+    probe = response_fingerprint(plant, n)
+    key = None if probe is None else tuning_key(
+        "response", plant, reference, warmup, decouple, u0, max_evals, (probe,))
+
+    def tune():
+        runs = GRID_POINTS + max_evals
+        if notify:
+            notify(f"tuning the PID on the Python reference engine"
+                   f"{f' ({why})' if why else ''}: up to {runs} closed-loop runs of {n} "
+                   f"samples, kept in {pid_cache_dir()}")
+        # the project's progress bar (tqdm, as reproduce and sweep), on a terminal only
+        from tqdm import tqdm
+        bar = tqdm(total=runs, desc="tuning the PID", unit="run", file=sys.stderr,
+                   disable=None if notify else True, leave=False)
+        try:
+            return tune_pid(plant, reference, warmup, decouple, u0, max_evals,
+                            progress=lambda k, _: bar.update(k - bar.n))
+        finally:
+            bar.close()
+    return tune() if key is None else cached_gains(key, tune)
