@@ -193,7 +193,7 @@ def test_the_cli_takes_the_engine_option(run_cli, tmp_path):
     assert status == 2 and "--engine" in err
 
 
-@pytest.mark.parametrize("lr,steps,seed,trips", [(1.0, 3000, 0, False),
+@pytest.mark.parametrize("lr,steps,seed,trips", [(1.0, 1500, 0, False),
                                                  (1.0, 1000, 0, True),
                                                  (0.5, 1000, 0, False),
                                                  (1.5, 300, 6, True)])

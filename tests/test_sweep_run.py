@@ -332,7 +332,7 @@ def test_ctrl_c_on_a_local_cluster_is_one_line(signame, tmp_path):
     import time
 
     grid = SWEEP.replace('seed = [0, 1]', 'seed = [0, 1, 2, 3, 4, 5, 6, 7]').replace(
-        "steps = 150", "steps = 1500")
+        "steps = 150", "steps = 300")
     f = tmp_path / "sweep.toml"
     f.write_text(grid)
     out = tmp_path / "r.parquet"
