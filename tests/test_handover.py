@@ -35,21 +35,34 @@ def test_fires_when_half_the_window_is_on_a_limit_and_the_mean_error_is_large():
         == [False, False, False, True]
 
 
-@pytest.mark.parametrize("samples", [
-    [(0.0, 0.5), (0.2, 0.5), (0.5, 0.5), (-1.0, 0.5)],       # 1 of 4 on a limit
-    [(1.0, 0.1), (0.0, 0.1), (1.0, 0.1), (-1.0, 0.1)],       # mean error = tolerance
-    [(1.0, 0.9)] * 8,           # resting on a limit (pinned, S2): the supervisor's S3
+@pytest.mark.parametrize("samples,u_before", [
+    ([(0.0, 0.5), (0.2, 0.5), (0.5, 0.5), (-1.0, 0.5)], 0.3),     # 1 of 4 on a limit
+    ([(1.0, 0.1), (0.9, 0.1), (1.0, 0.1), (0.9, 0.1)], 0.9),      # mean error = tolerance
+    ([(1.0, 0.9)] * 8, 1.0),    # resting on a limit (pinned, S2): the supervisor's S3
+    ([(0.3, 0.0), (-0.3, 0.0)] * 4, -0.3),  # moves of 0.3 of the range: below CHATTER
 ])
-def test_does_not_fire_on_a_loop_that_is_off_its_limits_tracks_or_is_pinned(samples):
-    assert not any(feed(watch(), samples))
+def test_does_not_fire_on_a_loop_that_is_off_its_limits_tracks_or_is_pinned(samples,
+                                                                            u_before):
+    assert not any(feed(watch(), samples, u_before=u_before))
 
 
 def test_the_window_slides():
-    # four tracking samples from limit to limit, then large errors: it fires once the
-    # mean of the last four exceeds 0.1 (0.4 / 4 at the fifth sample is not above it;
-    # 0.8 / 4 at the sixth is)
-    out = feed(watch(), [(1.0, 0.0), (-1.0, 0.0)] * 2 + [(1.0, 0.4), (-1.0, 0.4)])
+    # four tracking samples on and just off a limit (half of them on it), then large
+    # errors: it fires once the mean of the last four exceeds 0.1 (0.4 / 4 at the fifth
+    # sample is not above it; 0.8 / 4 at the sixth is)
+    out = feed(watch(), [(1.0, 0.0), (0.9, 0.0)] * 2 + [(1.0, 0.4), (0.9, 0.4)],
+               u_before=0.9)
     assert out == [False] * 5 + [True]
+
+
+def test_fires_when_the_inverse_chatters_whatever_the_error():
+    # S5: moves of 0.8 of the input's range (2) every sample, off the limits, with no
+    # tracking error: the mean move 0.8 / 2 = 0.4 exceeds CHATTER (0.35) once the window
+    # of 4 is full
+    from umodel.control.supervisor import CHATTER
+    assert CHATTER == 0.35
+    assert feed(watch(), [(0.8, 0.0), (-0.8, 0.0)] * 3, u_before=-0.8) \
+        == [False, False, False, True, True, True]
 
 
 def watched(options, Y, U, R, ex, rej, n0, lo, hi):
@@ -94,6 +107,26 @@ def test_handover_at_on_a_record_is_the_watch_sample_by_sample(seed):
     Y[rej] = np.nan
     want = watched(opts, Y, U, R, ex, rej, 30, lo, hi)
     assert handover_at(opts, Y, U, R, ex, rej, 30, lo, hi) == want
+
+
+@pytest.mark.parametrize("swing, fires", [(0.8, True), (0.3, False)])
+def test_handover_at_finds_the_chatter_the_watch_finds(swing, fires):
+    """S5 on a record with no tracking error and no input on a limit: inputs swinging by
+    ``swing`` of their range every sample hand over (0.8 > CHATTER = 0.35) or not (0.3),
+    at the same sample for the vectorised search as for the watch."""
+    T, n0 = 300, 30
+    lo, hi = np.array([-1.0, 0.0]), np.array([1.0, 2.0])
+    mid, half = (lo + hi) / 2, swing * (hi - lo) / 2
+    U = mid + half * np.where(np.arange(T) % 2 == 0, 1.0, -1.0)[:, None]
+    Y = np.zeros((T, 2))
+    Y[:n0] = np.linspace(-1, 1, n0)[:, None]          # the start-up's output range: 2
+    ex, rej = np.arange(T) < n0, np.zeros(T, bool)
+    opts = SupervisorOptions(handover_window=50)
+    want = watched(opts, Y, U, Y, ex, rej, n0, lo, hi)
+    assert (want is not None) == fires
+    assert handover_at(opts, Y, U, Y, ex, rej, n0, lo, hi) == want
+    if fires:      # the window is full at its 50th sample: t = n0 + 1, ..., n0 + 50
+        assert want == n0 + 50
 
 
 #: a SISO Hammerstein plant with a zero at z = 2 (b0 + b1 z^-1, b0 = -0.5, b1 = 1.0): its

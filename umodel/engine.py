@@ -17,10 +17,10 @@ tuner) asks this module, so the choice is made in one place:
     ``fast`` where it covers the run, else ``python``, with one line through ``notify``
     saying why.
 
-**The hand-over (S4 of :mod:`umodel.control.supervisor`).** The supervisor of the
+**The hand-over (S4, S5 of :mod:`umodel.control.supervisor`).** The supervisor of the
 default controller (RLS: :func:`umodel.control.imc.hands_over`) hands over to the
 receding horizon when the one-step inverse keeps an input on a limit with the error
-persisting. The kernels have no horizon: a compiled run
+persisting, or chatters. The kernels have no horizon: a compiled run
 is searched for that sample afterwards (:func:`~umodel.control.supervisor.handover_at`,
 the controller's own test on the recorded values), and a run where it comes is run again
 on the Python engine from the start, with one line through ``notify``; the Python run

@@ -42,9 +42,9 @@ by default, the ``supervisor`` on (compiled in :mod:`umodel.fast` as well):
   inverse's input is one of its starts.
 * ``supervisor`` (:mod:`umodel.control.supervisor`): a persisting tracking error while
   the loop is stuck starts a short re-excitation and re-opens the RLS covariance (S1-S3);
-  a one-step inverse that keeps an input on a limit with the error persisting hands over
-  to the receding horizon, ``N = supervisor.handover``, for the rest of the run (S4;
-  with RLS, :func:`hands_over`).
+  a one-step inverse that keeps an input on a limit with the error persisting, or that
+  chatters, hands over to the receding horizon, ``N = supervisor.handover``, for the
+  rest of the run (S4, S5; with RLS, :func:`hands_over`).
 
 On a target the model holds out of reach, the inverse returns the input of least
 residual within the limits (the closest reachable output, a best-effort input), and

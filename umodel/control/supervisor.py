@@ -54,7 +54,14 @@ resting input, so with it on a target out of reach can hand over). When the wind
 full, at least half of its samples have an input on a limit and its mean error exceeds
 ``tolerance``, the controller hands over, once and for the rest of the run, to the
 receding-horizon controller of :mod:`umodel.control.horizon` with ``N = handover`` and
-the move weight :data:`HANDOVER_MOVE_WEIGHT` (``handover = 0``: never). Only an RLS
+the move weight :data:`HANDOVER_MOVE_WEIGHT` (``handover = 0``: never). It hands over
+the same way, whatever the error, when the inverse chatters: the window's mean of
+``max_k |U_k(t-1) - U_k(t-2)| / (u_max,k - u_min,k)`` exceeds :data:`CHATTER`       (S5)
+(a slow plant, whose one-step inverse asks for most of the input range each sample to
+correct an error that noise renews; ``benchmarks/chatter_windows.py``: the largest mean
+over 100 samples is at most 0.071 on the heat exchanger and 0.267 on np3-cubic, runs
+that track, against 0.38-0.86 on the loops S5 hands over: docs/results-literature.md).
+Only an RLS
 controller hands over (:func:`umodel.control.imc.hands_over`): the LMS and NLMS loops
 are those whose rates the paper bounds (Eq. 28, Eq. 36) for the IMC loop with the
 one-step inverse, and a horizon is not that loop; on the heat exchanger with NLMS, a
@@ -85,7 +92,8 @@ from ..params import check_fields, param
 
 __all__ = ["SupervisorOptions", "Supervisor", "supervisor_observe", "supervisor_state",
            "pool_size", "HandoverWatch", "handover_at", "output_range", "tracking_error",
-           "is_pinned", "STILL", "PROGRESS", "POOL_INTERVENTIONS", "HANDOVER_MOVE_WEIGHT"]
+           "is_pinned", "input_move", "STILL", "PROGRESS", "CHATTER", "POOL_INTERVENTIONS",
+           "HANDOVER_MOVE_WEIGHT"]
 
 #: an input counts as not moving when it moved at most this fraction of its range
 STILL = 1e-3
@@ -93,6 +101,9 @@ STILL = 1e-3
 PROGRESS = 0.8
 #: the pool of re-excitation levels holds the levels of this many interventions
 POOL_INTERVENTIONS = 32
+#: (S5) the one-step inverse chatters: its inputs move by more than this fraction of
+#: their range a sample, on average over the hand-over window
+CHATTER = 0.35
 #: ``lambda`` of (H1) for the horizon the supervisor hands over to (S4): the value of
 #: the horizon rows of docs/results-literature.md
 HANDOVER_MOVE_WEIGHT = 0.01
@@ -119,6 +130,12 @@ def is_pinned(u_prev, u_prev2, u_min, u_max):
     same_limit = (((u_prev <= u_min) & (u_prev2 <= u_min))
                   | ((u_prev >= u_max) & (u_prev2 >= u_max)))
     return np.all(still | same_limit, axis=-1)
+
+
+def input_move(u_prev, u_prev2, u_min, u_max):
+    """(S5) over the last axis: the largest move ``|U_k(t-1) - U_k(t-2)|`` of an input,
+    as a fraction of its range."""
+    return np.max(np.abs(u_prev - u_prev2) / (u_max - u_min), axis=-1)
 
 
 def supervisor_state() -> np.ndarray:
@@ -179,10 +196,11 @@ class SupervisorOptions:
                        max=1_000_000)
     handover: int = param(30, doc="`N` of the receding horizon the controller hands over "
                           "to when the one-step inverse keeps an input on a limit with "
-                          "the error persisting (S4; with RLS only); 0: never",
+                          "the error persisting (S4) or chatters (S5; with RLS only); "
+                          "0: never",
                           min=0, max=1000)
-    handover_window: int = param(100, doc="closed-loop samples the hand-over test (S4) "
-                                 "looks back over", min=2, max=1_000_000)
+    handover_window: int = param(100, doc="closed-loop samples the hand-over tests (S4, "
+                                 "S5) look back over", min=2, max=1_000_000)
 
     def __post_init__(self):
         check_fields(self)
@@ -270,6 +288,7 @@ class HandoverWatch:
         self.u_max = np.asarray(u_max, float)
         self._on = np.zeros(self.window, bool)
         self._eps = np.zeros(self.window)
+        self._move = np.zeros(self.window)
         self._n = 0
         self._pinned_eps = None       # the error when the loop was last pinned (S2)
 
@@ -295,9 +314,13 @@ class HandoverWatch:
         k = self._n % self.window
         self._on[k] = bool(np.any((u <= self.u_min) | (u >= self.u_max)))
         self._eps[k] = eps
+        self._move[k] = input_move(u, np.asarray(u_prev2, float), self.u_min, self.u_max)
         self._n += 1
-        return (self._n >= self.window and 2 * int(np.count_nonzero(self._on)) >= self.window
-                and math.fsum(self._eps) > self.tolerance * self.window)           # S4
+        if self._n < self.window:
+            return False
+        return ((2 * int(np.count_nonzero(self._on)) >= self.window
+                 and math.fsum(self._eps) > self.tolerance * self.window)           # S4
+                or math.fsum(self._move) > CHATTER * self.window)                  # S5
 
 
 def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting, rejected,
@@ -351,17 +374,22 @@ def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting
     first = np.maximum.accumulate(np.where(pin & fresh, np.arange(t.size), 0))
     enter = ~pin | (eps > eps[first] + options.tolerance)
     on = np.any((u1 <= lo) | (u1 >= hi), axis=1)[enter]
+    move = input_move(u1, u2, lo, hi)[enter]                                         # S5
     eps, t = eps[enter], t[enter]
     W = int(options.handover_window)
     if t.size < W:
         return None
-    count = np.cumsum(on)
-    count = count[W - 1:] - np.concatenate([[0], count[:-W]])
-    total = np.cumsum(eps)
-    window = total[W - 1:] - np.concatenate([[0.0], total[:-W]])
-    limit = options.tolerance * W
-    slack = 1e-9 * (1.0 + total[-1])         # beyond the rounding of the running sums
-    for j in np.flatnonzero((2 * count >= W) & (window > limit - slack)):
-        if math.fsum(eps[j:j + W]) > limit:
+
+    def windows(x):
+        c = np.cumsum(x)
+        return c[W - 1:] - np.concatenate([[0], c[:-W]]), 1e-9 * (1.0 + abs(c[-1]))
+    count, _ = windows(on)
+    err, slack_e = windows(eps)              # slack: beyond the running sums' rounding
+    moved, slack_m = windows(move)
+    limit, chatter = options.tolerance * W, CHATTER * W
+    for j in np.flatnonzero(((2 * count >= W) & (err > limit - slack_e))
+                            | (moved > chatter - slack_m)):
+        if (2 * count[j] >= W and math.fsum(eps[j:j + W]) > limit) or \
+                math.fsum(move[j:j + W]) > chatter:
             return int(t[j + W - 1])
     return None
