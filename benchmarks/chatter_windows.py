@@ -1,14 +1,15 @@
 """How much the one-step inverse's input moves on the benchmarks: the measurements behind
-the chatter test (S5 of umodel/control/supervisor.py, ``CHATTER``).
+the chatter test (S5 of umodel/control/supervisor.py, ``supervisor_handover_chatter``).
 
     python benchmarks/chatter_windows.py [--set literature|heat-exchanger] [--seeds 3]
 
-Each run is the default controller with S5 off (``CHATTER`` set to infinity here: the
-default as it was without it), on the protocol of ``benchmarks/literature.py`` or of
+Each run is the default controller with S5 off (``supervisor_handover_chatter = 0``:
+the default as it was without it), on the protocol of ``benchmarks/literature.py`` or of
 ``benchmarks/heat_exchanger_seeds.py``. Per run it prints the largest mean, over windows
 of ``handover_window`` (100) consecutive closed-loop samples before any hand-over (S4)
 and without an excitation, of ``max_k |U_k(t) - U_k(t-1)| / (u_max,k - u_min,k)``, and
-the run's relative RMSE. S5 hands over where the watch's window mean exceeds ``CHATTER``.
+the run's relative RMSE. S5 hands over where the watch's window mean exceeds
+``handover_chatter`` (0.35).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import copy
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +44,14 @@ def largest_window_move(res, u_min, u_max) -> float:
     return best
 
 
+def without_s5(ctrl):
+    """The fresh controller ``ctrl`` with the chatter hand-over (S5) off."""
+    ctrl.config = replace(ctrl.config, supervisor=replace(ctrl.config.supervisor,
+                                                          handover_chatter=0.0))
+    ctrl.reset()
+    return ctrl
+
+
 def rel(res) -> float:
     return max(v for v in res.summary()["relative_rmse"] if v is not None)
 
@@ -52,7 +62,6 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=None,
                     help="seeds per plant (literature: 3; heat exchanger: 20)")
     a = ap.parse_args(argv)
-    supervisor.CHATTER = float("inf")          # the default without S5
     from umodel.engine import simulate
     print(f"# largest mean input move over {W} closed-loop samples (S5 off)\n")
     print("| plant | seed | largest window mean move | max rel. RMSE | handover at (S4) |")
@@ -66,7 +75,8 @@ def main(argv=None) -> int:
                 plant = make_plant(setup["plant"])
                 ref, inputs = L.reference_for(plant, setup, seed)
                 noise = L.noise_for(ref, setup["steps"], seed)
-                ctrl = L.make_controller(plant, "default", setup, ref, inputs, seed)
+                ctrl = without_s5(L.make_controller(plant, "default", setup, ref, inputs,
+                                                    seed))
                 res = simulate(plant, ctrl, ref, noise, setup["steps"], warmup=setup["hold"],
                                record_parameters=False)
                 print(f"| {case} | {seed} | {largest_window_move(res, plant.u_min, plant.u_max):.3f}"
@@ -81,8 +91,8 @@ def main(argv=None) -> int:
             data["seed"] = seed
             cfg = parse_config(data)
             b = build(cfg)
-            res = simulate(b.plant, b.controller, b.reference, b.noise, cfg.steps, b.warmup,
-                           False)
+            res = simulate(b.plant, without_s5(b.controller), b.reference, b.noise, cfg.steps,
+                           b.warmup, False)
             print(f"| heat-exchanger | {seed} | "
                   f"{largest_window_move(res, b.plant.u_min, b.plant.u_max):.3f} | "
                   f"{rel(res):.3f} | {res.info.get('handover_at') or '-'} |", flush=True)

@@ -71,7 +71,8 @@ def watched(options, Y, U, R, ex, rej, n0, lo, hi):
     start = Y[:n0][~rej[:n0]]
     y_range = (np.ptp(start, axis=0) if len(start) else np.zeros(Y.shape[1]))
     y_range = np.where(y_range > 0, y_range, 1.0)
-    w = HandoverWatch(options.handover_window, options.tolerance, lo, hi)
+    w = HandoverWatch(options.handover_window, options.tolerance, lo, hi,
+                      options.handover_chatter)
     prev = prev2 = None
     for t in range(len(Y)):
         if rej[t]:
@@ -109,11 +110,13 @@ def test_handover_at_on_a_record_is_the_watch_sample_by_sample(seed):
     assert handover_at(opts, Y, U, R, ex, rej, 30, lo, hi) == want
 
 
-@pytest.mark.parametrize("swing, fires", [(0.8, True), (0.3, False)])
-def test_handover_at_finds_the_chatter_the_watch_finds(swing, fires):
+@pytest.mark.parametrize("swing, chatter, fires", [(0.8, 0.35, True), (0.3, 0.35, False),
+                                                   (0.8, 0.0, False)])
+def test_handover_at_finds_the_chatter_the_watch_finds(swing, chatter, fires):
     """S5 on a record with no tracking error and no input on a limit: inputs swinging by
-    ``swing`` of their range every sample hand over (0.8 > CHATTER = 0.35) or not (0.3),
-    at the same sample for the vectorised search as for the watch."""
+    ``swing`` of their range every sample hand over (0.8 > handover_chatter = 0.35) or
+    not (0.3; or with handover_chatter = 0, S5 off), at the same sample for the
+    vectorised search as for the watch."""
     T, n0 = 300, 30
     lo, hi = np.array([-1.0, 0.0]), np.array([1.0, 2.0])
     mid, half = (lo + hi) / 2, swing * (hi - lo) / 2
@@ -121,7 +124,7 @@ def test_handover_at_finds_the_chatter_the_watch_finds(swing, fires):
     Y = np.zeros((T, 2))
     Y[:n0] = np.linspace(-1, 1, n0)[:, None]          # the start-up's output range: 2
     ex, rej = np.arange(T) < n0, np.zeros(T, bool)
-    opts = SupervisorOptions(handover_window=50)
+    opts = SupervisorOptions(handover_window=50, handover_chatter=chatter)
     want = watched(opts, Y, U, Y, ex, rej, n0, lo, hi)
     assert (want is not None) == fires
     assert handover_at(opts, Y, U, Y, ex, rej, n0, lo, hi) == want

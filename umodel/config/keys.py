@@ -81,6 +81,7 @@ IMC_KEYS: dict[str, tuple[str, ...]] = {
     "supervisor_steps": ("supervisor", "steps"),
     "supervisor_handover": ("supervisor", "handover"),
     "supervisor_handover_window": ("supervisor", "handover_window"),
+    "supervisor_handover_chatter": ("supervisor", "handover_chatter"),
 }
 
 #: ``[controller] type = "pid"`` keys and their documentation (the PID's own reader is

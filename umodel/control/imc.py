@@ -326,7 +326,8 @@ class UModelIMC:
         self.handover_at = None
         if hands_over(cfg):
             self._watch = HandoverWatch(cfg.supervisor.handover_window,
-                                        cfg.supervisor.tolerance, self.u_min, self.u_max)
+                                        cfg.supervisor.tolerance, self.u_min, self.u_max,
+                                        cfg.supervisor.handover_chatter)
         self._prev_exciting = True
         self._structure_pending = cfg.structure == "select"
         self.structure_choice = None

@@ -56,7 +56,7 @@ full, at least half of its samples have an input on a limit and its mean error e
 receding-horizon controller of :mod:`umodel.control.horizon` with ``N = handover`` and
 the move weight :data:`HANDOVER_MOVE_WEIGHT` (``handover = 0``: never). It hands over
 the same way, whatever the error, when the inverse chatters: the window's mean of
-``max_k |U_k(t-1) - U_k(t-2)| / (u_max,k - u_min,k)`` exceeds :data:`CHATTER`       (S5)
+``max_k |U_k(t-1) - U_k(t-2)| / (u_max,k - u_min,k)`` exceeds ``handover_chatter`` (S5)
 (a slow plant, whose one-step inverse asks for most of the input range each sample to
 correct an error that noise renews; ``benchmarks/chatter_windows.py``: the largest mean
 over 100 samples is at most 0.071 on the heat exchanger and 0.267 on np3-cubic, runs
@@ -201,6 +201,10 @@ class SupervisorOptions:
                           min=0, max=1000)
     handover_window: int = param(100, doc="closed-loop samples the hand-over tests (S4, "
                                  "S5) look back over", min=2, max=1_000_000)
+    handover_chatter: float = param(CHATTER, doc="mean input move over the hand-over "
+                                    "window, as a fraction of the input range a sample, "
+                                    "above which the one-step inverse chatters and the "
+                                    "controller hands over (S5); 0: never", min=0.0)
 
     def __post_init__(self):
         check_fields(self)
@@ -281,9 +285,11 @@ class HandoverWatch:
     u_min, u_max : (m,) arrays
     """
 
-    def __init__(self, window: int, tolerance: float, u_min, u_max):
+    def __init__(self, window: int, tolerance: float, u_min, u_max,
+                 chatter: float = CHATTER):
         self.window = int(window)
         self.tolerance = float(tolerance)
+        self.chatter = float(chatter)
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
         self._on = np.zeros(self.window, bool)
@@ -320,7 +326,8 @@ class HandoverWatch:
             return False
         return ((2 * int(np.count_nonzero(self._on)) >= self.window
                  and math.fsum(self._eps) > self.tolerance * self.window)           # S4
-                or math.fsum(self._move) > CHATTER * self.window)                  # S5
+                or (self.chatter > 0
+                    and math.fsum(self._move) > self.chatter * self.window))        # S5
 
 
 def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting, rejected,
@@ -386,7 +393,8 @@ def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting
     count, _ = windows(on)
     err, slack_e = windows(eps)              # slack: beyond the running sums' rounding
     moved, slack_m = windows(move)
-    limit, chatter = options.tolerance * W, CHATTER * W
+    limit = options.tolerance * W
+    chatter = options.handover_chatter * W if options.handover_chatter > 0 else np.inf
     for j in np.flatnonzero(((2 * count >= W) & (err > limit - slack_e))
                             | (moved > chatter - slack_m)):
         if (2 * count[j] >= W and math.fsum(eps[j:j + W]) > limit) or \

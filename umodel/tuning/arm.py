@@ -27,10 +27,17 @@ __all__ = ["default_arm_controller", "paper_arm_controller", "tune_arm_pid", "pi
 
 
 def default_arm_controller(arm=None) -> IMCConfig:
-    """The project's recommended U-model IMC for the arm (see docs/robot-arm.md)."""
+    """The project's recommended U-model IMC for the arm (see docs/robot-arm.md).
+
+    The chatter hand-over (S5 of :mod:`umodel.control.supervisor`) is off: at the arm's
+    0.1 s its one-step inverse moves the duty a lot from sample to sample yet settles
+    each joint on its target, and the receding horizon S5 would hand over to trades that
+    steady accuracy for a lower RMSE."""
+    from ..control.supervisor import SupervisorOptions
     return IMCConfig(degree=1, a0=A0Spec(kind="arx", output_lags=2, input_lags=1),
                      estimator="rls", learning_rate=0.999, feedback_filter=1.0,
-                     newton=NewtonOptions(restarts=False))
+                     newton=NewtonOptions(restarts=False),
+                     supervisor=SupervisorOptions(handover_chatter=0.0))
 
 
 def paper_arm_controller(arm=None) -> IMCConfig:
