@@ -56,9 +56,9 @@ def test_the_window_slides():
 
 
 def test_fires_when_the_inverse_chatters_whatever_the_error():
-    # S5: moves of 0.8 of the input's range (2) every sample, off the limits, with no
-    # tracking error: the mean move 0.8 / 2 = 0.4 exceeds CHATTER (0.35) once the window
-    # of 4 is full
+    # S5: moves from 0.8 to -0.8 and back, 1.6 of the input's range of 2 = 0.8 of it,
+    # every sample, off the limits, with no tracking error: above CHATTER (0.35) once the
+    # window of 4 is full
     from umodel.control.supervisor import CHATTER
     assert CHATTER == 0.35
     assert feed(watch(), [(0.8, 0.0), (-0.8, 0.0)] * 3, u_before=-0.8) \
@@ -110,7 +110,8 @@ def test_handover_at_on_a_record_is_the_watch_sample_by_sample(seed):
     assert handover_at(opts, Y, U, R, ex, rej, 30, lo, hi) == want
 
 
-@pytest.mark.parametrize("swing, chatter, fires", [(0.8, 0.35, True), (0.3, 0.35, False),
+@pytest.mark.parametrize("swing, chatter, fires", [(0.8, 0.35, True), (0.36, 0.35, True),
+                                                   (0.34, 0.35, False), (0.3, 0.35, False),
                                                    (0.8, 0.0, False)])
 def test_handover_at_finds_the_chatter_the_watch_finds(swing, chatter, fires):
     """S5 on a record with no tracking error and no input on a limit: inputs swinging by
@@ -118,8 +119,8 @@ def test_handover_at_finds_the_chatter_the_watch_finds(swing, chatter, fires):
     not (0.3; or with handover_chatter = 0, S5 off), at the same sample for the
     vectorised search as for the watch."""
     T, n0 = 300, 30
-    lo, hi = np.array([-1.0, 0.0]), np.array([1.0, 2.0])
-    mid, half = (lo + hi) / 2, swing * (hi - lo) / 2
+    lo, hi = np.array([-1.0, 0.0]), np.array([1.0, 4.0])     # ranges 2 and 4
+    mid, half = (lo + hi) / 2, swing * (hi - lo) / 2       # each moves swing of its range
     U = mid + half * np.where(np.arange(T) % 2 == 0, 1.0, -1.0)[:, None]
     Y = np.zeros((T, 2))
     Y[:n0] = np.linspace(-1, 1, n0)[:, None]          # the start-up's output range: 2

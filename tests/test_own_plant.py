@@ -626,6 +626,39 @@ def test_a_plant_whose_output_turns_nan_mid_run_is_named_as_the_reason(tmp_path,
     assert status == 1 and s["diverged"] and s["steps_run"] < 300
     assert err.strip().splitlines() == [
         f"umodel simulate: failed: the run's results are invalid (the plant's output was "
-        f"not finite, or beyond the divergence bound 1e+06 (1 + max |r|), at sample "
+        f"not finite, or beyond the divergence bound 1e+06 x (1 + max |r|), at sample "
         f"{s['steps_run']}: the run stopped after {s['steps_run']} of 300 samples; some "
         f"metrics are not finite numbers)"]
+
+
+def test_the_response_key_sees_a_change_only_a_slow_plant_s_settled_states_reach(tmp_path,
+                                                                              monkeypatch):
+    """Two slow plants alike except above x = 0.75, which the staircase of fast levels
+    (10 samples each) never reaches from 0.5 but the tuning reference's levels, held
+    (operating_inputs, up to 0.9), do: their fingerprints differ in that second part
+    only, so the second plant is tuned, not given the first one's gains. A plant whose
+    output is not finite on the probe is not cached."""
+    from umodel.tuning import cache
+    from umodel.tuning import pid as tuning_pid
+    monkeypatch.setenv("UMODEL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(cache, "MEMORY", {})
+    real, calls = tuning_pid.tune_pid, []
+    monkeypatch.setattr(tuning_pid, "tune_pid",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+
+    def slow(k_high):
+        return FunctionPlant(lambda x, u: x + np.where(x > 0.75, k_high, 0.02) * (u - x),
+                             lambda x: x, x0=[0.5], u_min=[0.0], u_max=[1.0])
+    r = np.repeat([[0.5], [0.1], [0.5], [0.9], [0.5]], 200, axis=0)
+    fa, fb = cache.response_fingerprint(slow(0.02), 999), cache.response_fingerprint(
+        slow(0.2), 999)
+    assert fa.shape == fb.shape == (999 + 5 * (999 // 5), 1) and np.max(fa[:999]) < 0.75
+    np.testing.assert_array_equal(fa[:999], fb[:999])    # the fast staircase alone: equal
+    assert not np.array_equal(fa, fb)
+    cache.tune_pid_cached(slow(0.02), r, max_evals=5)
+    cache.tune_pid_cached(slow(0.2), r, max_evals=5)
+    assert len(calls) == 2
+    blows_up = FunctionPlant(lambda x, u: x * (1 + 10 * u), lambda x: x, x0=[1.0],
+                             u_min=[0.0], u_max=[1.0])
+    with np.errstate(over="ignore", invalid="ignore"):
+        assert cache.response_fingerprint(blows_up, 999) is None

@@ -110,7 +110,7 @@ def invalid_reason(s: dict) -> str:
     if s.get("diverged") and run is not None and steps is not None and run < steps:
         # the simulator stops when the plant's own output leaves the finite range
         why.append(f"the plant's output was not finite, or beyond the divergence bound "
-                   f"{DIVERGENCE_FACTOR:g} (1 + max |r|), at sample {run}: the run stopped "
+                   f"{DIVERGENCE_FACTOR:g} x (1 + max |r|), at sample {run}: the run stopped "
                    f"after {run} of {steps} samples")
     if s.get("rejected_samples"):
         why.append(f"{s['rejected_samples']} of {s['steps_run']} measurements were not "

@@ -13,6 +13,7 @@ from ..errors import ConfigError, UnreachableError
 from ..model import UModel
 from ..signals import steps as steps_reference
 from ..tuning.cache import tune_pid_cached
+from ..tuning.pid import operating_inputs
 from .schema import Table
 
 __all__ = ["default_controller", "make_controller", "controller_rng", "make_pid",
@@ -150,17 +151,6 @@ def pid_tuning_reference(plant, hold: int) -> np.ndarray:
     ending at the centre. Fixed gains tuned over the whole range stay stable where the
     plant's gain is highest, as an engineer tuning for the worst case would have them.
     """
-    lo = plant.u_min + 0.1 * (plant.u_max - plant.u_min)
-    hi = plant.u_max - 0.1 * (plant.u_max - plant.u_min)
-    mid = 0.5 * (lo + hi)
-    m = plant.m
-    if m <= 3:
-        corners = [np.where([(k >> i) & 1 for i in range(m)], hi, lo) for k in range(2 ** m)]
-    else:
-        corners = [np.where(np.arange(m) == i, v, mid) for i in range(m) for v in (lo, hi)]
-    inputs = [mid]
-    for c in corners:
-        inputs += [c, mid]
-    levels = np.array([plant.steady_state(u) for u in inputs])
+    levels = np.array([plant.steady_state(u) for u in operating_inputs(plant)])
     return np.vstack([np.tile(levels[0], (hold, 1)), steps_reference(levels, hold,
                                                                      len(levels) * hold + 1)])

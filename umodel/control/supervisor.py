@@ -273,8 +273,8 @@ class Supervisor:
 
 
 class HandoverWatch:
-    """The window of the hand-over test (S4): per closed-loop sample, whether an input
-    sat on a limit and the error of (S1).
+    """The window of the hand-over tests (S4, S5): per closed-loop sample, whether an
+    input sat on a limit, the error of (S1) and the largest input move (S5).
 
     Parameters
     ----------
@@ -283,6 +283,8 @@ class HandoverWatch:
     tolerance : float
         The supervisor's ``tolerance``.
     u_min, u_max : (m,) arrays
+    chatter : float
+        ``handover_chatter`` (S5; 0: S5 off).
     """
 
     def __init__(self, window: int, tolerance: float, u_min, u_max,
@@ -333,7 +335,7 @@ class HandoverWatch:
 def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting, rejected,
                 n_excitation: int, u_min, u_max, end: int | None = None) -> int | None:
     """The sample at which a controller with these supervisor ``options`` hands over
-    (S4) in a recorded run, or ``None``; only for a controller that may hand over at all
+    (S4 or S5) in a recorded run, or ``None``; only for a controller that may hand over at all
     (:func:`umodel.control.imc.hands_over`, which the caller checks: this function
     looks at the options and the record alone).
 

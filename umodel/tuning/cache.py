@@ -4,9 +4,10 @@ a test suite or a second command does not tune the same baseline twice.
 Each entry is one JSON file named by a key. The compiled engine keys a built-in plant by
 its packed arrays (:mod:`umodel.fast.pid`). A plant without a compiled form (a Python
 class or functions, a python-control system, an FMU) is keyed by what it does:
-:func:`response_fingerprint`, its outputs under a fixed probe input as long as the
-tuning run. An edit to such a plant that changes that response tunes anew; one that does
-not (a comment, a renamed variable) keeps the gains.
+:func:`response_fingerprint`, its outputs under a fixed probe input (fast levels, then
+the tuning reference's operating points held), and by its static decoupler. An edit to
+such a plant that changes that response tunes anew; one that does not (a comment, a
+renamed variable) keeps the gains.
 """
 
 from __future__ import annotations
@@ -50,24 +51,32 @@ def hash_arrays(h, arrays) -> None:
 
 
 def response_fingerprint(plant, n: int) -> np.ndarray | None:
-    """The plant's outputs over ``n`` samples (at least one probe level) of a fixed probe
-    input; ``None`` where the plant fails on it (the tuning then reports that).
+    """The plant's outputs under a fixed probe input of about ``2 n`` samples; ``None`` where
+    the plant fails on it or an output is not finite (such a plant is not cached: the
+    tuning then runs, and reports what is wrong).
 
-    The probe is a seeded staircase of levels uniform between the limits, each held
-    :data:`PROBE_HOLD` samples: it reaches every input and any part of the plant that
-    changes within the tuning run's length.
+    The probe is, from the initial state, a seeded staircase of ``n`` samples of levels
+    uniform between the limits, each held :data:`PROBE_HOLD` samples (every input, fast
+    changes), then the inputs of the tuning reference's levels
+    (:func:`~umodel.tuning.pid.operating_inputs`), each held an equal share of another
+    ``n`` samples (the states the tuning visits, settled, as a slow plant reaches them).
     """
+    from .pid import operating_inputs
     rng = np.random.default_rng(20261217)
     lo, hi = np.asarray(plant.u_min, float), np.asarray(plant.u_max, float)
     n = max(int(n), PROBE_HOLD)
     levels = lo + (hi - lo) * rng.random((n // PROBE_HOLD + 1, len(lo)))
-    out = np.empty((n, plant.p))
+    points = operating_inputs(plant)
+    hold = max(1, n // len(points))
+    probe = [levels[k // PROBE_HOLD] for k in range(n)]
+    probe += [u for u in points for _ in range(hold)]
+    out = np.empty((len(probe), plant.p))
     state = None
     try:
         state = plant.initial_state()
-        for k in range(n):
+        for k, u in enumerate(probe):
             out[k] = plant.output(state)
-            state = plant.step(state, levels[k // PROBE_HOLD])
+            state = plant.step(state, np.asarray(u, float))
     except Exception:           # the tuning itself runs the plant and says what is wrong
         return None
     finally:
@@ -76,7 +85,7 @@ def response_fingerprint(plant, n: int) -> np.ndarray | None:
                 plant.release(state)
             except Exception:
                 pass
-    return out
+    return out if np.all(np.isfinite(out)) else None
 
 
 def _to_json(g: PIDGains) -> dict:
@@ -140,18 +149,29 @@ def tuning_key(kind: str, plant, reference, warmup, decouple, u0, max_evals,
 
 
 def tune_pid_cached(plant, reference, warmup: int = 0, decouple: bool = True, u0=None,
-                    max_evals: int = 150, notify=None, why: str | None = None) -> PIDGains:
+                    max_evals: int = 150, notify=None, why: str | None = None,
+                    cache: bool = True) -> PIDGains:
     """:func:`~umodel.tuning.pid.tune_pid` on the Python reference engine, kept under the
     plant's response (:func:`response_fingerprint`) with the tuning reference and
     settings. A tuning that is not kept yet tells ``notify`` (if given) how many
     closed-loop runs it takes at most, ``why`` the Python engine runs it, and shows a
-    progress bar on a terminal."""
+    progress bar on a terminal. ``cache=False`` tunes anew and keeps nothing.
+
+    A plant with randomness of its own (process noise from a generator it keeps) answers
+    the probe differently each time, so its gains are tuned each run."""
+    from ..control.pid import static_decoupler
     from .pid import GRID_POINTS, tune_pid
     reference = np.asarray(reference, float)
     n = len(reference) - 1
-    probe = response_fingerprint(plant, n)
-    key = None if probe is None else tuning_key(
-        "response", plant, reference, warmup, decouple, u0, max_evals, (probe,))
+    probe = response_fingerprint(plant, n) if cache else None
+    key = None
+    if probe is not None:
+        # the decoupler's steady-state slope at u0 (a closed-form steady_state is not
+        # in the response)
+        mid = 0.5 * (plant.u_min + plant.u_max) if u0 is None else np.asarray(u0, float)
+        K = static_decoupler(plant, mid) if decouple else None
+        key = tuning_key("response", plant, reference, warmup, decouple, u0, max_evals,
+                         (probe, np.zeros(0) if K is None else K))
 
     def tune():
         runs = GRID_POINTS + max_evals

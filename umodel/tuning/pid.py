@@ -12,11 +12,30 @@ import numpy as np
 from ..control.pid import PIDController, PIDGains, static_decoupler
 from ..errors import DimensionError
 
-__all__ = ["tune_pid", "GRID_POINTS"]
+__all__ = ["tune_pid", "GRID_POINTS", "operating_inputs"]
 
 
 #: the coarse grid's points (8 proportional gains x 3 integral ratios) before Nelder-Mead
 GRID_POINTS = 24
+
+
+def operating_inputs(plant) -> list:
+    """The inputs whose steady states the tuning reference steps through
+    (:func:`umodel.config.run.pid_tuning_reference`): the centre of the limits shrunk by
+    10% at each end, then each corner (the ends of each axis for more than 3 inputs),
+    each followed by the centre."""
+    lo = plant.u_min + 0.1 * (plant.u_max - plant.u_min)
+    hi = plant.u_max - 0.1 * (plant.u_max - plant.u_min)
+    mid = 0.5 * (lo + hi)
+    m = plant.m
+    if m <= 3:
+        corners = [np.where([(k >> i) & 1 for i in range(m)], hi, lo) for k in range(2 ** m)]
+    else:
+        corners = [np.where(np.arange(m) == i, v, mid) for i in range(m) for v in (lo, hi)]
+    inputs = [mid]
+    for c in corners:
+        inputs += [c, mid]
+    return inputs
 
 
 def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = True,
