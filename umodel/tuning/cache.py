@@ -164,12 +164,13 @@ def tune_pid_cached(plant, reference, warmup: int = 0, decouple: bool = True, u0
     reference = np.asarray(reference, float)
     n = len(reference) - 1
     probe = response_fingerprint(plant, n) if cache else None
-    key = None
+    key, extra = None, {}
     if probe is not None:
         # the decoupler's steady-state slope at u0 (a closed-form steady_state is not
-        # in the response)
+        # in the response); the tuning takes it from here rather than compute it again
         mid = 0.5 * (plant.u_min + plant.u_max) if u0 is None else np.asarray(u0, float)
         K = static_decoupler(plant, mid) if decouple else None
+        extra = {"decoupler": K}
         key = tuning_key("response", plant, reference, warmup, decouple, u0, max_evals,
                          (probe, np.zeros(0) if K is None else K))
 
@@ -185,7 +186,7 @@ def tune_pid_cached(plant, reference, warmup: int = 0, decouple: bool = True, u0
                    disable=None if notify else True, leave=False)
         try:
             return tune_pid(plant, reference, warmup, decouple, u0, max_evals,
-                            progress=lambda k, _: bar.update(k - bar.n))
+                            progress=lambda k, _: bar.update(k - bar.n), **extra)
         finally:
             bar.close()
     return tune() if key is None else cached_gains(key, tune)

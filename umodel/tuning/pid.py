@@ -15,8 +15,14 @@ from ..errors import DimensionError
 __all__ = ["tune_pid", "GRID_POINTS", "operating_inputs"]
 
 
-#: the coarse grid's points (8 proportional gains x 3 integral ratios) before Nelder-Mead
-GRID_POINTS = 24
+#: the coarse grid before Nelder-Mead: proportional gains x integral ratios ``ki / kp``
+GRID_KP = np.logspace(-3, 0.5, 8)
+GRID_RATIOS = (0.02, 0.1, 0.5)
+#: the grid's points, the first closed-loop runs of a tuning
+GRID_POINTS = len(GRID_KP) * len(GRID_RATIOS)
+
+#: ``decoupler`` not given: :func:`tune_pid` computes it
+_COMPUTE = object()
 
 
 def operating_inputs(plant) -> list:
@@ -39,7 +45,8 @@ def operating_inputs(plant) -> list:
 
 
 def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = True,
-             u0=None, max_evals: int = 150, simulate_fn=None, progress=None) -> PIDGains:
+             u0=None, max_evals: int = 150, simulate_fn=None, progress=None,
+             decoupler=_COMPUTE) -> PIDGains:
     """Tune the decoupled PID on ``plant`` by minimising ITAE on ``reference`` (noise-free).
 
     Parameters
@@ -53,6 +60,9 @@ def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = Tru
     progress : callable, optional
         ``progress(k, total)`` as the ``k``-th closed-loop run of at most ``total``
         (:data:`GRID_POINTS` + ``max_evals``) starts.
+    decoupler : array or None, optional
+        ``static_decoupler(plant, u0)`` where the caller has it already (it simulates
+        the plant to its steady states); computed here if not given.
     """
     from scipy.optimize import minimize
 
@@ -63,7 +73,10 @@ def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = Tru
         raise DimensionError(f"pid needs as many inputs as outputs, "
                                              f"got {p} outputs and {m} inputs")
     u0 = 0.5 * (plant.u_min + plant.u_max) if u0 is None else np.asarray(u0, float)
-    K = static_decoupler(plant, u0) if decouple else None
+    if not decouple:
+        K = None
+    else:
+        K = static_decoupler(plant, u0) if decoupler is _COMPUTE else decoupler
     n = len(reference) - 1
     tw = np.arange(n) * plant.dt
     scale = np.maximum(np.std(reference[:n], axis=0), 1e-12)
@@ -87,7 +100,7 @@ def tune_pid(plant, reference: np.ndarray, warmup: int = 0, decouple: bool = Tru
     # a coarse grid first (Nelder-Mead alone starts inside an unstable region and stays
     # there), then Nelder-Mead from the best grid point
     grid = [(np.log(kp), np.log(kp * ratio), np.log(kp * 0.01))
-            for kp in np.logspace(-3, 0.5, 8) for ratio in (0.02, 0.1, 0.5)]
+            for kp in GRID_KP for ratio in GRID_RATIOS]
     costs = [cost(np.array(g)) for g in grid]
     start = np.array(grid[int(np.argmin(costs))])
     best = minimize(cost, start, method="Nelder-Mead",
