@@ -153,7 +153,7 @@ class UDPHardware(HardwareInterface):
 
     Every ``OUTPUT`` carries the server's counters of the session: ``inputs_accepted``,
     ``rejected_inputs`` (inputs of this client the server rejected) and
-    ``server_refused`` (packets not of this session the server refused). A ``REFUSE``
+    ``server_refused`` (packets not of the live session the server refused). A ``REFUSE``
     of this client's session sets ``link_error``.
     """
 

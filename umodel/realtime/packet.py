@@ -29,9 +29,9 @@ Kinds and their values:
 * ``READ`` (client -> server, n = 0): ask for the latest sample.
 * ``OUTPUT`` (reply to READ): the ``p`` measured outputs of sample ``index``, then three
   counters of the session: ``[y_1..y_p, inputs_accepted, inputs_rejected,
-  packets_refused]`` (inputs of this session the server applied; inputs of this session it
-  rejected, out of the sequence window; packets not of this session it refused since the
-  session began: forged, malformed, unauthenticated, from another address).
+  packets_refused]`` (inputs of the live session the server applied; inputs of it the
+  server rejected, out of the sequence window; packets not of it the server refused since
+  the session began: forged, malformed, unauthenticated, from another address).
 * ``INPUT`` (client -> server): the ``m`` inputs to hold from the next sample on.
 * ``REFUSE`` (server -> client): the request with this ``seq`` was refused; ``[code]``,
   one of :data:`REFUSE_REASONS`.
