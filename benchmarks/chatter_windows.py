@@ -35,7 +35,7 @@ def largest_window_move(res, u_min, u_max) -> float:
     U = res.inputs
     ex = res.flags["exciting"] | res.flags.get("reexciting", np.zeros(len(U), bool))
     end = res.info.get("handover_at") or len(U)
-    move = np.max(np.abs(np.diff(U[:end], axis=0)) / (u_max - u_min), axis=1)
+    move = supervisor.input_move(U[1:end], U[:end - 1], u_min, u_max)       # S5's move
     ok = ~(ex[1:end] | ex[:end - 1])
     best = 0.0
     for s in range(0, len(move) - W + 1):
