@@ -50,18 +50,44 @@ from .arm_params import ArmParams
 __all__ = ["CONST_NAMES", "arm_constants", "arm_accel", "arm_rk4", "arm_energy",
            "string_torque", "hard_stop", "read_sensor", "fastest_rate"]
 
-# the disk cache keys these kernels on this file's contents (umodel._jitcache)
-install_kernel_locator(os.path.dirname(os.path.abspath(__file__)), ("arm_dynamics.py",))
 
-try:  # the kernels below are plain Python; numba compiles them when it is installed
-    from numba import njit as _numba_njit
 
-    def _njit(fn):
-        with numba_cache():          # cached in the user cache (umodel._jitcache)
-            return _numba_njit(cache=True, fastmath=False)(fn)
-except ImportError:  # pragma: no cover
-    def _njit(fn):
+
+def _njit(fn):
+    """``fn`` compiled by numba (cached in the user cache, :mod:`umodel._jitcache`), or
+    ``fn`` itself without numba."""
+    try:
+        from numba import njit
+    except ImportError:  # pragma: no cover - numba is a dependency
         return fn
+    with numba_cache():
+        return njit(cache=True, fastmath=False)(fn)
+
+
+#: the kernels of this module, as plain Python, by name: each is compiled, all at once,
+#: when one of them is first looked up on the module (:func:`__getattr__`), so that
+#: importing the arm (``umodel --help``, a configuration's keys) does not import numba
+_KERNELS: dict = {}
+
+
+def _kernel(fn):
+    _KERNELS[fn.__name__] = fn
+    return fn
+
+
+def _compile_kernels() -> None:
+    # the disk cache keys these kernels on this file's contents (umodel._jitcache)
+    install_kernel_locator(os.path.dirname(os.path.abspath(__file__)), ("arm_dynamics.py",))
+    # bound as module globals, where the kernels' own calls of each other look them up
+    for name, fn in _KERNELS.items():
+        globals()[name] = _njit(fn)
+
+
+def __getattr__(name):
+    if name in _KERNELS:
+        _compile_kernels()
+        return globals()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 #: layout of the constants vector handed to the kernels (:func:`arm_constants`)
 CONST_NAMES = ("a11", "a11c", "a12", "a12c", "a22", "h", "g1", "g2", "kv1", "kv2", "be1",
@@ -88,7 +114,7 @@ def arm_constants(p: ArmParams, load: bool, motors: bool = True) -> dict:
         r1=p.string_r1, r2=p.string_r2, d0=p.string_d0, lim1=p.q1_limit, lim2=p.q2_limit)
 
 
-@_njit
+@_kernel
 def string_torque(q, k, r, d0):
     """Torque (N m) the two strings of one joint resist ``q`` with: ``r (T_+ - T_-)``."""
     tp = k * max(0.0, d0 + r * q)
@@ -96,7 +122,7 @@ def string_torque(q, k, r, d0):
     return r * (tp - tm)
 
 
-@_njit
+@_kernel
 def hard_stop(q, w, lim):
     """One joint's hard stops at ``+-lim`` (inelastic): ``q`` clamped, and any motion
     into the stop stopped; returns ``(q, w)``."""
@@ -107,7 +133,7 @@ def hard_stop(q, w, lim):
     return q, w
 
 
-@_njit
+@_kernel
 def arm_accel(q1, q2, w1, w2, u1, u2, c):
     """``q''`` of Eq. (1) at drive commands ``u`` (the constants ``c`` in the order of
     :data:`CONST_NAMES`)."""
@@ -136,7 +162,7 @@ def arm_accel(q1, q2, w1, w2, u1, u2, c):
     return (m22 * rhs1 - m12 * rhs2) / det, (m11 * rhs2 - m12 * rhs1) / det
 
 
-@_njit
+@_kernel
 def arm_rk4(q1, q2, w1, w2, u1, u2, c, h, n):
     """``n`` classical RK4 steps of length ``h`` with ``u`` held; hard stops at the limits."""
     lim1 = c[22]
@@ -158,7 +184,7 @@ def arm_rk4(q1, q2, w1, w2, u1, u2, c, h, n):
     return q1, q2, w1, w2
 
 
-@_njit
+@_kernel
 def read_sensor(q, lo, lsb, top, noise):
     """A potentiometer reading (rad) of angle ``q`` with wiper ``noise``: quantised to
     ``lsb`` steps above ``lo``, codes clipped to ``0 .. top``."""
@@ -200,3 +226,9 @@ def fastest_rate(c: dict) -> float:
         stiff = math.sqrt(2 * k * r * r / j)
         rates.append(damp + stiff)
     return max(rates)
+
+
+# the kernels are looked up through __getattr__ until they are compiled
+for _name in _KERNELS:
+    del globals()[_name]
+del _name

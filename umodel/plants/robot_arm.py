@@ -22,8 +22,9 @@ import numpy as np
 
 from ..errors import ParameterError, UnreachableError
 from ..params import check_fields, param
-from .arm_dynamics import (CONST_NAMES, _njit, arm_accel, arm_constants,  # noqa: F401
-                           arm_energy, arm_rk4, fastest_rate, read_sensor, string_torque)
+from . import arm_dynamics as _dyn
+from .arm_dynamics import (CONST_NAMES, _njit, arm_constants, arm_energy,  # noqa: F401
+                           fastest_rate)
 from .arm_params import ARM_DEFAULTS, MAX_PARAM, ArmParams, check_params  # noqa: F401
 from .base import Plant
 from .kinematics import ArmGeometry
@@ -139,8 +140,8 @@ class RobotArm(Plant):
     def string_torque(self, q) -> np.ndarray:
         """String load torque (N m) per joint at angles ``q`` (0 without load)."""
         c = self._c
-        return np.array([string_torque(float(q[0]), c["k1"], c["r1"], c["d0"]),
-                         string_torque(float(q[1]), c["k2"], c["r2"], c["d0"])])
+        return np.array([_dyn.string_torque(float(q[0]), c["k1"], c["r1"], c["d0"]),
+                         _dyn.string_torque(float(q[1]), c["k2"], c["r2"], c["d0"])])
 
     # ---------------------------------------------------------------- Plant API
     # state = (q1, q2, w1, w2, k): angles (rad), rates (rad/s), sample index
@@ -161,14 +162,14 @@ class RobotArm(Plant):
         """Potentiometer readings (rad): true angle + wiper noise, 12-bit quantised."""
         n = self._noise[state[4] % len(self._noise)]
         lo, lsb = self._adc_lo, self._lsb
-        return np.array([read_sensor(state[0], lo[0], lsb[0], self._adc_max, n[0]),
-                         read_sensor(state[1], lo[1], lsb[1], self._adc_max, n[1])])
+        return np.array([_dyn.read_sensor(state[0], lo[0], lsb[0], self._adc_max, n[0]),
+                         _dyn.read_sensor(state[1], lo[1], lsb[1], self._adc_max, n[1])])
 
     def step(self, state, u):
         """RK4 over one sample with ``u`` (clipped) held; joints stopped at their limits."""
         u1 = min(1.0, max(-1.0, float(u[0])))
         u2 = min(1.0, max(-1.0, float(u[1])))
-        q1, q2, w1, w2 = arm_rk4(state[0], state[1], state[2], state[3], u1, u2, self._cv,
+        q1, q2, w1, w2 = _dyn.arm_rk4(state[0], state[1], state[2], state[3], u1, u2, self._cv,
                                  self.dt / self.substeps, self.substeps)
         return (q1, q2, w1, w2, state[4] + 1)
 
@@ -194,7 +195,7 @@ class RobotArm(Plant):
             out = np.zeros(2)
             for i, (k, r) in enumerate(((c["k1"], c["r1"]), (c["k2"], c["r2"]))):
                 def res(q, k=k, r=r, t=tau[i]):
-                    return string_torque(q, k, r, c["d0"]) - t
+                    return _dyn.string_torque(q, k, r, c["d0"]) - t
                 if k == 0:
                     out[i] = math.copysign(lim[i], tau[i]) if tau[i] else 0.0
                 elif res(lim[i]) <= 0:
@@ -223,3 +224,10 @@ class RobotArm(Plant):
         ``(constants, substep, substeps, sensor_noise, adc_low, adc_lsb, adc_max)``."""
         return (self._cv, self.dt / self.substeps, self.substeps, self._noise,
                 self._adc_lo, self._lsb, self._adc_max)
+
+
+def __getattr__(name):
+    # the compiled kernels of arm_dynamics, compiled (or loaded) when first looked up
+    if name in _dyn._KERNELS:
+        return getattr(_dyn, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

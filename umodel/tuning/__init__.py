@@ -7,11 +7,22 @@ that makes its recommended U-model IMC settings or tunes its PID baseline.
 
 from __future__ import annotations
 
-from .arm import default_arm_controller, tune_arm_pid
-
 __all__ = ["CONTROLLER_PRESETS", "PID_TUNERS"]
 
+
+# the arm's tuning module compiles (or loads) kernels of its own: it is imported when an
+# arm asks for it, not by everything that imports the configuration
+def _arm_controller(arm):
+    from .arm import default_arm_controller
+    return default_arm_controller(arm)
+
+
+def _arm_pid(arm):
+    from .arm import tune_arm_pid
+    return tune_arm_pid(arm.no_load())
+
+
 #: ``plant.kind`` -> ``f(plant) -> IMCConfig``: the recommended controller of that plant
-CONTROLLER_PRESETS = {"robot-arm": default_arm_controller}
+CONTROLLER_PRESETS = {"robot-arm": _arm_controller}
 #: ``plant.kind`` -> ``f(plant) -> PIDGains``: that plant's own PID tuner
-PID_TUNERS = {"robot-arm": lambda arm: tune_arm_pid(arm.no_load())}
+PID_TUNERS = {"robot-arm": _arm_pid}
