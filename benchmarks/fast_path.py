@@ -2,6 +2,7 @@
 
     PYTHONPATH=$PWD python benchmarks/fast_path.py [--out bench.json] [--threads 1 2]
     PYTHONPATH=$PWD python benchmarks/fast_path.py --cold
+    PYTHONPATH=$PWD python benchmarks/fast_path.py --together 2
     PYTHONPATH=$PWD python benchmarks/fast_path.py --opt 3 2 1 0
     UMODEL_CACHE_DIR=$(mktemp -d) PYTHONPATH=$PWD python benchmarks/fast_path.py --llvm-split
 
@@ -11,6 +12,10 @@ tuning) and ``examples/robot_arm.toml`` (the compiled controller against the Pyt
 arm), each in a fresh process with a new empty ``UMODEL_CACHE_DIR``, then again with
 that cache filled, and the same command on ``--engine python`` for the cached start's
 cost.
+
+``--together N`` starts ``N`` such first uses at once on one empty cache and reports the
+wall seconds until the last one ends: with the compile lock one process compiles and the
+others wait for it, then load.
 
 ``--opt LEVEL...`` measures, for each numba optimisation level (``NUMBA_OPT``; ``default``:
 not set, so umodel's :data:`umodel._jitcache.KERNEL_OPT`), the CPU
@@ -94,6 +99,38 @@ def cold(examples=("heat_exchanger.toml", "heat_exchanger_pid.toml", "robot_arm.
                          "ok": [r.returncode for r in (r1, r2, r3)]})
             print(json.dumps(rows[-1]), flush=True)
     return rows
+
+
+def together(n=2, example="heat_exchanger.toml"):
+    """``n`` processes of ``umodel simulate EXAMPLE --steps 200`` started at once on one
+    new empty cache (a sweep's workers, test processes): the wall seconds until the
+    last one ends, and what each printed. With the compile lock
+    (:func:`umodel.fast.prepare.compile_lock`) one compiles and the others wait and
+    load."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    with tempfile.TemporaryDirectory() as cache:
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+        env.update(UMODEL_CACHE_DIR=cache, PYTHONPATH=str(root))
+        args = [sys.executable, "-m", "umodel", "simulate", str(root / "examples" / example),
+                "--steps", "200", "--json"]
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen(args, env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True) for _ in range(n)]
+        outs = [p.communicate(timeout=3600) for p in procs]
+        wall = time.perf_counter() - t0
+    row = {"processes": n, "example": example, "wall_s": wall,
+           "ok": [p.returncode for p in procs],
+           "messages": [err.strip().splitlines() for _, err in outs],
+           "same_results": len({json.dumps({k: v for k, v in json.loads(o).items()
+                                            if k != "seconds"}, sort_keys=True)
+                                for o, _ in outs}) == 1}
+    print(json.dumps(row), flush=True)
+    return row
 
 
 def _cpu_run(args, env):
@@ -238,6 +275,8 @@ def main():
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--no-compile", action="store_true")
     ap.add_argument("--cold", action="store_true", help="only the first-use figures")
+    ap.add_argument("--together", type=int, metavar="N",
+                    help="N first uses at once on one empty cache (the compile lock)")
     ap.add_argument("--opt", nargs="+", metavar="LEVEL", choices=["0", "1", "2", "3", "default"],
                     help="cold-start CPU seconds and step cost at these NUMBA_OPT levels")
     ap.add_argument("--example", default="heat_exchanger.toml",
@@ -257,6 +296,9 @@ def main():
         return
     if args.cold:
         cold()
+        return
+    if args.together:
+        together(args.together)
         return
     out = run_bench(compile_cost=not args.no_compile)
     out["batch_scaling"] = batch_scaling([min(t, numba.config.NUMBA_NUM_THREADS)

@@ -331,3 +331,51 @@ def test_the_helper_can_be_turned_off(monkeypatch):
         assert P._cpus() == 1
     monkeypatch.setenv("UMODEL_COMPILE_HELPER", "1")
     assert P._cpus() == free
+
+
+_HOLD_LOCK = """
+import sys
+from umodel.fast.prepare import compile_lock
+with compile_lock():
+    print("held", flush=True)
+    sys.stdin.read()                       # until the test kills this process
+"""
+
+
+def test_the_compile_lock_makes_a_second_process_wait_and_a_killed_holder_frees_it():
+    """Processes that start at once with an empty cache compile one after the other
+    (the second then loads what the first compiled): while one holds the lock another
+    waits, says so once, and gets it when the holder ends, here by SIGKILL."""
+    import threading
+    from umodel._jitcache import numba_cache_dir
+    prepare = importlib.import_module("umodel.fast.prepare")   # the module, not the function
+    folder = prepare._CACHE_DIR or os.environ.get("NUMBA_CACHE_DIR") or str(numba_cache_dir())
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(folder),
+               PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD_LOCK], env=env, text=True,
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        said, entered = [], threading.Event()
+
+        def second():
+            with prepare.compile_lock(notify=said.append):
+                entered.set()
+
+        t = threading.Thread(target=second, daemon=True)
+        t.start()
+        deadline = time.monotonic() + 60
+        while not said and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert said == ["waiting for another umodel process that is compiling the kernels "
+                        "into the same cache"]
+        assert not entered.is_set()          # the holder is alive: still waiting
+        holder.kill()
+        assert entered.wait(60), "the lock of a killed process was not released"
+        t.join(10)
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+        holder.wait(10)
+    with prepare.compile_lock(), prepare.compile_lock():   # nested in one thread
+        pass

@@ -15,7 +15,7 @@ from ..simulation.closed_loop import SimulationResult
 from ..simulation.metrics import tracking_metrics
 from . import record as R
 from .layout import pack_controller, pack_plant, supports_controller, supports_plant
-from .prepare import compile_entry
+from .prepare import compile_entry, compile_lock
 from .newton import solve_address
 from .specialise import SIZE_FIELDS, solve_for, step_for
 from .step import imc_step
@@ -81,8 +81,9 @@ class FastIMC:
         shape."""
         if self.specialised:
             shape = tuple(int(self._I[R.INT_INDEX[k]]) for k in SIZE_FIELDS)
-            self._step = step_for(*shape)
-            self._solve = solve_address(solve_for(*shape[:3]))
+            with compile_lock():      # a first use compiles the shape's inverse here
+                self._step = step_for(*shape)
+                self._solve = solve_address(solve_for(*shape[:3]))
         else:
             self._step = imc_step
             self._solve = solve_address()
@@ -286,7 +287,7 @@ def _entry_point(dispatcher=imc_step):
             from numba import types
             f1 = types.Array(types.float64, 1, "C")
             sig = (f1, types.Array(types.int64, 1, "C"), f1, f1, types.int64)
-            with kernel_opt():
+            with compile_lock(), kernel_opt():
                 kernel = dispatcher.compile(sig)
             keep = dispatcher.overloads[sig]   # the compiled library stays alive with it
         _ENTRY[dispatcher] = (kernel, keep)

@@ -14,11 +14,12 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from .._jitcache import kernel_opt
 
-__all__ = ["prepare", "is_cached", "SIGNATURES", "COMPILE_ESTIMATE_S"]
+__all__ = ["prepare", "is_cached", "compile_lock", "SIGNATURES", "COMPILE_ESTIMATE_S"]
 
 #: about how long each entry point takes to compile on the 2-core VM of
 #: docs/performance.md (a first use with an empty cache, ``benchmarks/fast_path.py
@@ -123,6 +124,16 @@ def prepare(names, notify=None, stream=None) -> float:
         for n in names:
             compile_entry(n)
         return 0.0
+    with compile_lock(notify):
+        # another process may have compiled them while this one waited
+        return _prepare(names, [n for n in todo if not is_cached(n)], notify, stream)
+
+
+def _prepare(names, todo, notify, stream) -> float:
+    if not todo:
+        for n in names:
+            compile_entry(n)
+        return 0.0
     stream = sys.stderr if stream is None else stream
     side = [n for n in todo if n in SIDE] if len(todo) > 1 and _cpus() > 1 else []
     # the estimate: the longer of the two halves when a second process takes the inverse
@@ -153,6 +164,54 @@ def prepare(names, notify=None, stream=None) -> float:
         if ticker:
             ticker.stop()
     return time.perf_counter() - t0
+
+
+_LOCK_DEPTH = threading.local()
+
+
+@contextmanager
+def compile_lock(notify=None):
+    """Hold the kernel cache's compile lock (``umodel-compile.lock`` in numba's cache
+    folder of the kernels) while compiling into it: of several processes that start at
+    once with an empty cache (a sweep's workers, test processes, two terminals), one
+    compiles and the others wait and then load its kernels, instead of each compiling
+    the same ones on the same cores. The lock is the operating system's (``flock``): a
+    process that ends, killed or not, releases it. A process that has to wait says so
+    through ``notify``. Nested use in one thread holds it once; where the folder or
+    ``fcntl`` is missing, nothing is locked."""
+    depth = getattr(_LOCK_DEPTH, "n", 0)
+    if depth:
+        _LOCK_DEPTH.n = depth + 1
+        try:
+            yield
+        finally:
+            _LOCK_DEPTH.n -= 1
+        return
+    fh = None
+    try:
+        import fcntl
+        from .._jitcache import numba_cache_dir
+        folder = Path(_CACHE_DIR or os.environ.get("NUMBA_CACHE_DIR") or numba_cache_dir())
+        folder.mkdir(parents=True, exist_ok=True)
+        fh = open(folder / "umodel-compile.lock", "a")
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if notify:
+                notify("waiting for another umodel process that is compiling the kernels "
+                       "into the same cache")
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+    except (ImportError, OSError):
+        if fh is not None:
+            fh.close()
+        fh = None
+    _LOCK_DEPTH.n = 1
+    try:
+        yield
+    finally:
+        _LOCK_DEPTH.n = 0
+        if fh is not None:
+            fh.close()                   # closing the file releases the lock
 
 
 #: numba's cache folder while umodel's kernels were decorated (:func:`note_cache_dir`):
