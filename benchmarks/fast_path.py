@@ -3,6 +3,7 @@
     PYTHONPATH=$PWD python benchmarks/fast_path.py [--out bench.json] [--threads 1 2]
     PYTHONPATH=$PWD python benchmarks/fast_path.py --cold
     PYTHONPATH=$PWD python benchmarks/fast_path.py --together 2
+    PYTHONPATH=$PWD python benchmarks/fast_path.py --specialised-first-use
     PYTHONPATH=$PWD python benchmarks/fast_path.py --opt 3 2 1 0
     UMODEL_CACHE_DIR=$(mktemp -d) PYTHONPATH=$PWD python benchmarks/fast_path.py --llvm-split
 
@@ -16,6 +17,10 @@ cost.
 ``--together N`` starts ``N`` such first uses at once on one empty cache and reports the
 wall seconds until the last one ends: with the compile lock one process compiles and the
 others wait for it, then load.
+
+``--specialised-first-use`` times the first use of the kernels specialised on the heat
+exchanger's shape, in a fresh process on a new cache holding the generic kernels: with
+the shape's inverse compiled by a helper process, then with ``UMODEL_COMPILE_HELPER=0``.
 
 ``--opt LEVEL...`` measures, for each numba optimisation level (``NUMBA_OPT``; ``default``:
 not set, so umodel's :data:`umodel._jitcache.KERNEL_OPT`), the CPU
@@ -131,6 +136,48 @@ def together(n=2, example="heat_exchanger.toml"):
                                 for o, _ in outs}) == 1}
     print(json.dumps(row), flush=True)
     return row
+
+
+_SPECIALISED_FIRST_USE = """
+import json
+from umodel import engine
+from umodel.perf.suite import _cfg, _specialised_first_use
+cfg = _cfg(200)
+engine.run(cfg, "fast")                      # the generic kernels: not timed
+engine.run_many([cfg, cfg.with_overrides(seed=1)], "fast")
+seconds, kernel = _specialised_first_use()
+print(json.dumps({"first_use_s": seconds, "kernel": kernel}))
+"""
+
+
+def specialised_first_use():
+    """The first use of the kernels specialised on the heat exchanger's shape (the step,
+    the closed loop and a batch, :func:`umodel.perf.suite._specialised_first_use`), in a
+    fresh process on a new cache that holds the generic kernels: with the shape's
+    inverse compiled in a helper process (two CPUs), then with
+    ``UMODEL_COMPILE_HELPER=0`` (all in one process)."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    rows = []
+    for helper in ("1", "0"):
+        with tempfile.TemporaryDirectory() as cache:
+            env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+            env.update(UMODEL_CACHE_DIR=cache, PYTHONPATH=str(root),
+                       UMODEL_COMPILE_HELPER=helper)
+            r = subprocess.run([sys.executable, "-c", _SPECIALISED_FIRST_USE], env=env,
+                               capture_output=True, text=True, timeout=3600)
+            row = {"helper": helper == "1", "ok": r.returncode}
+            if r.returncode == 0:
+                row.update(json.loads(r.stdout.strip().splitlines()[-1]))
+            else:
+                row["error"] = r.stderr.strip().splitlines()[-1:]
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return rows
 
 
 def _cpu_run(args, env):
@@ -275,6 +322,8 @@ def main():
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--no-compile", action="store_true")
     ap.add_argument("--cold", action="store_true", help="only the first-use figures")
+    ap.add_argument("--specialised-first-use", action="store_true",
+                    help="first use of the specialised kernels, with and without a helper")
     ap.add_argument("--together", type=int, metavar="N",
                     help="N first uses at once on one empty cache (the compile lock)")
     ap.add_argument("--opt", nargs="+", metavar="LEVEL", choices=["0", "1", "2", "3", "default"],
@@ -299,6 +348,9 @@ def main():
         return
     if args.together:
         together(args.together)
+        return
+    if args.specialised_first_use:
+        specialised_first_use()
         return
     out = run_bench(compile_cost=not args.no_compile)
     out["batch_scaling"] = batch_scaling([min(t, numba.config.NUMBA_NUM_THREADS)

@@ -195,6 +195,45 @@ def test_a_cold_start_gives_the_inverse_to_a_second_process(monkeypatch):
     assert helpers == [["solve_s"]] and done == ["solve_s", "imc_step", "closed_loop"]
 
 
+def test_a_specialised_first_use_gives_its_inverse_to_a_second_process(monkeypatch):
+    """The kernels specialised on a shape compile in two halves too: the shape's inverse
+    in a helper process (named ``solve_for:p,m,deg`` for the helper's script), the step
+    here; no helper with one CPU or when the cache holds the inverse. The helper is
+    recorded, not run."""
+    P = importlib.import_module("umodel.fast.prepare")
+    started = []
+    monkeypatch.setattr(P, "_start_helper", lambda names: started.append(names) or "h")
+    monkeypatch.setattr(P, "_cpus", lambda: 2)
+    monkeypatch.setattr(P, "holds", lambda disp, sig: False)
+    assert P.specialised_inverse_helper(2, 2, 3) == "h"
+    assert started == [["solve_for:2,2,3"]]
+    assert "solve_for:" in P._HELPER          # the helper's script knows the name
+    monkeypatch.setattr(P, "holds", lambda disp, sig: True)
+    assert P.specialised_inverse_helper(2, 2, 3) is None
+    monkeypatch.setattr(P, "holds", lambda disp, sig: False)
+    monkeypatch.setattr(P, "_cpus", lambda: 1)
+    assert P.specialised_inverse_helper(2, 2, 3) is None
+    assert started == [["solve_for:2,2,3"]]
+
+    class Stuck:                                 # a helper that never ends is stopped
+        killed = False
+
+        def wait(self, timeout=None):
+            if not self.killed:
+                raise subprocess.TimeoutExpired("helper", timeout)
+
+        def poll(self):
+            return 0 if self.killed else None
+
+        def kill(self):
+            self.killed = True
+
+    stuck = Stuck()
+    P.wait_helper(stuck)
+    assert stuck.killed
+    P.wait_helper(None)
+
+
 def test_an_interrupted_cold_start_stops_its_helper(monkeypatch):
     """Ctrl-C while this process compiles: the helper is killed, not left running."""
     P = importlib.import_module("umodel.fast.prepare")

@@ -73,8 +73,8 @@ def add_parser(sub):
                    help="controller step compiled (fast) or the readable reference (python); "
                         "auto: compiled where it covers the configuration; "
                         "fast-specialised: compiled for this model's shape (a third faster, "
-                        "the same numbers; about 20 s to compile on a shape's first use, "
-                        "before the loop starts)")
+                        "the same numbers; about 20-25 s to compile on a shape's first use "
+                        "with two CPUs, before the loop starts)")
     p.add_argument("--live", action="store_true",
                    help="live statistics on stderr every second (default: if stderr is a "
                         "terminal)")

@@ -15,7 +15,8 @@ from ..simulation.closed_loop import SimulationResult
 from ..simulation.metrics import tracking_metrics
 from . import record as R
 from .layout import pack_controller, pack_plant, supports_controller, supports_plant
-from .prepare import compile_entry, compile_lock
+from .prepare import (compile_entry, compile_lock, specialised_inverse_helper,
+                      wait_helper)
 from .newton import solve_address
 from .specialise import SIZE_FIELDS, solve_for, step_for
 from .step import imc_step
@@ -81,8 +82,14 @@ class FastIMC:
         shape."""
         if self.specialised:
             shape = tuple(int(self._I[R.INT_INDEX[k]]) for k in SIZE_FIELDS)
-            with compile_lock():      # a first use compiles the shape's inverse here
+            with compile_lock():      # a first use compiles the shape's kernels here
                 self._step = step_for(*shape)
+                # the inverse in a second process while this one compiles the step
+                helper = specialised_inverse_helper(*shape[:3])
+                try:
+                    _entry_point(self._step)
+                finally:
+                    wait_helper(helper)
                 self._solve = solve_address(solve_for(*shape[:3]))
         else:
             self._step = imc_step

@@ -89,7 +89,12 @@ def is_cached(name: str) -> bool:
         return True
     if not SIGNATURES:
         SIGNATURES.update(_signatures())
-    sig = SIGNATURES[name]
+    return holds(disp, SIGNATURES[name])
+
+
+def holds(disp, sig) -> bool:
+    """Whether this process or numba's disk cache holds the dispatcher ``disp`` compiled
+    for the signature ``sig``."""
     if tuple(sig) in disp.overloads:
         return True
     cache = getattr(disp, "_cache", None)
@@ -260,7 +265,12 @@ def watch():                 # the parent gone (killed): stop, do not compile fo
 threading.Thread(target=watch, daemon=True).start()
 from umodel.fast.prepare import compile_entry
 for name in sys.argv[3:]:
-    compile_entry(name)
+    if name.startswith("solve_for:"):    # the inverse specialised on a shape p,m,deg
+        from umodel.fast.newton import solve_address
+        from umodel.fast.specialise import solve_for
+        solve_address(solve_for(*map(int, name.split(":")[1].split(","))))
+    else:
+        compile_entry(name)
 """
 
 
@@ -272,6 +282,36 @@ def _umodel_root() -> str:
     root = str(Path(__file__).resolve().parents[2])
     sites = list(site.getsitepackages()) + [site.getusersitepackages()]
     return "" if any(os.path.realpath(d) == root for d in sites) else root
+
+
+def specialised_inverse_helper(p: int, m: int, deg: int):
+    """A second process that compiles the inverse specialised on ``(p, m, deg)``
+    (:func:`umodel.fast.specialise.solve_for`) into the disk cache while this one
+    compiles the specialised step, or None: with one CPU, under ``NUMBA_DISABLE_JIT``,
+    or when the cache already holds it. The caller waits for it
+    (:func:`wait_helper`) and then loads the inverse from the cache."""
+    from .newton import solve_signature
+    from .specialise import solve_for
+    disp = solve_for(p, m, deg)
+    if _cpus() < 2 or not hasattr(disp, "compile") or holds(disp, solve_signature()):
+        return None
+    return _start_helper([f"solve_for:{int(p)},{int(m)},{int(deg)}"])
+
+
+def wait_helper(helper) -> None:
+    """Wait for a helper of :func:`_start_helper` (at most :data:`HELPER_TIMEOUT_S`, then
+    it is stopped and this process compiles what it did not); stop it if this process
+    is interrupted while waiting."""
+    if helper is None:
+        return
+    try:
+        helper.wait(timeout=HELPER_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        if helper.poll() is None:
+            helper.kill()
+            helper.wait()
 
 
 def _start_helper(names):
