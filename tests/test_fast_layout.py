@@ -418,3 +418,33 @@ def test_the_compile_lock_makes_a_second_process_wait_and_a_killed_holder_frees_
         holder.wait(10)
     with prepare.compile_lock(), prepare.compile_lock():   # nested in one thread
         pass
+
+
+def test_every_kernel_compile_holds_the_compile_lock(monkeypatch):
+    """A kernel compiled on its first call (not through ``prepare``) holds the lock too,
+    in both forms of the decorator, so that no two processes rewrite a kernel's cache
+    index at once."""
+    from contextlib import contextmanager
+    from umodel.fast import jit
+    P = importlib.import_module("umodel.fast.prepare")
+    held = []
+
+    @contextmanager
+    def lock(notify=None):
+        held.append("in")
+        yield
+        held.append("out")
+
+    monkeypatch.setattr(P, "compile_lock", lock)
+
+    @jit.njit
+    def plus_one(x):
+        return x + 1.0
+
+    @jit.njit(cache=False)
+    def twice(x):
+        return 2.0 * x
+
+    assert plus_one(1.0) == 2.0 and held == ["in", "out"]
+    assert twice(2.0) == 4.0 and held == ["in", "out"] * 2
+    assert plus_one(3.0) == 4.0 and len(held) == 4     # compiled: no compile, no lock

@@ -357,3 +357,30 @@ def test_realtime_engines_pick_the_compiled_step_and_its_specialised_form():
     y = b.plant.output(b.plant.initial_state())
     assert np.array_equal(fast.step(y, b.reference[1])[0], spec.step(y, b.reference[1])[0])
     assert _controller_for(build(cfg), "python") is not None
+
+
+def test_realtime_says_when_it_compiles_the_kernels_before_the_loop(monkeypatch):
+    """A first use compiles before the first deadline: one line says so (the generic
+    kernels through ``prepare``, the specialised ones by their own estimate); once the
+    cache holds them, nothing is said. The cache is taken as empty here (monkeypatched);
+    the kernels themselves load from it or compile."""
+    import importlib
+    from umodel.cli.realtime import _controller_for
+    P = importlib.import_module("umodel.fast.prepare")
+    spec = importlib.import_module("umodel.fast.specialise")
+    cfg = load_config(str(HX))
+    said = []
+    _controller_for(build(cfg), "fast-specialised", said.append)   # compiled (or loaded)
+    _controller_for(build(cfg), "fast", said.append)
+    assert said == []                                # the cache holds them now
+    monkeypatch.setattr(P, "is_cached", lambda name: False)
+    monkeypatch.setattr(P, "_cpus", lambda: 1)
+    _controller_for(build(cfg), "fast", said.append)
+    assert said == [f"compiling the controller kernels once, about "
+                    f"{P.COMPILE_ESTIMATE_S['imc_step'] + P.COMPILE_ESTIMATE_S['solve_s']} s "
+                    f"(cached for later runs)"]
+    said.clear()
+    monkeypatch.setattr(spec, "is_cached", lambda *shape: False)
+    _controller_for(build(cfg), "fast-specialised", said.append)
+    assert said == [f"compiling the kernels specialised on this model's shape once, about "
+                    f"{spec.COMPILE_ESTIMATE_S} s (cached for later runs)"]

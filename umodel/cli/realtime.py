@@ -165,7 +165,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"umodel realtime: warning: {why}", file=sys.stderr)
     built = build(cfg)
     plant = built.plant
-    controller = _controller_for(built, args.engine)
+    from .simulate import notifier
+    controller = _controller_for(built, args.engine, notifier("realtime"))
     spec = spec_of_plant(plant)
     clock = VirtualClock() if args.virtual_time else RealClock(spin_s=args.spin_us * 1e-6)
     if args.plant_address is not None:
@@ -256,8 +257,9 @@ def _check_engine(cfg, engine: str) -> None:
                                       f"{imc.inverse!r}; it supports 'newton')")
 
 
-def _controller_for(built, engine: str):
-    """The built controller, or its compiled twin (same algorithm, same state and rng)."""
+def _controller_for(built, engine: str, notify=None):
+    """The built controller, or its compiled twin (same algorithm, same state and rng);
+    a compile of its kernels is announced through ``notify``."""
     from ..control.imc import UModelIMC
     ctrl = built.controller
     required = engine in ("fast", "fast-specialised")
@@ -278,6 +280,15 @@ def _controller_for(built, engine: str):
                                           "controller configuration")
         return ctrl
     specialise = engine == "fast-specialised"
+    if specialise:
+        from ..fast import specialise as spec
+        m = ctrl.model
+        if notify and not spec.is_cached(m.p, m.m, m.degree, m.n_features0, m.n_features):
+            notify(f"compiling the kernels specialised on this model's shape once, about "
+                   f"{spec.COMPILE_ESTIMATE_S} s (cached for later runs)")
+    else:
+        from ..fast import prepare
+        prepare(("imc_step",), notify)
     fast = FastIMC.from_reference(ctrl, info=True, specialise=specialise)
     # load (or compile) the kernels before the first deadline: one step of a throwaway
     # twin with its own generator, so the real controller's state and rng are untouched

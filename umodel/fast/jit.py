@@ -44,9 +44,31 @@ def jit_disabled() -> bool:
 
 def njit(*args, **kwargs):
     """``numba.njit`` with NumPy's error model: a division by zero gives inf / nan (which
-    the step checks for) instead of the test and branch that raising would need."""
+    the step checks for) instead of the test and branch that raising would need. Every
+    compile (or load from the disk cache) of the kernel holds the cache's compile lock
+    (:func:`umodel.fast.prepare.compile_lock`): numba writes a kernel's cache index by
+    reading and rewriting it, and two processes compiling kernels at once could lose
+    each other's entries (a lost entry is a compile again in the next process)."""
     kwargs.setdefault("error_model", "numpy")
-    return _njit(*args, **kwargs)
+    made = _njit(*args, **kwargs)
+    if hasattr(made, "compile"):                  # njit(fn): the dispatcher
+        return _locked(made)
+    if callable(made) and not args:               # njit(**options): a decorator
+        return lambda fn: _locked(made(fn))
+    return made                                   # NUMBA_DISABLE_JIT=1: the function
+
+
+def _locked(dispatcher):
+    if not hasattr(dispatcher, "compile"):
+        return dispatcher
+    compile_ = dispatcher.compile
+
+    def compile(sig):
+        from .prepare import compile_lock
+        with compile_lock():
+            return compile_(sig)
+    dispatcher.compile = compile
+    return dispatcher
 
 
 #: for kernels called only from other kernels: no CPython or C wrapper is generated

@@ -185,7 +185,8 @@ def compile_lock(notify=None):
     through ``notify``. Nested use in one thread holds it once; where the folder or
     ``fcntl`` is missing, nothing is locked."""
     depth = getattr(_LOCK_DEPTH, "n", 0)
-    if depth:
+    if depth or os.environ.get("UMODEL_COMPILE_LOCK") == "held":
+        # nested, or a helper process (_start_helper) whose parent holds it
         _LOCK_DEPTH.n = depth + 1
         try:
             yield
@@ -324,6 +325,7 @@ def _start_helper(names):
     env = dict(os.environ)
     if _CACHE_DIR:
         env["NUMBA_CACHE_DIR"] = _CACHE_DIR
+    env["UMODEL_COMPILE_LOCK"] = "held"      # by this process, for the helper's compiles
     try:
         return subprocess.Popen([sys.executable, "-P", "-c", _HELPER, _umodel_root(),
                                  str(os.getpid()), *names], env=env,

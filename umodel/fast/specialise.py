@@ -30,12 +30,17 @@ from .jit import INTERNAL, jit_disabled as _jit_disabled, njit
 from .newton import solve_s
 from .step import imc_step, step_s
 
-__all__ = ["step_for", "solve_for", "SIZE_FIELDS"]
+__all__ = ["step_for", "solve_for", "is_cached", "SIZE_FIELDS", "COMPILE_ESTIMATE_S"]
 
 #: the header fields that become constants, in the order of :func:`step_for`'s arguments
 SIZE_FIELDS = ("p", "m", "deg", "n0", "n")
 
 _MADE: dict = {}
+
+#: about how long a shape's first use compiles with two CPUs (the inverse in a helper
+#: process), on the 2-core VM of docs/performance.md
+#: (``benchmarks/fast_path.py --specialised-first-use``)
+COMPILE_ESTIMATE_S = 22
 
 
 def _make(p, m, deg, n0, n):
@@ -110,3 +115,19 @@ def step_for(p: int, m: int, deg: int, n0: int, n: int):
                       f"({why}); running the generic kernels", RuntimeWarning,
                       stacklevel=2)
     return step
+
+
+def is_cached(p: int, m: int, deg: int, n0: int, n: int) -> bool:
+    """Whether this process or the disk cache holds the step and the inverse specialised
+    on this shape (else their first use compiles them); True under
+    ``NUMBA_DISABLE_JIT=1``."""
+    if _jit_disabled():
+        return True
+    from .newton import solve_signature
+    from .prepare import SIGNATURES, _signatures, holds
+    if not SIGNATURES:
+        SIGNATURES.update(_signatures())
+    step, solve = step_for(p, m, deg, n0, n), solve_for(p, m, deg)
+    if step is imc_step:                      # no cache folder: the generic step runs
+        return True
+    return holds(step, SIGNATURES["imc_step"]) and holds(solve, solve_signature())
