@@ -121,7 +121,9 @@ def prepare(names, notify=None, stream=None) -> float:
 
     When one of them is not in the disk cache, ``notify`` (if given) gets the line
     "compiling the controller kernels once, about N s", and a terminal ``stream``
-    (stderr by default) shows the seconds elapsed until it is done.
+    (stderr by default) shows the seconds elapsed until it is done. The compile holds
+    :func:`compile_lock`: a process that finds another compiling waits (and says so),
+    then loads what that one compiled.
     """
     names = _with_needs(names)
     todo = [n for n in names if not is_cached(n)]
@@ -211,6 +213,10 @@ def compile_lock(notify=None):
         if fh is not None:
             fh.close()
         fh = None
+    except BaseException:                # Ctrl-C while waiting: nothing held, file closed
+        if fh is not None:
+            fh.close()
+        raise
     _LOCK_DEPTH.n = 1
     try:
         yield

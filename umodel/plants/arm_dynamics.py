@@ -33,8 +33,9 @@ clamped, velocity into the stop set to zero: an inelastic stop) until the net to
 pulls it away.
 
 Integration: classical RK4 with ``n`` steps per sample, the input held (ZOH). The
-kernels are plain Python that numba compiles when it is installed (cached in the user
-cache, :mod:`umodel._jitcache`); compiled closed loops call them too.
+kernels are plain Python that numba compiles, all of them when one is first looked up
+on this module (cached in the user cache, :mod:`umodel._jitcache`); compiled closed
+loops call them too.
 """
 
 from __future__ import annotations
@@ -49,8 +50,6 @@ from .arm_params import ArmParams
 
 __all__ = ["CONST_NAMES", "arm_constants", "arm_accel", "arm_rk4", "arm_energy",
            "string_torque", "hard_stop", "read_sensor", "fastest_rate"]
-
-
 
 
 def _njit(fn):
