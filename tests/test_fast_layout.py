@@ -156,6 +156,13 @@ def test_the_arm_tuning_loop_is_cached_on_the_arm_kernels_too():
 
 
 # ------------------------------------------------ a cold start on two processes
+def _no_compile_lock(monkeypatch, P):
+    """The compiles below are stand-ins: they take no lock (another test process may hold
+    the real one while it compiles, and this one would wait and say so)."""
+    from contextlib import nullcontext
+    monkeypatch.setattr(P, "compile_lock", lambda notify=None: nullcontext())
+
+
 def test_a_cold_start_gives_the_inverse_to_a_second_process(monkeypatch):
     """With two CPUs, :func:`umodel.fast.prepare.prepare` hands the inverse (``SIDE``)
     to a helper process, compiles the rest itself meanwhile, waits, and then loads the
@@ -181,6 +188,7 @@ def test_a_cold_start_gives_the_inverse_to_a_second_process(monkeypatch):
     monkeypatch.setattr(P, "compile_entry", done.append)
     monkeypatch.setattr(P, "_start_helper", Helper)
     monkeypatch.setattr(P, "_cpus", lambda: 2)
+    _no_compile_lock(monkeypatch, P)
     P.prepare(("closed_loop",), notify=said.append)
     assert helpers == [["solve_s"]]
     assert done == ["imc_step", "closed_loop", "helper done", "solve_s"]
@@ -259,6 +267,7 @@ def test_an_interrupted_cold_start_stops_its_helper(monkeypatch):
     monkeypatch.setattr(P, "compile_entry", compile_entry)
     monkeypatch.setattr(P, "_start_helper", Helper)
     monkeypatch.setattr(P, "_cpus", lambda: 2)
+    _no_compile_lock(monkeypatch, P)
     with pytest.raises(KeyboardInterrupt):
         P.prepare(("imc_step",))
     assert killed == [True]
@@ -290,6 +299,7 @@ def test_a_helper_that_hangs_is_stopped_and_the_inverse_compiled_here(monkeypatc
     monkeypatch.setattr(P, "compile_entry", done.append)
     monkeypatch.setattr(P, "_start_helper", Helper)
     monkeypatch.setattr(P, "_cpus", lambda: 2)
+    _no_compile_lock(monkeypatch, P)
     P.prepare(("imc_step",))
     assert done == ["imc_step", "helper stopped", "solve_s"] and killed == [True]
 
@@ -448,3 +458,37 @@ def test_every_kernel_compile_holds_the_compile_lock(monkeypatch):
     assert plus_one(1.0) == 2.0 and held == ["in", "out"]
     assert twice(2.0) == 4.0 and held == ["in", "out"] * 2
     assert plus_one(3.0) == 4.0 and len(held) == 4     # compiled: no compile, no lock
+
+
+def test_ctrl_c_during_a_shape_s_first_compile_stops_its_helper_at_once(monkeypatch):
+    """An interrupt while the specialised step compiles does not wait for the helper
+    that compiles the shape's inverse: the helper is killed and the interrupt goes on.
+    The compile and the helper are stand-ins."""
+    from umodel.config import build, parse_config
+    api = importlib.import_module("umodel.fast.api")
+
+    class Helper:                    # waiting for it would let it finish its compile
+        killed = waited = False
+
+        def wait(self, timeout=None):
+            self.waited = self.waited or not self.killed    # (a wait after kill reaps)
+
+        def poll(self):
+            return 0 if self.killed or self.waited else None
+
+        def kill(self):
+            self.killed = True
+
+    helper = Helper()
+
+    def interrupted(dispatcher):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(api, "specialised_is_cached", lambda *shape: False)
+    monkeypatch.setattr(api, "specialised_inverse_helper", lambda *shape: helper)
+    monkeypatch.setattr(api, "_entry_point", interrupted)
+    b = build(parse_config({"steps": 50, "plant": {"type": "heat-exchanger"},
+                            "reference": {"type": "reachable-steps", "hold": 20}}))
+    with pytest.raises(KeyboardInterrupt):
+        api.FastIMC.from_reference(b.controller, specialise=True)
+    assert helper.killed and not helper.waited

@@ -369,8 +369,10 @@ def test_realtime_says_when_it_compiles_the_kernels_before_the_loop(monkeypatch)
     P = importlib.import_module("umodel.fast.prepare")
     spec = importlib.import_module("umodel.fast.specialise")
     cfg = load_config(str(HX))
+    _controller_for(build(cfg), "fast-specialised")     # compiled (or loaded) here
+    _controller_for(build(cfg), "fast")
     said = []
-    _controller_for(build(cfg), "fast-specialised", said.append)   # compiled (or loaded)
+    _controller_for(build(cfg), "fast-specialised", said.append)
     _controller_for(build(cfg), "fast", said.append)
     assert said == []                                # the cache holds them now
     monkeypatch.setattr(P, "is_cached", lambda name: False)

@@ -19,6 +19,7 @@ from .prepare import (compile_entry, compile_lock, specialised_inverse_helper,
                       wait_helper)
 from .newton import solve_address
 from .specialise import SIZE_FIELDS, solve_for, step_for
+from .specialise import is_cached as specialised_is_cached
 from .step import imc_step
 
 __all__ = ["FastIMC", "simulate_fast", "simulate_batch", "batch_key", "supports",
@@ -82,14 +83,20 @@ class FastIMC:
         shape."""
         if self.specialised:
             shape = tuple(int(self._I[R.INT_INDEX[k]]) for k in SIZE_FIELDS)
+            if specialised_is_cached(*shape):        # a load: no lock, no helper
+                self._step = step_for(*shape)
+                self._solve = solve_address(solve_for(*shape[:3]))
+                return
             with compile_lock():      # a first use compiles the shape's kernels here
                 self._step = step_for(*shape)
                 # the inverse in a second process while this one compiles the step
                 helper = specialised_inverse_helper(*shape[:3])
                 try:
                     _entry_point(self._step)
-                finally:
-                    wait_helper(helper)
+                except BaseException:                # Ctrl-C: the helper stops now
+                    wait_helper(helper, stop=True)
+                    raise
+                wait_helper(helper)
                 self._solve = solve_address(solve_for(*shape[:3]))
         else:
             self._step = imc_step

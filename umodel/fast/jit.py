@@ -45,9 +45,9 @@ def jit_disabled() -> bool:
 def njit(*args, **kwargs):
     """``numba.njit`` with NumPy's error model: a division by zero gives inf / nan (which
     the step checks for) instead of the test and branch that raising would need. Every
-    compile (or load from the disk cache) of the kernel holds the cache's compile lock
-    (:func:`umodel.fast.prepare.compile_lock`): numba writes a kernel's cache index by
-    reading and rewriting it, and two processes compiling kernels at once could lose
+    compile of the kernel (not a load from the disk cache) holds the cache's compile
+    lock (:func:`umodel.fast.prepare.compile_lock`): numba writes a kernel's cache index
+    by reading and rewriting it, and two processes compiling kernels at once could lose
     each other's entries (a lost entry is a compile again in the next process)."""
     kwargs.setdefault("error_model", "numpy")
     made = _njit(*args, **kwargs)
@@ -64,7 +64,13 @@ def _locked(dispatcher):
     compile_ = dispatcher.compile
 
     def compile(sig):
-        from .prepare import compile_lock
+        from .prepare import compile_lock, holds
+        try:
+            cached = holds(dispatcher, sig)
+        except Exception:  # noqa: BLE001 - a signature holds() cannot read: lock
+            cached = False
+        if cached:         # a load (numba replaces an index file whole: safe to read)
+            return compile_(sig)
         with compile_lock():
             return compile_(sig)
     dispatcher.compile = compile

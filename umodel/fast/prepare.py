@@ -305,14 +305,15 @@ def specialised_inverse_helper(p: int, m: int, deg: int):
     return _start_helper([f"solve_for:{int(p)},{int(m)},{int(deg)}"])
 
 
-def wait_helper(helper) -> None:
+def wait_helper(helper, stop: bool = False) -> None:
     """Wait for a helper of :func:`_start_helper` (at most :data:`HELPER_TIMEOUT_S`, then
     it is stopped and this process compiles what it did not); stop it if this process
-    is interrupted while waiting."""
+    is interrupted while waiting, or at once with ``stop``."""
     if helper is None:
         return
     try:
-        helper.wait(timeout=HELPER_TIMEOUT_S)
+        if not stop:
+            helper.wait(timeout=HELPER_TIMEOUT_S)
     except subprocess.TimeoutExpired:
         pass
     finally:

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 
 import numpy as np
 
@@ -74,12 +75,19 @@ def _kernel(fn):
     return fn
 
 
+_COMPILING = threading.Lock()
+
+
 def _compile_kernels() -> None:
-    # the disk cache keys these kernels on this file's contents (umodel._jitcache)
-    install_kernel_locator(os.path.dirname(os.path.abspath(__file__)), ("arm_dynamics.py",))
-    # bound as module globals, where the kernels' own calls of each other look them up
-    for name, fn in _KERNELS.items():
-        globals()[name] = _njit(fn)
+    with _COMPILING:                 # two threads' first lookups bind one set
+        if all(name in globals() for name in _KERNELS):
+            return
+        # the disk cache keys these kernels on this file's contents (umodel._jitcache)
+        install_kernel_locator(os.path.dirname(os.path.abspath(__file__)),
+                               ("arm_dynamics.py",))
+        # bound as module globals, where the kernels' own calls of each other look them up
+        made = {name: _njit(fn) for name, fn in _KERNELS.items()}
+        globals().update(made)
 
 
 def __getattr__(name):
