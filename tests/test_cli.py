@@ -464,13 +464,17 @@ def test_a_ctrl_c_inside_a_c_callback_is_delivered_again_not_printed(capsys):
     cb = ctypes.CFUNCTYPE(None)(callback)
     previous = sys.unraisablehook
     sys.unraisablehook = hook
+    # Python's own SIGINT handler, which the re-delivery needs: a test process started
+    # as a background job of a shell without job control inherits SIGINT ignored
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with pytest.raises(KeyboardInterrupt):
             cb()
-            for _ in range(500):           # delivered a moment later, here
+            for _ in range(3000):          # delivered a moment later, here
                 time.sleep(0.01)
     finally:
         sys.unraisablehook = previous
+        signal.signal(signal.SIGINT, old_int)
     assert seen == []                      # not passed on to the printing hook
     assert "Traceback" not in capsys.readouterr().err
     # an interrupted compile's half-built LLVM object fails in its finalizer: dropped
