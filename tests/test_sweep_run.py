@@ -381,3 +381,33 @@ def test_map_title_says_what_the_map_leaves_out():
     assert "pooled in each cell: seed (2 values), grid.steps (2 values)" in note
     assert note.count("steps") == 1 and "degree" not in note
     assert _left_out_note(df.iloc[:1], plotted=1) == ""
+
+
+def test_the_kernels_are_prepared_once_here_before_the_workers_start(sweep_file, tmp_path,
+                                                                      capsys, monkeypatch):
+    """With the compiled engine and local workers, the command compiles (or loads) the
+    controller kernels itself before the runs start, with its line on a first use, so
+    that the workers load them instead of each compiling behind a bar at 0%. Not for
+    ``--engine python``, and not for an external scheduler (other machines' caches). The
+    line is said here, as on a first use."""
+    import umodel.fast
+    calls, real = [], umodel.fast.prepare
+
+    def prepare(names, notify=None, stream=None):    # (the runs call it too, silently)
+        if notify is not None:
+            calls.append(tuple(names))
+            notify("compiling the controller kernels once, about 14 s (cached for later "
+                   "runs)")
+        return real(names)
+
+    monkeypatch.setattr(umodel.fast, "prepare", prepare)
+    out = tmp_path / "r.parquet"
+    assert cli(["sweep", str(sweep_file), "--out", str(out), "--workers", "0",
+                "--no-progress"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert calls == [("closed_loop",)]
+    assert err[0] == ("umodel sweep: compiling the controller kernels once, about 14 s "
+                      "(cached for later runs)") and err[-1].startswith("4 runs ("), err
+    assert cli(["sweep", str(sweep_file), "--out", str(tmp_path / "p.parquet"),
+                "--workers", "0", "--engine", "python", "--no-progress"]) == 0
+    assert calls == [("closed_loop",)]

@@ -131,6 +131,19 @@ def _claim(out, identity: str, force: bool):
             Path(f).unlink(missing_ok=True)
 
 
+def _prepare_kernels() -> None:
+    """Compile (or load) the controller kernels here, with the line that says so, before
+    the local workers start: they then load them from the cache. (Each worker would
+    otherwise compile them behind a progress bar that stays at 0%.) Without numba the
+    runs use the Python engine, and nothing is done."""
+    try:
+        from ..fast import prepare
+    except ImportError:
+        return
+    from .simulate import notifier
+    prepare(("closed_loop",), notifier("sweep"))
+
+
 def main(args: argparse.Namespace) -> int:
     from ..sweep import expand, load_sweep
     _check_options(args)
@@ -138,6 +151,8 @@ def main(args: argparse.Namespace) -> int:
     spec = load_sweep(args.sweep)
     runs = expand(spec, max_runs=args.max_runs or MAX_RUNS)
     _claim(out, spec.identity, args.force)
+    if args.engine != "python" and args.scheduler is None:
+        _prepare_kernels()
     from ..sweep.runner import run_sweep
     report = run_sweep(runs, out, workers=args.workers, scheduler=args.scheduler,
                        batch_size=args.batch_size, engine=args.engine,
