@@ -81,19 +81,28 @@ def _timed(args, env):
     return time.perf_counter() - t0, r
 
 
+def _fresh_env(cache, **extra) -> dict:
+    """This environment for a child umodel of this repository on the kernel cache
+    ``cache`` (numba's own cache folder setting dropped), with ``extra`` variables."""
+    import os
+    from pathlib import Path
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env.update(UMODEL_CACHE_DIR=cache, PYTHONPATH=str(Path(__file__).resolve().parent.parent),
+               **extra)
+    return env
+
+
 def cold(examples=("heat_exchanger.toml", "heat_exchanger_pid.toml", "robot_arm.toml")):
     """Wall seconds of ``umodel simulate EXAMPLE --steps 200`` from an empty cache, from
     the filled cache, and on the Python engine (the difference: the cached start's
     cost, with the 200 samples' own run time)."""
-    import os
     import tempfile
     from pathlib import Path
     root = Path(__file__).resolve().parent.parent
     rows = []
     for name in examples:
         with tempfile.TemporaryDirectory() as cache:
-            env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-            env.update(UMODEL_CACHE_DIR=cache, PYTHONPATH=str(root))
+            env = _fresh_env(cache)
             args = ["simulate", str(root / "examples" / name), "--steps", "200", "--json"]
             first, r1 = _timed(args, env)
             cached, r2 = _timed(args, env)
@@ -112,15 +121,13 @@ def together(n=2, example="heat_exchanger.toml"):
     last one ends, and what each printed. With the compile lock
     (:func:`umodel.fast.prepare.compile_lock`) one compiles and the others wait and
     load."""
-    import os
     import subprocess
     import sys
     import tempfile
     from pathlib import Path
     root = Path(__file__).resolve().parent.parent
     with tempfile.TemporaryDirectory() as cache:
-        env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-        env.update(UMODEL_CACHE_DIR=cache, PYTHONPATH=str(root))
+        env = _fresh_env(cache)
         args = [sys.executable, "-m", "umodel", "simulate", str(root / "examples" / example),
                 "--steps", "200", "--json"]
         t0 = time.perf_counter()
@@ -156,18 +163,13 @@ def specialised_first_use():
     fresh process on a new cache that holds the generic kernels: with the shape's
     inverse compiled in a helper process (two CPUs), then with
     ``UMODEL_COMPILE_HELPER=0`` (all in one process)."""
-    import os
     import subprocess
     import sys
     import tempfile
-    from pathlib import Path
-    root = Path(__file__).resolve().parent.parent
     rows = []
     for helper in ("1", "0"):
         with tempfile.TemporaryDirectory() as cache:
-            env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-            env.update(UMODEL_CACHE_DIR=cache, PYTHONPATH=str(root),
-                       UMODEL_COMPILE_HELPER=helper)
+            env = _fresh_env(cache, UMODEL_COMPILE_HELPER=helper)
             r = subprocess.run([sys.executable, "-c", _SPECIALISED_FIRST_USE], env=env,
                                capture_output=True, text=True, timeout=3600)
             row = {"helper": helper == "1", "ok": r.returncode}

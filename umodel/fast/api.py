@@ -83,21 +83,20 @@ class FastIMC:
         shape."""
         if self.specialised:
             shape = tuple(int(self._I[R.INT_INDEX[k]]) for k in SIZE_FIELDS)
-            if specialised_is_cached(*shape):        # a load: no lock, no helper
-                self._step = step_for(*shape)
-                self._solve = solve_address(solve_for(*shape[:3]))
-                return
-            with compile_lock():      # a first use compiles the shape's kernels here
-                self._step = step_for(*shape)
-                # the inverse in a second process while this one compiles the step
-                helper = specialised_inverse_helper(*shape[:3])
-                try:
-                    _entry_point(self._step)
-                except BaseException:                # Ctrl-C: the helper stops now
-                    wait_helper(helper, stop=True)
-                    raise
-                wait_helper(helper)
-                self._solve = solve_address(solve_for(*shape[:3]))
+            self._step = step_for(*shape)
+            if not specialised_is_cached(*shape):    # a first use compiles them here
+                with compile_lock():
+                    # the inverse in a second process while this one compiles the step
+                    helper = specialised_inverse_helper(*shape[:3])
+                    try:
+                        _entry_point(self._step)
+                    except BaseException:            # Ctrl-C: the helper stops now
+                        wait_helper(helper, stop=True)
+                        raise
+                    wait_helper(helper)
+            # loaded from the cache the helper filled (a compile of its own, under the
+            # lock, if the helper did not finish)
+            self._solve = solve_address(solve_for(*shape[:3]))
         else:
             self._step = imc_step
             self._solve = solve_address()

@@ -128,9 +128,7 @@ def prepare(names, notify=None, stream=None) -> float:
     names = _with_needs(names)
     todo = [n for n in names if not is_cached(n)]
     if not todo:
-        for n in names:
-            compile_entry(n)
-        return 0.0
+        return _prepare(names, todo, notify, stream)
     with compile_lock(notify):
         # another process may have compiled them while this one waited
         return _prepare(names, [n for n in todo if not is_cached(n)], notify, stream)

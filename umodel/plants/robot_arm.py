@@ -169,8 +169,8 @@ class RobotArm(Plant):
         """RK4 over one sample with ``u`` (clipped) held; joints stopped at their limits."""
         u1 = min(1.0, max(-1.0, float(u[0])))
         u2 = min(1.0, max(-1.0, float(u[1])))
-        q1, q2, w1, w2 = _dyn.arm_rk4(state[0], state[1], state[2], state[3], u1, u2, self._cv,
-                                 self.dt / self.substeps, self.substeps)
+        q1, q2, w1, w2 = _dyn.arm_rk4(state[0], state[1], state[2], state[3], u1, u2,
+                                      self._cv, self.dt / self.substeps, self.substeps)
         return (q1, q2, w1, w2, state[4] + 1)
 
     def steady_state(self, u) -> np.ndarray:
