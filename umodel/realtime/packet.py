@@ -70,7 +70,8 @@ KIND_NAMES = {HELLO: "HELLO", INFO: "INFO", READ: "READ", OUTPUT: "OUTPUT", INPU
               REFUSE: "REFUSE", BYE: "BYE"}
 NO_SESSION, BUSY, KEY_REQUIRED, NO_KEY, BAD_MAC = 1, 2, 3, 4, 5
 REFUSE_REASONS = {
-    NO_SESSION: "this session is not the server's (it ended, or the server restarted)",
+    NO_SESSION: "the server no longer serves this connection (it ended, or the server "
+                "restarted)",
     BUSY: "the server is serving another session",
     KEY_REQUIRED: "the server requires a key (--key-file) and the packet had no MAC",
     NO_KEY: "the server has no key, the packet carried a MAC (give both sides the same "
