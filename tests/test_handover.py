@@ -149,17 +149,17 @@ def rmse(res, window):
     return float(np.sqrt(np.mean((res.reference[window] - res.output[window]) ** 2)))
 
 
-def test_a_compiled_run_that_hands_over_is_run_again_on_the_python_engine():
+def test_a_compiled_run_that_hands_over_is_run_again_compiled_and_agrees_with_python():
     from umodel.config.run import build
     from umodel.fast import FastIMC, simulate_fast
     cfg = nmp_config()
     notes = []
     res = run(cfg, engine="auto", notify=notes.append)
     at = res.info["handover_at"]
-    assert res.summary()["handover_at"] == at
-    assert any("hands over to the receding horizon (N = 10) at sample" in n for n in notes)
+    assert res.summary()["handover_at"] == at and res.info["horizon"] == 10
+    assert not any("Python reference engine" in n for n in notes)
     # the compiled record alone, searched for S4, gives the sample the Python controller
-    # handed over at
+    # hands over at
     b = build(cfg)
     ctrl = FastIMC.from_reference(b.controller, info=False)
     rec = simulate_fast(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup)
@@ -172,13 +172,30 @@ def test_a_compiled_run_that_hands_over_is_run_again_on_the_python_engine():
     np.testing.assert_array_equal(res.inputs[:at], rec.inputs[:at])
     after = slice(at + 20, None)
     assert rmse(res, after) < 0.1 * rmse(rec, after)
+    # the Python engine hands over at the same sample, and its run is the compiled one
+    # to rounding (umodel/fast/horizon.py: the same arithmetic, summed in another order)
+    ref = run(cfg, engine="python")
+    assert ref.info["handover_at"] == at
+    np.testing.assert_allclose(res.inputs, ref.inputs, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(res.output, ref.output, rtol=0, atol=1e-7)
 
 
-def test_off_the_compiled_run_stands_and_fast_refuses_a_hand_over():
+def test_off_the_compiled_run_stands_and_fast_runs_a_hand_over():
     res = run(nmp_config(supervisor_handover=0), engine="fast")
     assert "handover_at" not in res.summary()
+    assert "handover_at" in run(nmp_config(), engine="fast").summary()
+
+
+def test_a_hand_over_of_a_model_the_compiled_horizon_does_not_cover_runs_on_python():
+    """An RBF part in A_0: the compiled one-step run, then the Python engine from the
+    start, with one line saying so; "fast" refuses it."""
+    cfg = nmp_config(a0="arx+rbf", rbf_neurons=3)
+    notes = []
+    res = run(cfg, engine="auto", notify=notes.append)
+    assert "handover_at" in res.summary()
+    assert any("Python reference engine from the start" in n for n in notes)
     with pytest.raises(ConfigError, match="hands over to the receding horizon"):
-        run(nmp_config(), engine="fast")
+        run(cfg, engine="fast")
 
 
 @pytest.mark.parametrize("estimator, rate", [("lms", 0.05), ("nlms", 0.5), ("eq38", 0.95),

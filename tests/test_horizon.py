@@ -172,11 +172,14 @@ def test_config_keys_and_errors():
         assert key in str(e.value)
 
 
-def test_compiled_path_does_not_claim_the_layers():
+def test_compiled_path_claims_the_layers_it_covers():
     from umodel.control.supervisor import SupervisorOptions
     from umodel.fast.layout import supports_controller
     assert supports_controller(IMCConfig())
-    assert not supports_controller(IMCConfig(horizon=HorizonOptions(5)))
+    # the horizon is compiled for an ARX A_0 (umodel/fast/horizon.py), not with RBF
+    assert supports_controller(IMCConfig(horizon=HorizonOptions(5)))
+    assert not supports_controller(IMCConfig(horizon=HorizonOptions(5),
+                                             a0=A0Spec("arx+rbf", 2, 1, 3, 1.0)))
     # the supervisor is compiled (tests/test_fast_supervisor.py)
     assert supports_controller(IMCConfig(supervisor=SupervisorOptions(True)))
     assert not supports_controller(IMCConfig(structure="select"))

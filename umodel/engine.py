@@ -20,12 +20,16 @@ tuner) asks this module, so the choice is made in one place:
 **The hand-over (S4, S5 of :mod:`umodel.control.supervisor`).** The supervisor of the
 default controller (RLS: :func:`umodel.control.imc.hands_over`) hands over to the
 receding horizon when the one-step inverse keeps an input on a limit with the error
-persisting, or chatters. The kernels have no horizon: a compiled run
-is searched for that sample afterwards (:func:`~umodel.control.supervisor.handover_at`,
-the controller's own test on the recorded values), and a run where it comes is run again
-on the Python engine from the start, with one line through ``notify``; the Python run
-hands over at that sample. Runs where it does not come (every run of the heat exchanger
-and the minimum-phase benchmarks) stay compiled.
+persisting, or chatters. The kernels do not run that test themselves (it sums its
+window exactly, with ``math.fsum``): a compiled run is searched for the sample
+afterwards (:func:`~umodel.control.supervisor.handover_at`, the controller's own test on
+the recorded values), and a run where it comes is run again from the start, compiled,
+by a controller told that sample (:meth:`umodel.fast.FastIMC.with_handover`), which
+plans over the compiled horizon (:mod:`umodel.fast.horizon`) from it on, as the Python
+controller does. Only a model the compiled horizon does not cover (an RBF part in
+``A_0``) is run again on the Python engine, with one line through ``notify``. Runs where
+the hand-over does not come (every run of the heat exchanger and the minimum-phase
+benchmarks) are run once.
 
 Coverage itself is decided by :func:`umodel.fast.layout.supports_controller` and
 :func:`~umodel.fast.layout.supports_plant`, nowhere else. Results of the two engines
@@ -92,7 +96,7 @@ def _plan_objects(plant, controller, engine: str) -> Plan:
         if isinstance(controller, UModelIMC):
             if controller.t != 0:
                 why = "the controller has already run (the compiled engine starts fresh)"
-            elif not supports_controller(controller.config):
+            elif not supports_controller(controller.config, controller.model):
                 why = "the compiled kernels do not cover this controller configuration"
             elif supports_plant(plant):
                 return Plan("compiled")
@@ -128,13 +132,14 @@ def simulate(plant, controller, reference, noise=None, steps=None, warmup: int =
     if plan.kind == "compiled-pid":
         fast.prepare(("pid_loop",), notify)
         return fast.simulate_pid_fast(plant, controller, reference, noise, steps, warmup)
+    hz = ("horizon_s",) if _has_horizon(controller) else ()
     if plan.kind == "compiled":
-        fast.prepare(("closed_loop",), notify)
+        fast.prepare(("closed_loop",) + hz, notify)
         res = fast.simulate_fast(plant, controller, reference, noise, steps, warmup,
                                  record_parameters=record_parameters)
         ctrl = controller
     else:
-        fast.prepare(("imc_step",), notify)
+        fast.prepare(("imc_step",) + hz, notify)
         ctrl = controller
         if not isinstance(ctrl, fast.FastIMC):
             ctrl = fast.FastIMC.from_reference(controller, info=True)
@@ -143,6 +148,11 @@ def simulate(plant, controller, reference, noise=None, steps=None, warmup: int =
                    record_parameters=record_parameters)
     return _after_handover(res, plant, controller, ctrl, reference, noise, steps, warmup,
                            record_parameters, engine, notify)
+
+
+def _has_horizon(controller) -> bool:
+    """Whether the controller plans over a receding horizon from its first sample."""
+    return controller.config.horizon.horizon > 1
 
 
 def _handover_sample(res, ctrl) -> int | None:
@@ -159,19 +169,35 @@ def _handover_sample(res, ctrl) -> int | None:
 
 def _after_handover(res, plant, controller, ctrl, reference, noise, steps, warmup,
                     record_parameters, engine, notify):
-    """``res``, or the run again on the Python engine where the controller hands over
-    (the module doc)."""
+    """``res``, or the run again from the start, handing over at the sample the
+    supervisor hands over in ``res`` (the module doc): compiled where the kernels cover
+    the horizon, else on the Python engine, with one line through ``notify``."""
     at = _handover_sample(res, ctrl)
     if at is None:
         return res
+    from . import fast
+    from .fast.layout import horizon_covers, supports_plant
+    if horizon_covers(ctrl.model):
+        fast.prepare(("horizon_s",), notify)
+        if isinstance(ctrl, fast.FastIMC):
+            again = ctrl.with_handover(at)
+        else:                      # a UModelIMC the compiled loop copied: rewound first
+            ctrl.reset()
+            again = fast.FastIMC.from_reference(ctrl, handover_at=at)
+        if supports_plant(plant):
+            return fast.simulate_fast(plant, again, reference, noise, steps, warmup,
+                                      record_parameters=record_parameters)
+        from .simulation import simulate as loop
+        return loop(plant, again, reference, noise, steps, warmup,
+                    record_parameters=record_parameters)
     if engine == "fast":
         raise ConfigError("--engine", f"'fast' cannot run this: the supervisor hands over "
                                       f"to the receding horizon at sample {at}, which the "
-                                      f"kernels do not cover")
+                                      f"kernels do not cover for this model")
     if notify:
         notify(f"running the Python reference engine from the start: the supervisor hands "
                f"over to the receding horizon (N = {ctrl.config.supervisor.handover}) at "
-               f"sample {at}, which the kernels do not cover")
+               f"sample {at}, which the kernels do not cover for this model")
     if hasattr(controller, "reference_twin"):
         python_ctrl = controller.reference_twin()
     else:

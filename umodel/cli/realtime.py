@@ -274,7 +274,7 @@ def _controller_for(built, engine: str, notify=None):
         if required:
             raise ConfigError("--engine", f"the compiled engine is unavailable: {exc}")
         return ctrl
-    if not supports_controller(ctrl.config):
+    if not supports_controller(ctrl.config, ctrl.model):
         if required:
             raise ConfigError("--engine", "the compiled engine does not cover this "
                                           "controller configuration")
@@ -288,7 +288,8 @@ def _controller_for(built, engine: str, notify=None):
                    f"{spec.COMPILE_ESTIMATE_S} s (cached for later runs)")
     else:
         from ..fast import prepare
-        prepare(("imc_step",), notify)
+        prepare(("imc_step",) + (("horizon_s",) if ctrl.config.horizon.horizon > 1 else ()),
+                notify)
     fast = FastIMC.from_reference(ctrl, info=True, specialise=specialise)
     # load (or compile) the kernels before the first deadline: one step of a throwaway
     # twin with its own generator, so the real controller's state and rng are untouched

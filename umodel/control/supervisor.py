@@ -73,8 +73,7 @@ error too.) On the project's benchmarks the windows that qualify on tracking run
 mean error of at most 0.03 (the heat exchanger, seeds 0-19) against 0.1-2.6 where the
 one-step inverse fails (docs/results-literature.md). :class:`HandoverWatch` holds the
 window; :func:`handover_at` finds the same sample in a recorded run (the compiled
-engine, which has no horizon, runs such a run again on the Python engine:
-:mod:`umodel.engine`).
+engine runs such a run again with the hand-over at that sample: :mod:`umodel.engine`).
 
 The logic is :func:`supervisor_observe`, a function of float arrays (the state is
 ``[streak, eps_ref, remaining, reexcitations]``), so that it can be compiled with the

@@ -52,16 +52,28 @@ class FastIMC:
         Run the step specialised on this model's shape (:mod:`umodel.fast.specialise`:
         the sizes as compile-time constants, a third faster, the same numbers bit for
         bit; a compile of about 20 s on the first use of a shape, cached on disk).
+    handover_at : int, optional
+        The sample at which the supervisor hands this controller over to the receding
+        horizon (S4), as found in an earlier run of it
+        (:func:`umodel.control.supervisor.handover_at`; :func:`umodel.engine.simulate`
+        runs a controller again with it). Without it a compiled controller with the
+        supervisor stays on the one-step inverse.
+
+    With a horizon (``config.horizon.horizon > 1``, or ``handover_at``) the step calls
+    the compiled receding horizon of :mod:`umodel.fast.horizon` in place of the inverse,
+    and takes reference preview (:meth:`set_preview`), as :class:`UModelIMC`.
     """
 
     def __init__(self, model, config, u_min, u_max, rng, u_rest=None, theta0=None,
-                 info: bool = True, specialise: bool = False):
+                 info: bool = True, specialise: bool = False, handover_at=None):
         self.model = model
         self.config = config
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
+        self.handover_sample = None if handover_at is None else int(handover_at)
         self._args = (rng, copy.deepcopy(rng.bit_generator.state), u_rest, theta0)
-        self._S, self._I = pack_controller(model, config, u_min, u_max, rng, u_rest, theta0)
+        self._S, self._I = pack_controller(model, config, u_min, u_max, rng, u_rest, theta0,
+                                           self.handover_sample)
         self._with_info = bool(info)
         self.specialised = bool(specialise)
         self.n_excitation = int(self._I[R.I_NEXC])
@@ -75,7 +87,7 @@ class FastIMC:
         rng, state, u_rest, theta0 = self._args
         rng.bit_generator.state = copy.deepcopy(state)
         S, I = pack_controller(self.model, self.config, self.u_min, self.u_max, rng,
-                               u_rest, theta0)
+                               u_rest, theta0, self.handover_sample)
         self._S[:], self._I[:] = S, I
 
     def _kernels(self):
@@ -100,6 +112,10 @@ class FastIMC:
         else:
             self._step = imc_step
             self._solve = solve_address()
+        if self._I[R.I_HZ_CAP]:
+            # the inverse followed by the plan, in place of the inverse alone
+            from .horizon import horizon_solve_s
+            self._solve = solve_address(horizon_solve_s)
 
     _VIEWS = ("_theta", "_phi", "_u", "_uprev", "_ym", "_e", "_mu", "_yp", "_tg")
 
@@ -198,14 +214,15 @@ class FastIMC:
 
     @classmethod
     def from_reference(cls, ctrl: UModelIMC, info: bool = True,
-                       specialise: bool = False) -> "FastIMC":
+                       specialise: bool = False, handover_at=None) -> "FastIMC":
         """The compiled twin of a fresh :class:`UModelIMC` (same model, settings, rng)."""
         if ctrl.t != 0:
             raise ParameterError("FastIMC.from_reference.ctrl",
                                  f"only a fresh controller (t = 0) can be copied, got t = "
                                  f"{ctrl.t}")
         return cls(ctrl.model, ctrl.config, ctrl.u_min, ctrl.u_max, ctrl.rng,
-                   u_rest=ctrl.u_prev, theta0=ctrl.theta, info=info, specialise=specialise)
+                   u_rest=ctrl.u_prev, theta0=ctrl.theta, info=info, specialise=specialise,
+                   handover_at=handover_at)
 
     # ------------------------------------------------------------------ state
     @property
@@ -247,8 +264,48 @@ class FastIMC:
         return ("reexciting",) if self.supervised else ()
 
     def run_info(self) -> dict:
-        """What the supervisor did, as ``UModelIMC.run_info`` (``reexcitations``)."""
-        return {"reexcitations": self.reexcitations} if self.supervised else {}
+        """What the supervisor and the horizon did, as ``UModelIMC.run_info``
+        (``reexcitations``, ``horizon``, ``handover_at``)."""
+        out = {"reexcitations": self.reexcitations} if self.supervised else {}
+        I = self._I
+        if I[R.I_HZ_ON]:
+            out["horizon"] = int(I[R.I_HZ_CAP])
+            if I[R.I_HZ_AT] >= 0:
+                out["handover_at"] = int(I[R.I_HZ_AT])
+        return out
+
+    @property
+    def preview_length(self) -> int:
+        """Reference samples ahead the controller uses: the horizon's ``N``, 0 without
+        one (as ``UModelIMC.preview_length``)."""
+        return int(self._I[R.I_HZ_CAP])
+
+    def set_preview(self, r_future) -> None:
+        """The reference ``r(t+1), ..., r(t+N)`` for the next :meth:`step` (H2), as
+        ``UModelIMC.set_preview``; without it the horizon holds ``r(t+1)``."""
+        N, p = int(self._I[R.I_HZ_CAP]), self.model.p
+        if not N:
+            return
+        r = np.asarray(r_future, float)
+        if r.ndim != 2 or r.shape[0] < 1:
+            self._I[R.I_HZ_NREF] = 0
+            return
+        if r.shape[1] != p:
+            raise DimensionError(f"set_preview: expected rows of {p} references, got "
+                                 f"shape {r.shape}")
+        k = min(r.shape[0], N)
+        R.block(self._S, self._I, "hz_ref", N * p)[:k * p] = r[:k].reshape(-1)
+        self._I[R.I_HZ_NREF] = k
+
+    def with_handover(self, at: int) -> "FastIMC":
+        """A fresh copy of this controller as constructed (its random generator rewound)
+        that hands over to the receding horizon at sample ``at`` (S4)."""
+        rng, state, u_rest, theta0 = self._args
+        twin = copy.deepcopy(rng)
+        twin.bit_generator.state = copy.deepcopy(state)
+        return FastIMC(self.model, self.config, self.u_min, self.u_max, twin, u_rest,
+                       theta0, info=self._with_info, specialise=self.specialised,
+                       handover_at=at)
 
     @property
     def u_prev(self) -> np.ndarray:
@@ -421,7 +478,8 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
         ref, st = _extend_reference(r, steps)
         refs.append(ref)
         steps = st
-    refs = [np.ascontiguousarray(ref[:steps + 1]) for ref in refs]
+    # (whole: the horizon's preview reads past r(steps), as the reference's loop does)
+    refs = [np.ascontiguousarray(ref) for ref in refs]
     p, m = plants[0].p, plants[0].m
     packed = [pack_plant(pl) for pl in plants]
     shapes = {(c._S.size, ps.size, pl.p, pl.m) for c, (ps, _), pl in zip(ctrls, packed,

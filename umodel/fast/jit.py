@@ -31,7 +31,7 @@ __all__ = ["njit", "INTERNAL", "jit_disabled", "KERNEL_FILES", "maxabs", "clip1"
 #: (``tests/test_fast_layout.py`` checks that none is missing)
 KERNEL_FILES = ("jit.py", "constants.py", "record.py", "linalg.py", "grid.py",
                 "newton.py", "features.py", "step.py", "plant.py", "loops.py",
-                "pid_kernels.py", "specialise.py")
+                "pid_kernels.py", "specialise.py", "horizon.py")
 
 install_kernel_locator(Path(__file__).resolve().parent, KERNEL_FILES)
 

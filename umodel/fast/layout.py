@@ -20,14 +20,15 @@ from __future__ import annotations
 import numpy as np
 
 from ..control.imc import DIVERGENCE_FACTOR, IMCConfig, default_excitation_steps
-from ..control.supervisor import pool_size, supervisor_state
+from ..control.imc import hands_over as sup_hands_over
+from ..control.supervisor import HANDOVER_MOVE_WEIGHT, pool_size, supervisor_state
 from ..errors import DimensionError, ParameterError
 from ..model import UModel
 from ..plants import HammersteinPlant, UModelPlant
 from . import record as R
 
 __all__ = ["pack_controller", "pack_plant", "supports_controller", "supports_plant",
-           "controller_dims", "EST_CODES", "REMEDY_CODES"]
+           "controller_dims", "horizon_covers", "EST_CODES", "REMEDY_CODES"]
 
 EST_CODES = {"lms": R.EST_LMS, "nlms": R.EST_NLMS, "eq38": R.EST_EQ38, "eq36": R.EST_EQ36,
              "rls": R.EST_RLS}
@@ -35,25 +36,44 @@ REMEDY_CODES = {"pinv": R.REM_PINV, "previous": R.REM_PREVIOUS,
                 "regularize": R.REM_REGULARIZE}
 
 
-def _not_covered(config: IMCConfig):
-    """``(IMCConfig field, why)`` of the first setting the kernels do not cover, or None."""
+def _not_covered(config: IMCConfig, model: UModel | None = None):
+    """``(IMCConfig field, why)`` of the first setting the kernels do not cover, or None
+    (``model``: also what the compiled horizon needs of the model)."""
     if config.inverse != "newton":
         return "IMCConfig.inverse", f"the compiled path supports 'newton' only, got " \
                                     f"{config.inverse!r}"
-    if config.horizon.horizon != 1:
-        return "IMCConfig.horizon", f"the compiled path supports a horizon of 1 only, " \
-                                    f"got {config.horizon.horizon}"
     if config.structure != "fixed":
         return "IMCConfig.structure", f"the compiled path supports 'fixed' only, got " \
                                       f"{config.structure!r}"
+    if _horizon_cap(config) > 0 and not horizon_covers(config if model is None else model):
+        return "IMCConfig.horizon", "the compiled horizon covers an ARX A_0 (no RBF part) only"
     return None
 
 
-def supports_controller(config: IMCConfig) -> bool:
+def supports_controller(config: IMCConfig, model: UModel | None = None) -> bool:
     """The compiled path covers every IMC setting except the SISO ``roots`` and the
-    ``coincidence`` inverses and two optional layers (a horizon above 1, structure
-    selection); the supervisor is compiled."""
-    return _not_covered(config) is None
+    ``coincidence`` inverses and structure selection; the supervisor and the receding
+    horizon (:mod:`umodel.fast.horizon`, for an ARX ``A_0``: that of ``model``, or of
+    ``config.a0`` without it) are compiled."""
+    return _not_covered(config, model) is None
+
+
+def horizon_covers(model) -> bool:
+    """Whether the compiled horizon (:mod:`umodel.fast.horizon`) covers ``model`` (a
+    :class:`~umodel.model.UModel`, or an :class:`IMCConfig` for the model it configures):
+    an ``A_0`` linear in past outputs, the ARX part without RBF."""
+    return bool(model.a0.has_arx and not model.a0.has_rbf
+                and getattr(model, "feature_jacobians", None) is None)
+
+
+def _horizon_cap(config: IMCConfig, handover_at=None) -> int:
+    """``N`` of the horizon a controller packs room for: ``horizon.horizon`` above 1, or
+    the hand-over's ``N`` when a hand-over sample is given (S4)."""
+    if config.horizon.horizon > 1:
+        return int(config.horizon.horizon)
+    if handover_at is not None:
+        return int(config.supervisor.handover)
+    return 0
 
 
 def supports_plant(plant) -> bool:
@@ -67,13 +87,14 @@ def _excitation(model: UModel, config: IMCConfig):
     return n_exc, -(-n_exc // config.excitation_hold)
 
 
-def controller_dims(model: UModel, config: IMCConfig) -> R.Dims:
-    """The dimensions of the record of a controller of ``model`` under ``config``."""
+def controller_dims(model: UModel, config: IMCConfig, handover_at=None) -> R.Dims:
+    """The dimensions of the record of a controller of ``model`` under ``config``
+    (``handover_at``: with room for the horizon the supervisor hands over to)."""
     _, n_lev = _excitation(model, config)
     return R.Dims(p=model.p, m=model.m, deg=model.degree, n0=model.n_features0,
                   n=model.n_features, nah=max(model.a0.na, 1), nbh=max(model.a0.nb, 1),
                   k=model.n_rbf, nlev=max(n_lev, 1), rls=config.estimator == "rls",
-                  nrex=_pool(config))
+                  nrex=_pool(config), hz=_horizon_cap(config, handover_at))
 
 
 def _pool(config: IMCConfig) -> int:
@@ -83,9 +104,14 @@ def _pool(config: IMCConfig) -> int:
 
 
 def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
-                    rng: np.random.Generator, u_rest=None, theta0=None):
-    """``(S, I)`` of a fresh controller, equal in state to ``UModelIMC(...)`` at ``t = 0``."""
-    why = _not_covered(config)
+                    rng: np.random.Generator, u_rest=None, theta0=None, handover_at=None):
+    """``(S, I)`` of a fresh controller, equal in state to ``UModelIMC(...)`` at ``t = 0``.
+
+    ``handover_at``: the sample at which the supervisor hands over to the receding
+    horizon (S4), found in an earlier run of the same controller
+    (:func:`umodel.control.supervisor.handover_at`); the kernels do not run the
+    hand-over's test themselves, they take its sample."""
+    why = _not_covered(config, model)
     if why is not None:
         raise ParameterError(*why)
     p, m = model.p, model.m
@@ -94,7 +120,10 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
     if u_min.shape != (m,) or u_max.shape != (m,):
         raise DimensionError(f"u_min and u_max: expected {m} limits each (one per input), "
                              f"got shapes {u_min.shape} and {u_max.shape}")
-    d = controller_dims(model, config)
+    if handover_at is not None and not sup_hands_over(config):
+        raise ParameterError("pack_controller.handover_at", "this controller does not hand "
+                             "over to the receding horizon (S4)")
+    d = controller_dims(model, config, handover_at)
     n_exc, n_lev = _excitation(model, config)
     blocks, total = R.offsets(d)
     S = np.zeros(total)
@@ -119,6 +148,23 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
         floats["p0"] = config.rls_p0
     sup = config.supervisor
     floats["sup_tol"] = sup.tolerance
+    hz = config.horizon
+    ints_hz = {}
+    if d.hz:
+        rate = hz.u_rate_max
+        if rate is not None:
+            if len(rate) not in (1, m):
+                raise ParameterError("HorizonOptions.u_rate_max", f"expected 1 or {m} numbers")
+            put("hz_rmax", np.broadcast_to(np.asarray(rate, float), (m,)))
+        floats["hz_lam"] = (hz.move_weight if handover_at is None
+                            else HANDOVER_MOVE_WEIGHT)
+        floats["hz_tol"] = hz.tol
+        ints_hz = {"hz_cap": d.hz, "hz_on": int(handover_at is None),
+                   "hz_at": -1 if handover_at is None else int(handover_at),
+                   "hz_moves": hz.moves, "hz_maxit": hz.max_iter,
+                   "hz_rate": int(rate is not None)}
+    else:
+        ints_hz = {"hz_at": -1}
     for name, value in floats.items():
         S[R.FLOAT_INDEX[name]] = value
     u_prev = (0.5 * (u_min + u_max) if u_rest is None
@@ -148,7 +194,7 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
             "measured": int(config.regressor_outputs == "measured"), "nlev": d.nlev,
             "rcool": config.newton.restart_cooldown, "probe_after": config.probe_after,
             "sup": int(sup.enabled), "sup_after": sup.after, "sup_steps": sup.steps,
-            "nrex": d.nrex}
+            "nrex": d.nrex, **ints_hz}
     for name, value in ints.items():
         I[R.INT_INDEX[name]] = value
     for name, (o, _) in blocks.items():

@@ -8,9 +8,10 @@ import numpy as np
 
 from .jit import all_finite, maxabs, njit
 from .plant import plant_advance, plant_output
-from .record import (F_OUT_ETA, I_AT_LIMIT, I_DIVERGED, I_EXCITING, I_HAS_PHI, I_M, I_N,
-                     I_P, I_REEXCITING, I_REJECTED, I_SINGULAR, I_UNREACHABLE, I_UPDATED, O_OUT_MU,
-                     O_OUT_TG, O_OUT_U, O_OUT_YM, O_OUT_YP, O_PHI, O_THETA)
+from .record import (F_OUT_ETA, I_AT_LIMIT, I_DIVERGED, I_EXCITING, I_HAS_PHI, I_HZ_CAP,
+                     I_HZ_NREF, I_M, I_N, I_P, I_REEXCITING, I_REJECTED, I_SINGULAR,
+                     I_UNREACHABLE, I_UPDATED, O_HZ_REF, O_OUT_MU, O_OUT_TG, O_OUT_U,
+                     O_OUT_YM, O_OUT_YP, O_PHI, O_THETA)
 
 __all__ = ["closed_loop"]
 
@@ -33,7 +34,9 @@ def closed_loop(step, solve, S, I, PS, PI, ref, noise, steps, bound, record, Y0,
     ``diverged_at = -1`` when the run did not diverge. After the controller declares
     divergence it is out of the loop and the input is held to the end of the run; only
     a diverged plant output ends the run early. ``record``: also ``Theta`` and
-    ``phi`` per sample (``TH``, ``PHI``).
+    ``phi`` per sample (``TH``, ``PHI``). A controller with a receding horizon gets the
+    reference preview ``r(t+1..t+N)`` before each step, its last row held past the end
+    of ``ref`` (as ``umodel.simulation.simulate`` gives it).
     """
     p, m, n = I[I_P], I[I_M], I[I_N]
     y0 = np.empty(p)
@@ -41,6 +44,7 @@ def closed_loop(step, solve, S, I, PS, PI, ref, noise, steps, bound, record, Y0,
     out_u = S[I[O_OUT_U]:I[O_OUT_U] + m]
     oym, omu, oyp, otg = I[O_OUT_YM], I[O_OUT_MU], I[O_OUT_YP], I[O_OUT_TG]
     oth, ophi = I[O_THETA], I[O_PHI]
+    hz, oref, nref = I[I_HZ_CAP], I[O_HZ_REF], ref.shape[0]
     diverged_at = -1
     for t in range(steps):
         plant_output(PS, PI, y0)
@@ -53,6 +57,12 @@ def closed_loop(step, solve, S, I, PS, PI, ref, noise, steps, bound, record, Y0,
         # after the controller declared divergence it is out of the loop and its input
         # held (umodel.simulation.simulate); its record stays NaN, its flags 0
         if diverged_at < 0:
+            if hz > 0:
+                for k in range(hz):
+                    row = min(t + 1 + k, nref - 1)
+                    for r in range(p):
+                        S[oref + k * p + r] = ref[row, r]
+                I[I_HZ_NREF] = hz
             step(S, I, y, ref[t + 1], solve)
             for r in range(p):
                 YM[t, r] = S[oym + r]

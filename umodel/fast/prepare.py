@@ -25,7 +25,8 @@ __all__ = ["prepare", "is_cached", "compile_lock", "SIGNATURES", "COMPILE_ESTIMA
 #: docs/performance.md (a first use with an empty cache, ``benchmarks/fast_path.py
 #: --cold``); the loops call the controller step (:data:`NEEDS`), compiled on its own,
 #: so their own share is small
-COMPILE_ESTIMATE_S = {"closed_loop": 4, "imc_step": 10, "solve_s": 13, "pid_loop": 4}
+COMPILE_ESTIMATE_S = {"closed_loop": 4, "imc_step": 10, "solve_s": 13, "pid_loop": 4,
+                      "horizon_s": 20}
 
 #: entry points that a second process may compile while this one compiles the others
 #: (with two CPUs or more): the inverse is called through its address, so nothing of it
@@ -47,6 +48,7 @@ def _signatures():
     from .newton import solve_signature
     return {
         "solve_s": solve_signature(),
+        "horizon_s": solve_signature(),      # the inverse and the plan (fast/horizon.py)
         "imc_step": (f1, i1, f1, f1, i8),
         "closed_loop": (step, i8, f1, i1, f1, i1, f2, f2, i8, f8, b1, f2, f2, f2, f2, f2, f2, f1,
                         f2, i2, f3, f2),
@@ -77,6 +79,9 @@ def _dispatcher(name):
     if name == "solve_s":
         from .newton import solve_s
         return solve_s
+    if name == "horizon_s":
+        from .horizon import horizon_solve_s
+        return horizon_solve_s
     from . import kernels
     return getattr(kernels, name)
 

@@ -53,6 +53,12 @@ CONTROLLER_INTS = (
     ("exc_idx", "next excitation level"), ("has_exc", "an excitation level is held"),
     ("cooldown", "searches left to skip"), ("stuck", "unreachable samples in a row"),
     ("rex_idx", "re-excitation levels taken"), ("has_rnow", "r(t) was handed over"),
+    # the receding horizon (umodel.fast.horizon; all 0 without one)
+    ("hz_cap", "N of the horizon (0: no horizon)"), ("hz_on", "the horizon plans now"),
+    ("hz_at", "sample of the supervisor's hand-over to it (S4; -1: none)"),
+    ("hz_moves", "HorizonOptions.moves"), ("hz_maxit", "HorizonOptions.max_iter"),
+    ("hz_rate", "rate bounds on"), ("hz_have", "a plan is held"),
+    ("hz_nref", "rows of reference preview given"),
     # the flags of the last step (umodel.control.imc.StepInfo)
     ("updated", ""), ("exciting", ""), ("singular", ""), ("unreachable", ""),
     ("at_limit", ""), ("rejected", ""), ("reexciting", ""),
@@ -67,6 +73,8 @@ CONTROLLER_FLOATS = (
     ("out_eta", "eta of the last step"), ("probe_amp", "probe amplitude"),
     ("yscale", "max |y| measured so far"), ("divf", "DIVERGENCE_FACTOR"),
     ("p0", "RLS P(0) = p0 I"), ("sup_tol", "SupervisorOptions.tolerance"),
+    ("hz_lam", "move_weight lambda of (H1)"), ("hz_tol", "HorizonOptions.tol"),
+    ("hz_rex", "re-excitations when the plan was last kept"),
 )
 
 
@@ -84,6 +92,7 @@ class Dims(NamedTuple):
     nlev: int
     rls: bool
     nrex: int = 0
+    hz: int = 0
 
     @property
     def q(self) -> int:
@@ -122,6 +131,9 @@ CONTROLLER_BLOCKS = (
     ("umin", lambda d: d.m, "lower input limits"), ("umax", lambda d: d.m, "upper limits"),
     ("span", lambda d: d.m, "umax - umin"),
     ("cent", lambda d: max(d.k, 1) * d.p, "RBF centres (k x p)"),
+    ("hz_plan", lambda d: d.hz * d.m, "the horizon's last plan U(t..t+N-1) (N x m)"),
+    ("hz_ref", lambda d: d.hz * d.p, "reference preview r(t+1..t+N) (N x p)"),
+    ("hz_rmax", lambda d: d.m if d.hz else 0, "u_rate_max per input"),
     # the record of the last step
     ("out_u", lambda d: d.m, "U(t)"), ("out_ym", lambda d: d.p, "y_m(t)"),
     ("out_e", lambda d: d.p, "model error"), ("out_mu", lambda d: d.p, "rates"),

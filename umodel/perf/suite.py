@@ -23,6 +23,12 @@ What is timed (all on the paper's 2x2 heat exchanger under the default adaptive 
 ``excitation_step_in_kernel_us``, ``excitation_step_flops``, ``scalar_fma_flops_per_s``
     a start-up (RLS) step inside a compiled loop, its floating-point operations, and
     the machine's scalar multiply-add rate: the step's distance from that limit;
+``horizon_step_us_p50``, ``horizon_step_python_us_p50``, ``horizon_speedup_vs_python``
+    one step of the receding-horizon controller (``horizon = 30``, ``move_weight =
+    0.01``, the supervisor's hand-over setting; the reference previewed) after the
+    start-up, compiled (:mod:`umodel.fast.horizon`) and on the Python engine, on the
+    same samples; ``horizon_gauss_newton_share`` is the compiled step's share spent
+    past the one-step inverse;
 ``plants``
     what a user's plant costs per sample on each route (a Plant subclass, a
     continuous-time FunctionPlant, an FMU), :mod:`umodel.perf.plants`;
@@ -90,10 +96,12 @@ def _machine() -> dict:
     return out
 
 
-def _cfg(steps, seed=0):
+def _cfg(steps, seed=0, controller=None):
     from ..config import parse_config
     d = json.loads(json.dumps(_HX))
     d["steps"], d["seed"] = steps, seed
+    if controller is not None:
+        d["controller"] = controller
     return parse_config(d)
 
 
@@ -174,6 +182,55 @@ def _closed_loop(steps, repeat=3, specialise=False):
                           record_parameters=False)
         best = min(best, r.seconds)
     return steps / best, r
+
+
+HORIZON_N = 30
+
+
+def _horizon_steps(steps) -> dict:
+    """Per-sample step times (us) of the horizon controller after the start-up, the
+    compiled one and the Python one, on the heat exchanger; each controller in its own
+    closed loop (the plant stepped outside the timed region)."""
+    from ..config import build
+    from ..control import UModelIMC
+    from ..fast import FastIMC, prepare
+    cfg = _cfg(steps, controller={"horizon": HORIZON_N, "move_weight": 0.01})
+    prepare(("imc_step", "horizon_s"))
+    out = {}
+    for name in ("compiled", "python", "one-step"):
+        b = build(cfg)
+        ctrl = b.controller
+        if name == "compiled":
+            ctrl = FastIMC.from_reference(ctrl, info=False)
+        elif name == "one-step":     # the same loop without the plan: the inverse's share
+            ctrl = FastIMC(ctrl.model, replace_horizon(ctrl.config, 1), ctrl.u_min,
+                           ctrl.u_max, ctrl.rng, u_rest=ctrl.u_prev, info=False)
+        plant, state, ref, noise = b.plant, b.plant.initial_state(), b.reference, b.noise
+        N = ctrl.preview_length
+        ts = np.empty(steps)
+        clock = time.perf_counter_ns
+        for t in range(steps):
+            y = plant.output(state) + noise[t]
+            if N:
+                rows = np.minimum(np.arange(t + 1, t + 1 + N), len(ref) - 1)
+                ctrl.set_preview(ref[rows])
+            t0 = clock()
+            u, _ = ctrl.step(y, ref[t + 1])
+            ts[t] = clock() - t0
+            state = plant.step(state, u)
+        out[name] = ts[ctrl.n_excitation:] / 1e3
+    c, py, one = (float(np.median(out[k])) for k in ("compiled", "python", "one-step"))
+    return {"horizon_N": HORIZON_N, "horizon_steps": steps,
+            "horizon_step_us_p50": c,
+            "horizon_step_us_p99": float(np.percentile(out["compiled"], 99)),
+            "horizon_step_python_us_p50": py, "horizon_speedup_vs_python": py / c,
+            "horizon_gauss_newton_share": max(0.0, 1.0 - one / c)}
+
+
+def replace_horizon(config, n):
+    """``config`` with ``horizon = n``."""
+    from dataclasses import replace
+    return replace(config, horizon=replace(config.horizon, horizon=n))
 
 
 def _specialised_first_use():
@@ -487,6 +544,7 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True,
               "update_us_p50_rounds": [float(np.median(t)) for t in pa_rounds],
               "outputs": 1}
     out["padasip_nlms"] = pa
+    out.update(_horizon_steps(min(steps, 600)))
     from .plants import plant_costs
     out["plants"] = plant_costs()
     out["controller_step_over_padasip_nlms_update"] = (
@@ -550,6 +608,13 @@ def human_summary(out) -> str:
             + ("" if ratio is None else f" ({ratio:.0f}x python-control)")
             + f", batch kernel {sp['batch_kernel_steps_per_s']:.3g} steps/s "
             f"(first use {sp['first_use_s']:.1f} s)")
+    if "horizon_step_us_p50" in out:
+        lines.append(f"horizon step (N = {out['horizon_N']})     p50 "
+                     f"{out['horizon_step_us_p50']:.0f} us compiled, "
+                     f"{out['horizon_step_python_us_p50']:.0f} us on the Python engine "
+                     f"({out['horizon_speedup_vs_python']:.0f}x; "
+                     f"{out['horizon_gauss_newton_share']:.0%} of it past the one-step "
+                     f"inverse)")
     pa = out["padasip_nlms"]
     lines.append("padasip NLMS update       " + (
         "not installed" if pa is None else

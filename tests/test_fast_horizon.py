@@ -1,0 +1,129 @@
+"""The compiled receding horizon (umodel/fast/horizon.py) against the reference
+HorizonSolver of umodel/control/horizon.py (H1-H4), which is its independent check."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from umodel.control import IMCConfig, UModelIMC
+from umodel.control.horizon import HorizonOptions
+from umodel.errors import DimensionError
+from umodel.fast import FastIMC, simulate_batch, simulate_fast
+from umodel.model import A0Spec, UModel
+from umodel.plants import HammersteinPlant
+from umodel.simulation import simulate
+
+
+def nmp_siso():
+    # y(t+1) = 0.6 y(t) + u(t) - 1.6 u(t-1): zero at z = 1.6, steady-state gain -1.5
+    # against the one-step gain +1 (tests/test_horizon.py)
+    return HammersteinPlant.from_arrays([[0.0, 1.0]], [[[0.6]]], [[[1.0]], [[-1.6]]],
+                                        [-1.0], [1.0])
+
+
+def coupled_mimo():
+    # two coupled outputs with cubic and quadratic input terms; the first channel's
+    # lag-1 input gain (-1.4) against its direct one (1.0) makes it non-minimum phase
+    return HammersteinPlant.from_arrays([[0.0, 1.0, 0.0, 0.2], [0.0, 0.8, 0.1, 0.0]],
+                                        [[[0.5, 0.1], [0.0, 0.4]]],
+                                        [[[1.0, 0.2], [0.1, 0.8]],
+                                         [[-1.4, 0.0], [0.0, 0.3]]],
+                                        [-1.0, -1.0], [1.0, 1.0])
+
+
+def steps_reference(p, n, hold, seed):
+    levels = np.random.default_rng(seed).uniform(-0.5, 0.5, (n // hold + 1, p))
+    return levels[np.arange(n) // hold]
+
+
+CASES = {
+    "siso, move weight": (nmp_siso, UModel(1, 1, 3, A0Spec("arx", 2, 1)),
+                          HorizonOptions(15, 1e-3)),
+    "siso, rate bound": (nmp_siso, UModel(1, 1, 3, A0Spec("arx", 2, 1)),
+                         HorizonOptions(30, 0.01, u_rate_max=(0.05,))),
+    "mimo, blocks": (coupled_mimo, UModel(2, 2, 3, A0Spec("arx", 2, 2)),
+                     HorizonOptions(25, 1e-3, u_rate_max=(0.1, 0.2), moves=6)),
+}
+
+
+def pair(model, opts, plant, seed=3):
+    cfg = IMCConfig(estimator="rls", learning_rate=0.999, a0=model.a0, horizon=opts)
+    make = lambda: UModelIMC(model, cfg, plant.u_min, plant.u_max,  # noqa: E731
+                             np.random.default_rng(seed))
+    return make(), FastIMC.from_reference(make())
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_compiled_horizon_runs_the_reference_s_loop(case):
+    """Closed loops of the reference and of the compiled controller, each on its own
+    plant, agree to rounding over 400 samples (start-up, then the horizon): the
+    compiled plan sums the same terms in another order (the module doc)."""
+    make_plant, model, opts = CASES[case]
+    plant = make_plant()
+    r = steps_reference(plant.p, 400, 80, 1)
+    noise = 0.01 * np.random.default_rng(2).standard_normal((399, plant.p))
+    py, fc = pair(model, opts, plant)
+    a = simulate(plant, py, r, noise, warmup=50)
+    b = simulate(plant, fc, r, noise, warmup=50)
+    assert a.info["horizon"] == b.info["horizon"] == opts.horizon
+    np.testing.assert_allclose(b.inputs, a.inputs, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(b.output, a.output, rtol=0, atol=1e-7)
+    for k in ("exciting", "unreachable", "at_limit", "reexciting"):
+        np.testing.assert_array_equal(b.flags[k], a.flags[k])
+    if opts.u_rate_max is not None:   # the rate bound holds in closed loop
+        du = np.abs(np.diff(b.inputs[fc.n_excitation:], axis=0))
+        assert np.all(du <= np.asarray(opts.u_rate_max) + 1e-12)
+    # the compiled loop, with the preview written by the kernel, is the same run
+    _, fc2 = pair(model, opts, plant)
+    c = simulate_fast(plant, fc2, r, noise, warmup=50)
+    np.testing.assert_allclose(c.inputs, b.inputs, rtol=0, atol=1e-9)
+    assert c.info == b.info
+
+
+def test_preview_moves_the_input_before_a_step_and_a_wrong_width_is_refused():
+    """With the reference previewed, the compiled horizon moves the input ahead of a
+    reference step (the plant's inverse response needs it to, as in
+    tests/test_horizon.py::test_rate_limit_and_preview); the reference moves at once."""
+    plant = nmp_siso()
+    model = UModel(1, 1, 3, A0Spec("arx", 2, 1))
+    r = np.zeros((301, 1))
+    r[250:] = 0.4
+    py, fc = pair(model, HorizonOptions(15, 1e-3), plant)
+    a = simulate(plant, py, r)
+    b = simulate(plant, fc, r)
+    np.testing.assert_allclose(b.inputs, a.inputs, rtol=0, atol=1e-7)
+    before = b.inputs[236:249, 0] - b.inputs[235, 0]
+    assert np.max(np.abs(before)) > 0.01
+    with pytest.raises(DimensionError, match="rows of 1 references"):
+        fc.set_preview(np.zeros((3, 2)))
+
+
+def test_a_pickled_horizon_controller_goes_on_as_the_original():
+    plant = nmp_siso()
+    model = UModel(1, 1, 3, A0Spec("arx", 2, 1))
+    _, fc = pair(model, HorizonOptions(12, 1e-3), plant)
+    r = steps_reference(1, 200, 50, 4)
+    simulate(plant, fc, r)
+    twin = pickle.loads(pickle.dumps(fc))
+    y = np.array([0.1])
+    for k in range(5):
+        fc.set_preview(np.tile(r[-1], (12, 1)))
+        twin.set_preview(np.tile(r[-1], (12, 1)))
+        u1, _ = fc.step(y, r[-1])
+        u2, _ = twin.step(y, r[-1])
+        np.testing.assert_array_equal(u1, u2)
+
+
+def test_a_batch_of_horizon_loops_is_the_single_loops():
+    plant = nmp_siso()
+    model = UModel(1, 1, 3, A0Spec("arx", 2, 1))
+    refs = [steps_reference(1, 300, 60, s) for s in (5, 6)]
+    singles, ctrls = [], []
+    for s, r in zip((7, 8), refs):
+        ctrls.append(pair(model, HorizonOptions(10, 1e-3), plant, seed=s)[1])
+        singles.append(simulate_fast(plant, pair(model, HorizonOptions(10, 1e-3), plant,
+                                                 seed=s)[1], r))
+    batch = simulate_batch([plant, plant], ctrls, refs)
+    for one, many in zip(singles, batch):
+        np.testing.assert_array_equal(one.inputs, many.inputs)
