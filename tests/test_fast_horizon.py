@@ -127,3 +127,16 @@ def test_a_batch_of_horizon_loops_is_the_single_loops():
     batch = simulate_batch([plant, plant], ctrls, refs)
     for one, many in zip(singles, batch):
         np.testing.assert_array_equal(one.inputs, many.inputs)
+
+
+def test_reset_runs_the_same_horizon_loop_again():
+    """reset() repacks the record: the plan's inverse address is set again (a record
+    without it could not call the inverse)."""
+    plant = nmp_siso()
+    model = UModel(1, 1, 3, A0Spec("arx", 2, 1))
+    _, fc = pair(model, HorizonOptions(12, 1e-3), plant)
+    r = steps_reference(1, 200, 50, 9)
+    first = simulate(plant, fc, r)
+    fc.reset()
+    again = simulate(plant, fc, r)
+    np.testing.assert_array_equal(first.inputs, again.inputs)

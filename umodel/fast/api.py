@@ -89,6 +89,8 @@ class FastIMC:
         S, I = pack_controller(self.model, self.config, self.u_min, self.u_max, rng,
                                u_rest, theta0, self.handover_sample)
         self._S[:], self._I[:] = S, I
+        if self._I[R.I_HZ_CAP]:
+            self._I[R.I_HZ_SOLVE] = self._one_step
 
     def _kernels(self):
         """The step this controller runs: the generic one, or the one specialised on its
@@ -112,9 +114,16 @@ class FastIMC:
         else:
             self._step = imc_step
             self._solve = solve_address()
+        self._link()
+
+    def _link(self):
+        """With a horizon: the inverse followed by the plan in place of the inverse
+        alone, the plan calling the inverse at the address kept in the record (this
+        process's; set again after :meth:`reset` and unpickling)."""
         if self._I[R.I_HZ_CAP]:
-            # the inverse followed by the plan, in place of the inverse alone
             from .horizon import horizon_solve_s
+            self._one_step = self._solve
+            self._I[R.I_HZ_SOLVE] = self._one_step
             self._solve = solve_address(horizon_solve_s)
 
     _VIEWS = ("_theta", "_phi", "_u", "_uprev", "_ym", "_e", "_mu", "_yp", "_tg")
@@ -172,7 +181,7 @@ class FastIMC:
         # would copy the views apart from S; a specialised step is made anew, or loaded
         # from the disk cache, in another process)
         # (the inverse's address is this process's: it is looked up again)
-        for name in ("step", "_step", "_solve") + self._VIEWS:
+        for name in ("step", "_step", "_solve", "_one_step") + self._VIEWS:
             state.pop(name, None)
         return state
 

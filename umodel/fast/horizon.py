@@ -3,7 +3,8 @@
 :func:`horizon_solve_s` has the signature of the inverse :func:`~umodel.fast.newton.solve_s`
 and stands in for it, through its address, in the step of a controller with a horizon
 (``[controller] horizon = N > 1``) or one that the supervisor hands over to it (S4): it
-runs the one-step inverse (Eq. 7-12), whose input seeds the plan, then, while the
+runs the one-step inverse (Eq. 7-12, itself through its address), whose input seeds
+the plan, then, while the
 horizon is on, chooses ``U(t..t+N-1)`` by projected Gauss-Newton on (H1) and leaves
 ``U(t)`` where the inverse's input was. Everything it needs is in the record of
 :mod:`umodel.fast.record` (the ``hz_*`` fields and blocks); nothing of the step changes,
@@ -26,10 +27,10 @@ import math
 import numpy as np
 
 from .jit import INTERNAL, njit
-from .newton import solve_s
+from .newton import solve_at
 from .record import (F_HZ_LAM, F_HZ_REX, F_HZ_TOL, F_MAXSTEP, I_DIVERGED, I_HZ_AT,
                      I_HZ_CAP, I_HZ_HAVE, I_HZ_MAXIT, I_HZ_MOVES, I_HZ_NREF, I_HZ_ON,
-                     I_HZ_RATE, I_N, I_N0, I_NA, I_NAH, I_NB, I_NBH, I_SUP, I_T, O_DF,
+                     I_HZ_RATE, I_HZ_SOLVE, I_N, I_N0, I_NA, I_NB, I_SUP, I_T, O_DF,
                      O_HZ_PLAN, O_HZ_REF, O_HZ_RMAX, O_SUP, O_TARGET, O_THETA, O_UH,
                      O_UMAX, O_UMIN, O_SPAN, O_YH, O_YHI, O_YLO)
 
@@ -142,13 +143,14 @@ def _predict(S, I, p, m, deg, U, N, ym, sens, SB, block_of, B):
                     SB[(base + bl) * m + i] += acc
         for l in range(min(na, k)):
             kk = k - 1 - l
+            nc = (block_of[kk] + 1) * m        # the earlier row's nonzero columns
             for r in range(p):
                 row = oth + r * n
                 base = (k * p + r) * B * m
                 for q in range(p):
                     a = S[row + cy + l * p + q]
                     src = (kk * p + q) * B * m
-                    for c in range(B * m):
+                    for c in range(nc):
                         SB[base + c] += a * SB[src + c]
 
 
@@ -274,6 +276,7 @@ def plan(S, I, p, m, deg, up, seed, u_out):
     # Ju'Ju: a block's moves are zero inside it, so Ju has a row per block start only
     # (+1 at the block, -1 at the one before), scaled by sqrt(lambda) / span
     g = np.empty(nv)
+    row = np.empty(nv)
     H = np.empty((nv, nv))
     Hf = np.empty((nv, nv))
     gf = np.empty(nv)
@@ -286,20 +289,25 @@ def plan(S, I, p, m, deg, up, seed, u_out):
     for _ in range(I[I_HZ_MAXIT]):
         _residual(S, I, V, B, m, p, deg, N, targets, up, we, sq, U, ym, Re, Ru, True, SB,
                   block_of)
-        # g = Je' Re + Ju' Ru, H = Je' Je + Ju' Ju, Je = -diag(W_e) dY/dV
+        # g = Je' Re + Ju' Ru, H = Je' Je + Ju' Ju, Je = -diag(W_e) dY/dV: summed row
+        # by row of Je (contiguous), the lower triangle of H
         for c in range(nv):
-            acc = 0.0
-            for k in range(N):
-                for r in range(p):
-                    acc -= we[r] * SB[(k * p + r) * nv + c] * Re[k * p + r]
-            g[c] = acc
+            g[c] = 0.0
             for c2 in range(c + 1):
-                acc = 0.0
-                for k in range(N):
-                    for r in range(p):
-                        w2 = we[r] * we[r]
-                        acc += w2 * SB[(k * p + r) * nv + c] * SB[(k * p + r) * nv + c2]
-                H[c, c2] = acc
+                H[c, c2] = 0.0
+        for kr in range(N * p):
+            w = we[kr % p]
+            base = kr * nv
+            e = Re[kr]
+            # Y(t+k+1) does not depend on the blocks that start after sample k
+            nc = (block_of[kr // p] + 1) * m
+            for c in range(nc):
+                row[c] = w * SB[base + c]
+            for c in range(nc):
+                jc = row[c]
+                g[c] -= jc * e
+                for c2 in range(c + 1):
+                    H[c, c2] += jc * row[c2]
         for bb in range(B):
             for i in range(m):
                 sp = S[ospan + i]
@@ -391,8 +399,12 @@ def horizon_solve_s(S, I, p, m, deg, scale, ou0, ouo):
     """The inverse of a controller with a receding horizon (the signature and result of
     :func:`~umodel.fast.newton.solve_s`): the one-step inverse from ``S[ou0:]``, then,
     while the horizon is on (``hz_on``, or from the hand-over sample ``hz_at``), the
-    plan's first input into ``S[ouo:]`` (``UModelIMC.step`` and ``UModelIMC._plan``)."""
-    res, conv, sing = solve_s(S, I, p, m, deg, scale, ou0, ouo)         # Eq. 7-12
+    plan's first input into ``S[ouo:]`` (``UModelIMC.step`` and ``UModelIMC._plan``).
+    The one-step inverse is the one at the address ``hz_solve`` of the record (the
+    generic :func:`~umodel.fast.newton.solve_s` or one specialised on the shape), which
+    :class:`~umodel.fast.FastIMC` sets in each process."""
+    # Eq. 7-12, through its address (compiled on its own, not again in here)
+    res, conv, sing = solve_at(I[I_HZ_SOLVE])(S, I, p, m, deg, scale, ou0, ouo)
     if I[I_HZ_ON] == 0 and I[I_HZ_AT] >= 0 and I[I_T] >= I[I_HZ_AT]:
         I[I_HZ_ON] = 1                          # S4: UModelIMC._hand_over, no plan yet
         I[I_HZ_HAVE] = 0

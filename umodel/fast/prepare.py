@@ -26,7 +26,7 @@ __all__ = ["prepare", "is_cached", "compile_lock", "SIGNATURES", "COMPILE_ESTIMA
 #: --cold``); the loops call the controller step (:data:`NEEDS`), compiled on its own,
 #: so their own share is small
 COMPILE_ESTIMATE_S = {"closed_loop": 4, "imc_step": 10, "solve_s": 13, "pid_loop": 4,
-                      "horizon_s": 20}
+                      "horizon_s": 14}
 
 #: entry points that a second process may compile while this one compiles the others
 #: (with two CPUs or more): the inverse is called through its address, so nothing of it

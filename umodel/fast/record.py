@@ -59,6 +59,8 @@ CONTROLLER_INTS = (
     ("hz_moves", "HorizonOptions.moves"), ("hz_maxit", "HorizonOptions.max_iter"),
     ("hz_rate", "rate bounds on"), ("hz_have", "a plan is held"),
     ("hz_nref", "rows of reference preview given"),
+    ("hz_solve", "machine address of the one-step inverse the horizon calls (this "
+     "process's, set by FastIMC)"),
     # the flags of the last step (umodel.control.imc.StepInfo)
     ("updated", ""), ("exciting", ""), ("singular", ""), ("unreachable", ""),
     ("at_limit", ""), ("rejected", ""), ("reexciting", ""),

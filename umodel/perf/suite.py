@@ -192,7 +192,6 @@ def _horizon_steps(steps) -> dict:
     compiled one and the Python one, on the heat exchanger; each controller in its own
     closed loop (the plant stepped outside the timed region)."""
     from ..config import build
-    from ..control import UModelIMC
     from ..fast import FastIMC, prepare
     cfg = _cfg(steps, controller={"horizon": HORIZON_N, "move_weight": 0.01})
     prepare(("imc_step", "horizon_s"))
