@@ -140,3 +140,38 @@ def test_reset_runs_the_same_horizon_loop_again():
     fc.reset()
     again = simulate(plant, fc, r)
     np.testing.assert_array_equal(first.inputs, again.inputs)
+
+
+def test_a_configured_horizon_runs_compiled_and_as_the_python_engine():
+    """``[controller] horizon = N`` takes the compiled loop (``--engine fast`` no longer
+    refuses it) and gives the Python engine's run to rounding; an RBF part in A_0 is
+    refused by "fast" and runs on the Python engine under "auto"."""
+    from umodel.config import parse_config
+    from umodel.engine import run
+    from umodel.errors import ConfigError
+    base = {"steps": 160, "seed": 1,
+            "plant": {"type": "hammerstein", "poly": [[0, 1]], "a": [[[0.6]]],
+                      "b": [[[1.0]], [[-1.6]]], "u_min": [-1], "u_max": [1]},
+            "reference": {"type": "reachable-steps", "hold": 40}}
+    cfg = parse_config({**base, "controller": {"horizon": 12, "move_weight": 0.01}})
+    fast, ref = run(cfg, engine="fast"), run(cfg, engine="python")
+    assert fast.info["horizon"] == ref.info["horizon"] == 12
+    np.testing.assert_allclose(fast.inputs, ref.inputs, rtol=0, atol=1e-7)
+    rbf = parse_config({**base, "steps": 60, "controller": {"horizon": 12, "a0": "arx+rbf",
+                                                            "rbf_neurons": 3}})
+    with pytest.raises(ConfigError, match="--engine"):
+        run(rbf, engine="fast")
+    notes = []
+    run(rbf, engine="auto", notify=notes.append)
+    assert any("Python reference engine" in n for n in notes)
+
+
+def test_a_sweep_with_a_horizon_prepares_its_kernel_before_the_workers(monkeypatch):
+    import umodel.fast as fast
+    from umodel.cli import sweep
+    from umodel.sweep.grid import PlannedRun
+    seen = []
+    monkeypatch.setattr(fast, "prepare", lambda names, notify=None: seen.append(tuple(names)))
+    sweep._prepare_kernels([PlannedRun(0, "a", {}, {"controller": {"horizon": 5}})])
+    sweep._prepare_kernels([PlannedRun(0, "b", {}, {"controller": {"learning_rate": 0.9}})])
+    assert seen == [("closed_loop", "horizon_s"), ("closed_loop",)]

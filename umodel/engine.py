@@ -293,6 +293,8 @@ def run_many(cfgs, engine: str = "auto", notify: Notify = None) -> list:
             continue
         if not groups:    # the kernels first, announced (a FastIMC loads them)
             fast.prepare(("closed_loop",), notify)
+        if _has_horizon(b.controller):
+            fast.prepare(("horizon_s",), notify)
         ctrl = fast.FastIMC.from_reference(b.controller, info=False)
         key = (fast.batch_key(b.plant, ctrl), cfg.steps)
         groups.setdefault(key, []).append((k, b, ctrl))

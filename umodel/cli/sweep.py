@@ -131,17 +131,20 @@ def _claim(out, identity: str, force: bool):
             Path(f).unlink(missing_ok=True)
 
 
-def _prepare_kernels() -> None:
+def _prepare_kernels(runs=()) -> None:
     """Compile (or load) the controller kernels here, with the line that says so, before
     the local workers start: they then load them from the cache. (Each worker would
-    otherwise compile them behind a progress bar that stays at 0%.) Without numba the
-    runs use the Python engine, and nothing is done."""
+    otherwise compile them behind a progress bar that stays at 0%.) The receding
+    horizon's kernel too when a run has ``[controller] horizon`` above 1. Without numba
+    the runs use the Python engine, and nothing is done."""
     try:
         from ..fast import prepare
     except ImportError:
         return
     from .simulate import notifier
-    prepare(("closed_loop",), notifier("sweep"))
+    horizon = any(isinstance(r.data.get("controller"), dict)
+                  and (r.data["controller"].get("horizon") or 1) > 1 for r in runs)
+    prepare(("closed_loop",) + (("horizon_s",) if horizon else ()), notifier("sweep"))
 
 
 def main(args: argparse.Namespace) -> int:
@@ -152,7 +155,7 @@ def main(args: argparse.Namespace) -> int:
     runs = expand(spec, max_runs=args.max_runs or MAX_RUNS)
     _claim(out, spec.identity, args.force)
     if args.engine != "python" and args.scheduler is None:
-        _prepare_kernels()
+        _prepare_kernels(runs)
     from ..sweep.runner import run_sweep
     report = run_sweep(runs, out, workers=args.workers, scheduler=args.scheduler,
                        batch_size=args.batch_size, engine=args.engine,
