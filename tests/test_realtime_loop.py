@@ -70,6 +70,35 @@ def test_virtual_time_loop_is_the_simulator_sample_for_sample():
     assert not res.diverged
 
 
+def test_a_horizon_controller_gets_the_schedule_s_preview_as_in_simulation():
+    """A receding horizon in the loop sees r(k+1..k+N) of the set-point schedule, as
+    simulate() gives it: the same inputs sample for sample, compiled or not, and the
+    input moves before a set-point step (the plant's inverse response needs it to)."""
+    from umodel.fast import FastIMC
+    cfg = parse_config({
+        "steps": 240, "seed": 2,
+        "plant": {"type": "hammerstein", "poly": [[0.0, 1.0]], "a": [[[0.6]]],
+                  "b": [[[1.0]], [[-1.6]]], "u_min": [-1.0], "u_max": [1.0]},
+        "reference": {"type": "steps", "levels": [[0.0], [0.4]], "hold": 200},
+        "controller": {"horizon": 15, "move_weight": 0.001}})
+    for compiled in (False, True):
+        b1, b2 = build(cfg), build(cfg)
+        c1, c2 = b1.controller, b2.controller
+        if compiled:
+            c1, c2 = FastIMC.from_reference(c1), FastIMC.from_reference(c2)
+        sim = simulate(b1.plant, c1, b1.reference, b1.noise, 240, b1.warmup)
+        rig, clock, opts = _virtual(b2)
+        with rig:
+            res = run_loop(rig, c2, b2.reference, opts, clock)
+        assert res.samples == 240 and res.stop_reason is None
+        applied = np.array(rig.u_applied[:239])
+        np.testing.assert_array_equal(applied, sim.inputs[:239])
+        # r(200) is handed over at release 199: the inputs of releases 185-198 move
+        # only with preview (0.16 here; without it below 1e-6, as at releases 170-184)
+        assert np.max(np.abs(np.diff(applied[170:185, 0]))) < 1e-5
+        assert np.max(np.abs(np.diff(applied[185:199, 0]))) > 0.01
+
+
 def test_stale_readings_never_update_the_model():
     # the loop runs twice as fast as the plant: every other reading repeats a sample index
     b = _built(200)

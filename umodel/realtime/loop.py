@@ -207,7 +207,9 @@ def run_loop(hw: HardwareInterface, controller, reference: np.ndarray,
     controller
         Any object with ``step(y, r_next) -> (u, info)`` (see :mod:`umodel.control`).
     reference : (samples + 1, p) array
-        ``r(k)``; ``r(k+1)`` is handed to the controller at release ``k``.
+        ``r(k)``; ``r(k+1)`` is handed to the controller at release ``k``, and to a
+        controller with reference preview (``preview_length`` N > 0, a receding
+        horizon) ``r(k+1..k+N)`` too, through ``set_preview``.
     options : LoopOptions
     clock : Clock, optional
         Default :class:`RealClock`.
@@ -239,6 +241,11 @@ def run_loop(hw: HardwareInterface, controller, reference: np.ndarray,
         reference = np.vstack([reference, np.repeat(reference[-1:], n + 1 - len(reference), 0)])
     bound = REALTIME_TRIP_FACTOR * (1.0 + float(np.max(np.abs(reference))))
     nan_y = np.full(p, np.nan)
+    # a controller with a receding horizon gets the schedule's r(k+1..k+N) at release k,
+    # its last row held past the end (as umodel.simulation.simulate gives it)
+    preview = int(getattr(controller, "preview_length", 0) or 0)
+    ahead = (np.vstack([reference, np.repeat(reference[-1:], preview, 0)]) if preview
+             else None)
 
     jitter = np.empty(n)
     compute = np.empty(n)
@@ -299,6 +306,8 @@ def run_loop(hw: HardwareInterface, controller, reference: np.ndarray,
             fresh = not (is_lost or is_stale or is_rej)
             y = reading.y if fresh else nan_y
             c0 = time.perf_counter()
+            if preview:
+                controller.set_preview(ahead[k + 1:k + 1 + preview])
             u, info = controller.step(y, reference[k + 1])
             c1 = time.perf_counter()
             u = hw.write(u)
