@@ -50,14 +50,13 @@ def main(argv=None):
                     help="relative changes of the noise, comma-separated")
     a = ap.parse_args(argv)
     eps = [float(x) for x in a.eps.split(",")]
-    print(f"| plant | controller | engine | seed | {' | '.join(f'eps {e:g}' for e in eps)}"
-          " | spread |")
-    print("|---|---|---|---:|" + "---:|" * (len(eps) + 1))
+    print(f"| run | engine | seed | {' | '.join(f'eps {e:g}' for e in eps)} | spread |")
+    print("|---|---|---:|" + "---:|" * (len(eps) + 1))
     for case in a.plants.split(","):
         for name in a.controllers.split(","):
             runs = [run(case, name, a.seed, a.engine, e) for e in eps]
             vals = [v for v, _ in runs]
-            print(f"| {case} | {name} | {a.engine} | {a.seed} | "
+            print(f"| {case} {name} | {a.engine} | {a.seed} | "
                   + " | ".join(f"{v:.3f}" + (" STUCK" if stuck else "") for v, stuck in runs)
                   + f" | {max(vals) - min(vals):.3f} |", flush=True)
 

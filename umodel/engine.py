@@ -28,8 +28,8 @@ by a controller told that sample (:meth:`umodel.fast.FastIMC.with_handover`), wh
 plans over the compiled horizon (:mod:`umodel.fast.horizon`) from it on, as the Python
 controller does. Only a model the compiled horizon does not cover (an RBF part in
 ``A_0``) is run again on the Python engine, with one line through ``notify``. Runs where
-the hand-over does not come (every run of the heat exchanger and the minimum-phase
-benchmarks) are run once.
+the hand-over does not come (every run of the heat exchanger, and of the minimum-phase
+random Hammerstein plants at 20 dB and without noise) are run once.
 
 Coverage itself is decided by :func:`umodel.fast.layout.supports_controller` and
 :func:`~umodel.fast.layout.supports_plant`, nowhere else. Results of the two engines
@@ -135,9 +135,12 @@ def simulate(plant, controller, reference, noise=None, steps=None, warmup: int =
     hz = ("horizon_s",) if _has_horizon(controller) else ()
     if plan.kind == "compiled":
         fast.prepare(("closed_loop",) + hz, notify)
-        res = fast.simulate_fast(plant, controller, reference, noise, steps, warmup,
+        # the compiled twin made here, so that a hand-over's second run starts from the
+        # generator state this one started from (FastIMC.with_handover)
+        ctrl = (controller if isinstance(controller, fast.FastIMC)
+                else fast.FastIMC.from_reference(controller))
+        res = fast.simulate_fast(plant, ctrl, reference, noise, steps, warmup,
                                  record_parameters=record_parameters)
-        ctrl = controller
     else:
         fast.prepare(("imc_step",) + hz, notify)
         ctrl = controller
@@ -179,11 +182,7 @@ def _after_handover(res, plant, controller, ctrl, reference, noise, steps, warmu
     from .fast.layout import horizon_covers, supports_plant
     if horizon_covers(ctrl.model):
         fast.prepare(("horizon_s",), notify)
-        if isinstance(ctrl, fast.FastIMC):
-            again = ctrl.with_handover(at)
-        else:                      # a UModelIMC the compiled loop copied: rewound first
-            ctrl.reset()
-            again = fast.FastIMC.from_reference(ctrl, handover_at=at)
+        again = ctrl.with_handover(at)
         if supports_plant(plant):
             return fast.simulate_fast(plant, again, reference, noise, steps, warmup,
                                       record_parameters=record_parameters)
@@ -198,11 +197,7 @@ def _after_handover(res, plant, controller, ctrl, reference, noise, steps, warmu
         notify(f"running the Python reference engine from the start: the supervisor hands "
                f"over to the receding horizon (N = {ctrl.config.supervisor.handover}) at "
                f"sample {at}, which the kernels do not cover for this model")
-    if hasattr(controller, "reference_twin"):
-        python_ctrl = controller.reference_twin()
-    else:
-        python_ctrl = controller
-        python_ctrl.reset()
+    python_ctrl = ctrl.reference_twin()   # the Python twin, its generator rewound
     from .simulation import simulate as reference_simulate
     return reference_simulate(plant, python_ctrl, reference, noise, steps, warmup,
                               record_parameters=record_parameters)

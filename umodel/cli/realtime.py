@@ -252,9 +252,10 @@ def _check_engine(cfg, engine: str) -> None:
     from ..config.run import default_imc
     imc = spec["imc"] if spec is not None else default_imc(cfg.plant)
     if not supports_controller(imc):
-        raise ConfigError("--engine", "the compiled engine does not cover this "
-                                      "controller configuration (controller.inverse = "
-                                      f"{imc.inverse!r}; it supports 'newton')")
+        from ..fast.layout import _not_covered
+        field, why = _not_covered(imc)
+        raise ConfigError("--engine", f"the compiled engine does not cover this "
+                                      f"controller configuration ({field}: {why})")
 
 
 def _controller_for(built, engine: str, notify=None):
@@ -286,6 +287,9 @@ def _controller_for(built, engine: str, notify=None):
         if notify and not spec.is_cached(m.p, m.m, m.degree, m.n_features0, m.n_features):
             notify(f"compiling the kernels specialised on this model's shape once, about "
                    f"{spec.COMPILE_ESTIMATE_S} s (cached for later runs)")
+        if ctrl.config.horizon.horizon > 1:
+            from ..fast import prepare
+            prepare(("horizon_s",), notify)
     else:
         from ..fast import prepare
         prepare(("imc_step",) + (("horizon_s",) if ctrl.config.horizon.horizon > 1 else ()),

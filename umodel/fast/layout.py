@@ -36,16 +36,18 @@ REMEDY_CODES = {"pinv": R.REM_PINV, "previous": R.REM_PREVIOUS,
                 "regularize": R.REM_REGULARIZE}
 
 
-def _not_covered(config: IMCConfig, model: UModel | None = None):
+def _not_covered(config: IMCConfig, model: UModel | None = None, handover_at=None):
     """``(IMCConfig field, why)`` of the first setting the kernels do not cover, or None
-    (``model``: also what the compiled horizon needs of the model)."""
+    (``model``: also what the compiled horizon needs of the model; ``handover_at``: a
+    controller that gets the horizon at the supervisor's hand-over)."""
     if config.inverse != "newton":
         return "IMCConfig.inverse", f"the compiled path supports 'newton' only, got " \
                                     f"{config.inverse!r}"
     if config.structure != "fixed":
         return "IMCConfig.structure", f"the compiled path supports 'fixed' only, got " \
                                       f"{config.structure!r}"
-    if _horizon_cap(config) > 0 and not horizon_covers(config if model is None else model):
+    if (_horizon_cap(config, handover_at) > 0
+            and not horizon_covers(config if model is None else model)):
         return "IMCConfig.horizon", "the compiled horizon covers an ARX A_0 (no RBF part) only"
     return None
 
@@ -111,7 +113,7 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
     horizon (S4), found in an earlier run of the same controller
     (:func:`umodel.control.supervisor.handover_at`); the kernels do not run the
     hand-over's test themselves, they take its sample."""
-    why = _not_covered(config, model)
+    why = _not_covered(config, model, handover_at)
     if why is not None:
         raise ParameterError(*why)
     p, m = model.p, model.m

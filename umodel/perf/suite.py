@@ -27,8 +27,9 @@ What is timed (all on the paper's 2x2 heat exchanger under the default adaptive 
     one step of the receding-horizon controller (``horizon = 30``, ``move_weight =
     0.01``, the supervisor's hand-over setting; the reference previewed) after the
     start-up, compiled (:mod:`umodel.fast.horizon`) and on the Python engine, on the
-    same samples; ``horizon_gauss_newton_share`` is the compiled step's share spent
-    past the one-step inverse;
+    same samples; ``horizon_gauss_newton_share`` estimates the compiled step's share
+    spent past the one-step inverse (against the one-step controller's step in a
+    closed loop of its own, which differs from the horizon's);
 ``plants``
     what a user's plant costs per sample on each route (a Plant subclass, a
     continuous-time FunctionPlant, an FMU), :mod:`umodel.perf.plants`;
