@@ -1,7 +1,12 @@
 """The compiled receding horizon (umodel/fast/horizon.py) against the reference
 HorizonSolver of umodel/control/horizon.py (H1-H4), which is its independent check."""
 
+import copy
+import json
+import os
 import pickle
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -10,6 +15,7 @@ from umodel.control import IMCConfig, UModelIMC
 from umodel.control.horizon import HorizonOptions
 from umodel.errors import DimensionError
 from umodel.fast import FastIMC, simulate_batch, simulate_fast
+from umodel.fast import record as R
 from umodel.model import A0Spec, UModel
 from umodel.plants import HammersteinPlant
 from umodel.simulation import simulate
@@ -105,7 +111,13 @@ def test_a_pickled_horizon_controller_goes_on_as_the_original():
     _, fc = pair(model, HorizonOptions(12, 1e-3), plant)
     r = steps_reference(1, 200, 50, 4)
     simulate(plant, fc, r)
+    # as in another process: the inverse's address in the pickled record is not valid
+    # there, so unpickling must set it again (a record without it holds its input)
+    state = copy.deepcopy(fc.__getstate__())
+    state["_I"][R.I_HZ_SOLVE] = 0
     twin = pickle.loads(pickle.dumps(fc))
+    twin.__setstate__(state)
+    assert twin._I[R.I_HZ_SOLVE] != 0
     y = np.array([0.1])
     for k in range(5):
         fc.set_preview(np.tile(r[-1], (12, 1)))
@@ -175,3 +187,36 @@ def test_a_sweep_with_a_horizon_prepares_its_kernel_before_the_workers(monkeypat
     sweep._prepare_kernels([PlannedRun(0, "a", {}, {"controller": {"horizon": 5}})])
     sweep._prepare_kernels([PlannedRun(0, "b", {}, {"controller": {"learning_rate": 0.9}})])
     assert seen == [("closed_loop", "horizon_s"), ("closed_loop",)]
+
+
+_PLAIN = """
+import json, numpy as np
+from umodel.config import parse_config
+from umodel import engine
+import umodel.fast.kernels as K
+d = json.loads({cfg!r})
+cfg = parse_config(d)
+one = parse_config(dict(d, controller=dict(d["controller"], horizon=1)))
+plain, ref = engine.run(cfg, "fast"), engine.run(cfg, "python")
+step = engine.run(one, "python")
+print(json.dumps({{"jit": hasattr(K.imc_step, "signatures"), "horizon": plain.info["horizon"],
+                  "du": float(np.max(np.abs(plain.inputs - ref.inputs))),
+                  "vs_one_step": float(np.max(np.abs(plain.inputs - step.inputs)))}}))
+"""
+
+
+def test_the_horizon_kernel_runs_as_plain_python():
+    """Under NUMBA_DISABLE_JIT=1 the step reaches the horizon's kernel too (its
+    "address" a number mapped back to the function), and plans as the reference does."""
+    d = {"steps": 120, "seed": 1,
+         "plant": {"type": "hammerstein", "poly": [[0, 1]], "a": [[[0.6]]],
+                   "b": [[[1.0]], [[-1.6]]], "u_min": [-1], "u_max": [1]},
+         "reference": {"type": "reachable-steps", "hold": 40},
+         "controller": {"horizon": 8, "move_weight": 0.01}}
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", _PLAIN.format(cfg=json.dumps(d))],
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["jit"] is False and got["horizon"] == 8
+    assert got["du"] < 1e-7 and got["vs_one_step"] > 1e-3

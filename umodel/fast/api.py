@@ -277,10 +277,13 @@ class FastIMC:
         (``reexcitations``, ``horizon``, ``handover_at``)."""
         out = {"reexcitations": self.reexcitations} if self.supervised else {}
         I = self._I
-        if I[R.I_HZ_ON]:
+        # handed over: from the hand-over sample on (the plan itself starts at the first
+        # sample after it that is not a re-excitation)
+        handed = I[R.I_HZ_AT] >= 0 and I[R.I_T] > I[R.I_HZ_AT]
+        if I[R.I_HZ_ON] or handed:
             out["horizon"] = int(I[R.I_HZ_CAP])
-            if I[R.I_HZ_AT] >= 0:
-                out["handover_at"] = int(I[R.I_HZ_AT])
+        if handed:
+            out["handover_at"] = int(I[R.I_HZ_AT])
         return out
 
     @property

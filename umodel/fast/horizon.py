@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from .jit import INTERNAL, njit
+from .jit import INTERNAL, jit_disabled, njit
 from .newton import solve_at
 from .record import (F_HZ_LAM, F_HZ_REX, F_HZ_TOL, F_MAXSTEP, I_DIVERGED, I_HZ_AT,
                      I_HZ_CAP, I_HZ_HAVE, I_HZ_MAXIT, I_HZ_MOVES, I_HZ_NREF, I_HZ_ON,
@@ -37,6 +37,8 @@ from .record import (F_HZ_LAM, F_HZ_REX, F_HZ_TOL, F_MAXSTEP, I_DIVERGED, I_HZ_A
 __all__ = ["horizon_solve_s", "block_starts_into"]
 
 _COUNT = 3           # the supervisor's re-excitations in its state block (umodel.fast.step)
+#: the kernels run as plain Python (``NUMBA_DISABLE_JIT=1``): address 0 is solve_s there
+_PLAIN_JIT = jit_disabled()
 
 
 @njit(cache=True, **INTERNAL)
@@ -382,13 +384,13 @@ def plan(S, I, p, m, deg, up, seed, u_out):
         f = fn
         if done:
             break
-    fin = True
     for k in range(N):
         for i in range(m):
-            x = V[block_of[k], i]
-            S[oplan + k * m + i] = x
-            if not math.isfinite(x):
-                fin = False
+            S[oplan + k * m + i] = V[block_of[k], i]
+    fin = True                                   # U(t), the input applied, is finite
+    for i in range(m):
+        if not math.isfinite(V[0, i]):
+            fin = False
     I[I_HZ_HAVE] = 1
     for i in range(m):
         u_out[i] = V[0, i] if fin else seed[i]
@@ -403,6 +405,13 @@ def horizon_solve_s(S, I, p, m, deg, scale, ou0, ouo):
     The one-step inverse is the one at the address ``hz_solve`` of the record (the
     generic :func:`~umodel.fast.newton.solve_s` or one specialised on the shape), which
     :class:`~umodel.fast.FastIMC` sets in each process."""
+    if I[I_HZ_SOLVE] == 0 and not _PLAIN_JIT:
+        # a record without the inverse's address (not made by FastIMC): no call through
+        # a null address; the step holds the input and declares divergence
+        for i in range(m):
+            S[ouo + i] = S[ou0 + i]
+        I[I_DIVERGED] = 1
+        return math.inf, False, False
     # Eq. 7-12, through its address (compiled on its own, not again in here)
     res, conv, sing = solve_at(I[I_HZ_SOLVE])(S, I, p, m, deg, scale, ou0, ouo)
     if I[I_HZ_ON] == 0 and I[I_HZ_AT] >= 0 and I[I_T] >= I[I_HZ_AT]:

@@ -344,10 +344,15 @@ def solve_type():
     return T.FunctionType(T.Tuple((T.float64, T.boolean, T.boolean))(*solve_signature()))
 
 
+#: under ``NUMBA_DISABLE_JIT=1``: the plain functions :func:`solve_address` numbered
+#: (1, 2, ...), for :func:`solve_at`; 0 is :func:`solve_s`
+_PLAIN: list = []
+
 if jit_disabled():
     def solve_at(address):
-        """Under ``NUMBA_DISABLE_JIT=1``: the plain :func:`solve_s`."""
-        return solve_s
+        """Under ``NUMBA_DISABLE_JIT=1``: the plain function numbered ``address`` by
+        :func:`solve_address` (:func:`solve_s` for 0)."""
+        return _PLAIN[address - 1] if address > 0 else solve_s
 else:
     from numba import types as _T
     from numba.core import cgutils as _cgutils
@@ -383,10 +388,16 @@ _ADDRESS: dict = {}
 def solve_address(dispatcher=None) -> int:
     """The machine address of ``dispatcher`` (by default :func:`solve_s`) compiled for
     :func:`solve_signature`, for :func:`solve_at`; compiled, or loaded from the disk
-    cache, on first use. 0 under ``NUMBA_DISABLE_JIT=1``, where nothing is compiled."""
+    cache, on first use. Under ``NUMBA_DISABLE_JIT=1``, where nothing is compiled, a
+    number that :func:`solve_at` maps back to the plain function (0 for
+    :func:`solve_s`)."""
     dispatcher = solve_s if dispatcher is None else dispatcher
     if not hasattr(dispatcher, "compile"):
-        return 0
+        if dispatcher is solve_s:
+            return 0
+        if dispatcher not in _PLAIN:
+            _PLAIN.append(dispatcher)
+        return _PLAIN.index(dispatcher) + 1
     if dispatcher not in _ADDRESS:
         from .._jitcache import kernel_opt
         sig = solve_signature()

@@ -53,7 +53,7 @@ CONTROLLER_INTS = (
     ("exc_idx", "next excitation level"), ("has_exc", "an excitation level is held"),
     ("cooldown", "searches left to skip"), ("stuck", "unreachable samples in a row"),
     ("rex_idx", "re-excitation levels taken"), ("has_rnow", "r(t) was handed over"),
-    # the receding horizon (umodel.fast.horizon; all 0 without one)
+    # the receding horizon (umodel.fast.horizon; 0 without one, hz_at -1)
     ("hz_cap", "N of the horizon (0: no horizon)"), ("hz_on", "the horizon plans now"),
     ("hz_at", "sample of the supervisor's hand-over to it (S4; -1: none)"),
     ("hz_moves", "HorizonOptions.moves"), ("hz_maxit", "HorizonOptions.max_iter"),
