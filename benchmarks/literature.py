@@ -24,6 +24,9 @@ Controllers:
 ``no-supervisor``  the default with ``supervisor = false``
 ``structure``   the default with ``structure = "select"``
 ``horizon``     the default with ``horizon = N``, ``move_weight = w`` (per plant, below)
+``horizon-lags4``  ``horizon`` with four output lags and two input lags in ``A_0``
+                (the default has two and one): the model the plan predicts ``N``
+                samples ahead with
 ``all``         the three together
 ``anchor-ss``   the exact steady-state input of each level, applied open loop
 ``anchor-mpc``  an exact-model predictive controller: the true plant equations from the
@@ -84,7 +87,7 @@ SETUP.update({f"rh5000-{i}": dict(plant=f"rh5000-{i}", hold=300, steps=1500, N=3
               for i in (10, 14, 23)})
 LITERATURE = [c for c in SETUP if not c.startswith("rh")]
 CONTROLLERS = ("default", "default-python", "pid", "supervisor", "no-supervisor", "structure",
-               "horizon", "coincidence",
+               "horizon", "horizon-lags4", "coincidence",
                "robust", "all", "anchor-ss", "anchor-mpc")
 DEFAULT_CONTROLLERS = ("default", "default-python", "pid", "supervisor", "structure", "horizon", "anchor-ss",
                        "anchor-mpc")
@@ -238,8 +241,10 @@ def imc_config(plant, name, setup):
         cfg = replace(cfg, supervisor=SupervisorOptions(enabled=False))
     if name in ("structure", "all"):
         cfg = replace(cfg, structure="select")
-    if name in ("horizon", "all"):
+    if name in ("horizon", "horizon-lags4", "all"):
         cfg = replace(cfg, horizon=HorizonOptions(setup["N"], setup["w"]))
+    if name == "horizon-lags4":
+        cfg = replace(cfg, a0=replace(cfg.a0, output_lags=4, input_lags=2))
     if name in ("coincidence", "robust"):
         cfg = replace(cfg, inverse="coincidence")
     if name == "robust":
@@ -425,8 +430,8 @@ def run_jobs(a, cases, names):
     # seed by seed, the cheap jobs first: a partial run still fills whole rows
     jobs = [(c, n, s, gains.get(c), opts) for s in range(a.seeds) for c in cases
             for n in names]
-    jobs.sort(key=lambda j: (j[2], SETUP[j[0]]["N"] if j[1] in ("horizon", "all",
-                                                                "anchor-mpc") else 0))
+    jobs.sort(key=lambda j: (j[2], SETUP[j[0]]["N"] if j[1] in (
+        "horizon", "horizon-lags4", "all", "anchor-mpc") else 0))
     if a.rows and Path(a.rows).exists():      # resume: skip the rows already there
         done = {(r["case"], r["controller"], r["seed"]) for r in (
             json.loads(line) for line in Path(a.rows).read_text().splitlines() if line)}

@@ -220,3 +220,19 @@ def test_the_horizon_kernel_runs_as_plain_python():
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["jit"] is False and got["horizon"] == 8
     assert got["du"] < 1e-7 and got["vs_one_step"] > 1e-3
+
+
+def test_re_excitations_under_the_horizon_as_the_reference():
+    """A set point out of reach pins the planned input on a limit with the error
+    persisting: the supervisor re-excites (S3) while the horizon is on, and the plan
+    starts again from the input held afterwards (UModelIMC._reopen); the compiled loop
+    does the same, to rounding."""
+    plant = nmp_siso()
+    model = UModel(1, 1, 3, A0Spec("arx", 2, 1))
+    r = np.full((400, 1), 0.3)
+    r[150:300] = 3.0              # |steady-state gain| 1.5 with |u| <= 1: out of reach
+    py, fc = pair(model, HorizonOptions(12, 1e-3), plant)
+    a, b = simulate(plant, py, r), simulate(plant, fc, r)
+    assert a.info["reexcitations"] == b.info["reexcitations"] >= 1
+    assert np.any(b.flags["reexciting"][fc.n_excitation:])
+    np.testing.assert_allclose(b.inputs, a.inputs, rtol=0, atol=1e-7)
