@@ -30,7 +30,8 @@ in rendered Markdown) placed before the paragraph or table that quotes it::
 * ``runs``: the command must succeed (exit status 0), e.g. ``python -m doctest FILE.md``
   for the ``>>>`` examples of a page.
 * ``table``: the first table the marker covers equals a table of the command's stdout
-  with the same header, row by row (rows matched by their first cell, every row present),
+  with the same header, row by row (rows matched by their first cell, the k-th of rows
+  with the same first cell with the output's k-th; every row present),
   each number to its printed digits; ``tables``: every table it covers, in order, against
   the output's tables in order.
 

@@ -80,14 +80,25 @@ def compare_cells(doc: str, out: str) -> str | None:
     return None
 
 
+def _row_keys(rows) -> list:
+    """Each row's key: its first cell, and, where first cells repeat (a plant's rows, one
+    per seed), which of the rows with that first cell it is."""
+    seen: dict = {}
+    keys = []
+    for r in rows:
+        k = norm_cell(r[0])
+        keys.append(k if k not in seen else f"{k} #{seen[k] + 1}")
+        seen[k] = seen.get(k, 0) + 1
+    return keys
+
+
 def compare_tables(doc: dict, out: dict) -> list[str]:
     if [norm_cell(h) for h in doc["header"]] != [norm_cell(h) for h in out["header"]]:
         return [f"header {doc['header']} is not the output's {out['header']}"]
     errs = []
-    rows = {norm_cell(r[0]): r for r in out["rows"]}
+    rows = dict(zip(_row_keys(out["rows"]), out["rows"]))
     seen = set()
-    for r in doc["rows"]:
-        key = norm_cell(r[0])
+    for key, r in zip(_row_keys(doc["rows"]), doc["rows"]):
         seen.add(key)
         if key not in rows:
             errs.append(f"row {r[0]!r} is not in the output")

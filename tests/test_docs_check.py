@@ -91,6 +91,19 @@ def test_table_missing_row_fails():
     assert len(errs) == 1 and "output row '1' is missing" in errs[0]
 
 
+def test_table_rows_with_a_repeated_first_cell_match_in_order():
+    """A plant's rows, one per seed, share their first cell: the k-th of them is compared
+    with the output's k-th (so a swapped pair of rows is a disagreement)."""
+    out = "| plant | seed | y |\n|---|---:|---:|\n| a | 0 | 0.10 |\n| a | 1 | 0.20 |\n"
+    cmd = "python -c " + json.dumps(f"print({out!r})")
+    same = f"<!-- check: {cmd} | table -->\n" + out
+    assert _errors(same) == []
+    swapped = (f"<!-- check: {cmd} | table -->\n"
+               "| plant | seed | y |\n|---|---:|---:|\n| a | 1 | 0.20 |\n| a | 0 | 0.10 |\n")
+    errs = _errors(swapped)
+    assert len(errs) == 4 and all("row 'a'" in e for e in errs)
+
+
 def test_timing_marker_checks_the_options_only():
     good = cd.parse_doc("f.md", "<!-- timing: python benchmarks/sweep_bench.py --runs 40 -->\n")
     bad = cd.parse_doc("f.md", "<!-- timing: python benchmarks/sweep_bench.py --rnus 40 -->\n")
