@@ -280,20 +280,17 @@ def _controller_for(built, engine: str, notify=None):
             raise ConfigError("--engine", "the compiled engine does not cover this "
                                           "controller configuration")
         return ctrl
+    from ..fast import prepare
     specialise = engine == "fast-specialised"
+    hz = ("horizon_s",) if ctrl.config.horizon.horizon > 1 else ()
     if specialise:
         from ..fast import specialise as spec
         m = ctrl.model
         if notify and not spec.is_cached(m.p, m.m, m.degree, m.n_features0, m.n_features):
             notify(f"compiling the kernels specialised on this model's shape once, about "
                    f"{spec.COMPILE_ESTIMATE_S} s (cached for later runs)")
-        if ctrl.config.horizon.horizon > 1:
-            from ..fast import prepare
-            prepare(("horizon_s",), notify)
-    else:
-        from ..fast import prepare
-        prepare(("imc_step",) + (("horizon_s",) if ctrl.config.horizon.horizon > 1 else ()),
-                notify)
+    # the specialised step compiles in FastIMC below; the horizon's kernel is shared
+    prepare(hz if specialise else ("imc_step",) + hz, notify)
     fast = FastIMC.from_reference(ctrl, info=True, specialise=specialise)
     # load (or compile) the kernels before the first deadline: one step of a throwaway
     # twin with its own generator, so the real controller's state and rng are untouched

@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from .jit import INTERNAL, jit_disabled, njit
+from .linalg import cholesky_solve
 from .newton import solve_at
 from .record import (F_HZ_LAM, F_HZ_REX, F_HZ_TOL, F_MAXSTEP, I_DIVERGED, I_HZ_AT,
                      I_HZ_CAP, I_HZ_HAVE, I_HZ_MAXIT, I_HZ_MOVES, I_HZ_NREF, I_HZ_ON,
@@ -183,36 +184,6 @@ def _residual(S, I, V, B, m, p, deg, N, targets, up, we, sq, U, ym, Re, Ru, sens
 
 
 @njit(cache=True, **INTERNAL)
-def _cholesky_solve(A, nf, rhs, out):
-    """``out = A^-1 rhs`` for the symmetric ``A[:nf, :nf]`` (overwritten by its factor);
-    False when it is not positive definite (where ``np.linalg.solve`` may raise)."""
-    for j in range(nf):
-        d = A[j, j]
-        for k in range(j):
-            d -= A[j, k] * A[j, k]
-        if not d > 0.0:
-            return False
-        d = math.sqrt(d)
-        A[j, j] = d
-        for i in range(j + 1, nf):
-            s = A[i, j]
-            for k in range(j):
-                s -= A[i, k] * A[j, k]
-            A[i, j] = s / d
-    for i in range(nf):
-        s = rhs[i]
-        for k in range(i):
-            s -= A[i, k] * out[k]
-        out[i] = s / A[i, i]
-    for i in range(nf - 1, -1, -1):
-        s = out[i]
-        for k in range(i + 1, nf):
-            s -= A[k, i] * out[k]
-        out[i] = s / A[i, i]
-    return True
-
-
-@njit(cache=True, **INTERNAL)
 def plan(S, I, p, m, deg, up, seed, u_out):
     """``HorizonSolver.solve`` (H1-H4) from the record: ``U(t)`` of the plan into
     ``u_out`` (``seed``, the inverse's input, when the plan is not finite)."""
@@ -348,7 +319,7 @@ def plan(S, I, p, m, deg, up, seed, u_out):
                 Hf[a, a2] = H[free[a], free[a2]]
             Hf[a, a] += lm
             gf[a] = -g[free[a]]
-        if not _cholesky_solve(Hf, nf, gf, sf):
+        if not cholesky_solve(Hf, nf, gf, sf):
             break
         for c in range(nv):
             step[c] = 0.0

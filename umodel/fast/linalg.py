@@ -4,7 +4,9 @@ No allocation: every result and every scratch matrix is an argument. Singular va
 by one-sided Jacobi (accurate to high relative accuracy, what ``np.linalg.cond`` needs
 near the singular threshold), the pseudo-inverse (``np.linalg.pinv``), Gauss-Jordan
 inversion and LU with partial pivoting (as LAPACK's ``gesv``) on a block of a flat
-array (:func:`lu_solve`).
+array (:func:`lu_solve`); and Cholesky (:func:`cholesky_solve`) for the symmetric
+positive definite Gauss-Newton system of the receding horizon
+(:mod:`umodel.fast.horizon`).
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ import numpy as np
 
 from .jit import INTERNAL, njit
 
-__all__ = ["svd", "svd_any", "svals_2x2", "svals", "pinv_apply", "inverse", "lu_solve"]
+__all__ = ["svd", "svd_any", "svals_2x2", "svals", "pinv_apply", "inverse", "lu_solve",
+           "cholesky_solve"]
 
 
 @njit(cache=True, **INTERNAL)
@@ -239,3 +242,32 @@ def lu_solve(W, oA, ob, ox, n):
         W[ox + i] = acc / W[oA + i * n + i]
     return True
 
+
+@njit(cache=True, **INTERNAL)
+def cholesky_solve(A, nf, rhs, out):
+    """``out = A^-1 rhs`` for the symmetric ``A[:nf, :nf]`` (overwritten by its factor);
+    False when it is not positive definite (where ``np.linalg.solve`` may raise)."""
+    for j in range(nf):
+        d = A[j, j]
+        for k in range(j):
+            d -= A[j, k] * A[j, k]
+        if not d > 0.0:
+            return False
+        d = math.sqrt(d)
+        A[j, j] = d
+        for i in range(j + 1, nf):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / d
+    for i in range(nf):
+        s = rhs[i]
+        for k in range(i):
+            s -= A[i, k] * out[k]
+        out[i] = s / A[i, i]
+    for i in range(nf - 1, -1, -1):
+        s = out[i]
+        for k in range(i + 1, nf):
+            s -= A[k, i] * out[k]
+        out[i] = s / A[i, i]
+    return True
