@@ -189,6 +189,34 @@ def test_a_sweep_with_a_horizon_prepares_its_kernel_before_the_workers(monkeypat
     assert seen == [("closed_loop", "horizon_s"), ("closed_loop",)]
 
 
+def test_a_sweep_whose_runs_may_hand_over_says_the_horizon_compiles_in_a_worker(
+        monkeypatch, capsys):
+    """The default controller (RLS, supervisor on) may hand over to the horizon: with
+    its kernel not yet cached, the sweep says where and how long it compiles; an NLMS or
+    PID sweep, which never hands over, says nothing."""
+    import importlib
+    import umodel.fast as fast
+    from umodel.cli import sweep
+    prep = importlib.import_module("umodel.fast.prepare")    # (the package exports a
+                                                              # function of that name)
+    from umodel.sweep.grid import PlannedRun
+    monkeypatch.setattr(fast, "prepare", lambda names, notify=None: None)
+    monkeypatch.setattr(prep, "is_cached", lambda name: False)
+    hx = {"steps": 50, "plant": {"type": "heat-exchanger"},
+          "reference": {"type": "reachable-steps", "hold": 25}}
+
+    def said(controller):
+        data = dict(hx, **({"controller": controller} if controller is not None else {}))
+        sweep._prepare_kernels([PlannedRun(0, "a", {}, data)] * 3)
+        return capsys.readouterr().err
+    err = said(None)
+    assert err.count("\n") == 1 and "hands over to the receding horizon" in err
+    assert f"about {prep.COMPILE_ESTIMATE_S['horizon_s']} s" in err
+    assert said({"estimator": "nlms", "learning_rate": 0.5}) == ""
+    assert said({"type": "pid"}) == ""
+    assert said({"supervisor_handover": 0}) == ""
+
+
 _PLAIN = """
 import json, numpy as np
 from umodel.config import parse_config

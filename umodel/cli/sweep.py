@@ -144,7 +144,44 @@ def _prepare_kernels(runs=()) -> None:
     from .simulate import notifier
     horizon = any(isinstance(r.data.get("controller"), dict)
                   and (r.data["controller"].get("horizon") or 1) > 1 for r in runs)
-    prepare(("closed_loop",) + (("horizon_s",) if horizon else ()), notifier("sweep"))
+    notify = notifier("sweep")
+    prepare(("closed_loop",) + (("horizon_s",) if horizon else ()), notify)
+    if not horizon and _may_hand_over(runs):
+        from ..fast.prepare import COMPILE_ESTIMATE_S, is_cached
+        if not is_cached("horizon_s"):
+            notify(f"a run whose supervisor hands over to the receding horizon compiles "
+                   f"its kernel once, about {COMPILE_ESTIMATE_S['horizon_s']} s, in the "
+                   f"worker that meets it first")
+
+
+def _may_hand_over(runs, most: int = 64) -> bool:
+    """Whether a run's controller may hand over to the receding horizon
+    (:func:`umodel.control.imc.hands_over`), judged on the distinct plant tables (less
+    their noise level) and controller tables of the runs (beyond ``most`` of them, or
+    one that does not parse: yes)."""
+    import json
+    from ..config import default_imc, parse_config
+    from ..control.imc import hands_over
+    seen = set()
+    for r in runs:
+        plant = r.data.get("plant")
+        if isinstance(plant, dict):
+            plant = {k: v for k, v in plant.items() if k != "noise_snr_db"}
+        key = json.dumps([plant, r.data.get("controller")], sort_keys=True, default=str)
+        if key in seen:
+            continue
+        if len(seen) >= most:
+            return True
+        seen.add(key)
+        try:
+            cfg = parse_config(r.data)
+        except Exception:  # noqa: BLE001 - the run reports its own error later
+            return True
+        spec = cfg.controller
+        imc = default_imc(cfg.plant) if spec is None else spec.get("imc")
+        if imc is not None and hands_over(imc):
+            return True
+    return False
 
 
 def main(args: argparse.Namespace) -> int:
