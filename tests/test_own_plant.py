@@ -336,6 +336,14 @@ def make_ss():
 
 def not_a_plant():
     return 42
+
+class Growing(Tank):
+    """Breaks the Plant protocol: two outputs once the level passes 0.5."""
+    def output(self, s):
+        return np.array([s[0], s[0] ** 2]) if s[0] > 0.5 else s.copy()
+
+def make_growing():
+    return Growing()
 '''
 
 
@@ -428,6 +436,32 @@ hold = 5
     assert p.returncode == 2, p.stderr
     assert p.stderr.count("\n") == 1 and key in p.stderr and words in p.stderr
     assert "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("engine", ["auto", "python"])
+def test_a_plant_whose_output_changes_size_is_named_with_its_sample(user_dir, run_cli, engine):
+    """The first output has the right size (the factory's check passes), a later one
+    does not: one line naming the plant's output and the sample, on either engine; in
+    the steady-state search of 'reachable-steps', before the run, exit 2 on `plant`."""
+    body = """
+steps = 200
+[plant]
+type = "python"
+factory = "my_tank_plants:make_growing"
+[reference]
+{ref}
+"""
+    cfg = _write(user_dir, body.format(ref='type = "steps"\nlevels = [[3.0]]\nhold = 50'))
+    code, _, err = run_cli("simulate", cfg, "--engine", engine)
+    # (a first compile of the kernels in this process may say so in a line before)
+    last = err.strip().splitlines()[-1]
+    assert code == 1 and "Traceback" not in err, err
+    assert last.startswith("umodel simulate: failed: ") and "output at sample" in last
+    assert "asks for p = 1 number" in last
+    cfg = _write(user_dir, body.format(ref='type = "reachable-steps"\nhold = 50'))
+    code, _, err = run_cli("simulate", cfg, "--engine", engine)
+    assert code == 2 and err.count("\n") == 1, err
+    assert "error: plant: " in err and "of shape (2,)" in err and "Traceback" not in err
 
 
 def test_file_reference_with_time_column_named_columns_and_parquet(user_dir):

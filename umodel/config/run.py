@@ -21,7 +21,7 @@ import numpy as np
 
 from ..control.imc import (IMCConfig, default_excitation_steps,
                            require_excitation)
-from ..errors import ConfigError, ParameterError, UnreachableError
+from ..errors import ConfigError, DimensionError, ParameterError, UnreachableError
 from ..model import UModel
 from ..plants import UModelPlant
 from ..signals import random_steps, reachable_steps, steps as steps_reference, white_noise
@@ -251,6 +251,8 @@ def make_reference(spec: dict, plant, n: int, rng: np.random.Generator) -> np.nd
             return reachable_steps(plant, spec["hold"], n, rng, spec["margin"])
         except UnreachableError as exc:
             raise ConfigError("reference.type", str(exc)) from None
+        except DimensionError as exc:                  # the plant breaks its protocol
+            raise ConfigError("plant", str(exc)) from None
     maker = REFERENCE_MAKERS.get(kind)
     if maker is None:
         raise ConfigError("reference.type", f"unknown reference type {kind!r}")

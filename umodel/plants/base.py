@@ -53,7 +53,7 @@ import numpy as np
 
 from ..errors import DimensionError, UnreachableError
 
-__all__ = ["Plant", "recursion_stable", "recursion_steady_state", "simulated_steady_state",
+__all__ = ["Plant", "checked_output", "recursion_stable", "recursion_steady_state", "simulated_steady_state",
            "checked_plant"]
 
 #: the steady-state search by simulation: at most this many samples ...
@@ -91,6 +91,29 @@ def recursion_steady_state(a: np.ndarray, w: np.ndarray) -> np.ndarray:
         raise UnreachableError("plant: I - sum(a) is singular, no steady state")
 
 
+def checked_output(plant, state, when: str) -> np.ndarray:
+    """``plant.output(state)`` as a float array, refused with one line naming the plant
+    and ``when`` (e.g. "at sample 37") when it is not ``p`` numbers: a plant whose output
+    changes size during a run breaks the Plant protocol, and numpy's own message about it
+    would name nothing the user wrote."""
+    y = plant.output(state)
+    try:
+        y = np.asarray(y, float)
+    except (TypeError, ValueError):
+        y = np.asarray(y, object)
+    if y.shape != (plant.p,) or y.dtype != float:
+        raise DimensionError(f"{plant.kind}: the plant's output {when} is "
+                             f"{_describe(y)}; the Plant protocol asks for p = {plant.p} "
+                             f"number{'s' * (plant.p != 1)}")
+    return y
+
+
+def _describe(y: np.ndarray) -> str:
+    if y.dtype == object:
+        return f"not an array of numbers ({type(y.flat[0]).__name__ if y.size else 'empty'})"
+    return f"of shape {y.shape}"
+
+
 def simulated_steady_state(plant, u, max_steps: int = SETTLE_MAX_STEPS,
                            rtol: float = SETTLE_RTOL, window: int = SETTLE_WINDOW):
     """The output a constant input ``u`` holds, found by simulating the plant.
@@ -108,11 +131,12 @@ def simulated_steady_state(plant, u, max_steps: int = SETTLE_MAX_STEPS,
     u = plant.clip(u)
     state = plant.initial_state()
     try:
-        y = np.asarray(plant.output(state), float)
+        y = checked_output(plant, state, "at its initial state")
         marks = [y]
         for t in range(1, max_steps + 1):
             state = plant.step(state, u)
-            y = np.asarray(plant.output(state), float)
+            y = checked_output(plant, state, f"after {t} samples of the constant input "
+                                             f"{np.round(u, 6).tolist()}")
             if not np.all(np.isfinite(y)):
                 raise UnreachableError(f"{plant.kind}: the output is not finite after "
                                        f"{t} sample{'s' * (t != 1)} at the constant input "

@@ -49,6 +49,8 @@ def reachable_steps(plant: Plant, hold: int, n: int, rng: np.random.Generator,
     k = -(-n // hold)
     try:
         levels = plant.reachable_levels(rng, k, margin)
+    except DimensionError:
+        raise                                     # the plant breaks its protocol: say so
     except Exception as exc:  # noqa: BLE001 - any plant failure means: no steady state
         raise UnreachableError(f"'reachable-steps' needs a plant with a steady state: "
                                f"{exc}") from exc

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..control.imc import DIVERGENCE_FACTOR
 from ..errors import DimensionError, DivergenceError
-from ..plants.base import checked_plant
+from ..plants.base import checked_output, checked_plant
 from .metrics import tracking_metrics
 
 __all__ = ["SimulationResult", "simulate", "default_warmup", "as_reference",
@@ -270,7 +270,7 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
     state = plant.initial_state()
     try:
         for t in range(steps):
-            y0 = plant.output(state)
+            y0 = checked_output(plant, state, f"at sample {t}")
             if not np.all(np.isfinite(y0)) or np.max(np.abs(y0)) > bound:
                 # the plant's output itself diverged: nothing left to run
                 diverged_at = t if diverged_at is None else diverged_at
