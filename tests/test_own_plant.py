@@ -696,3 +696,24 @@ def test_the_response_key_sees_a_change_only_a_slow_plant_s_settled_states_reach
                              u_min=[0.0], u_max=[1.0])
     with np.errstate(over="ignore", invalid="ignore"):
         assert cache.response_fingerprint(blows_up, 999) is None
+
+
+def test_a_long_python_engine_tuning_says_how_far_it_got_off_a_terminal(tmp_path,
+                                                                          monkeypatch):
+    """Off a terminal there is no progress bar: the tuning says, every LINE_EVERY_S, how
+    many of its closed-loop runs are done (here every run, LINE_EVERY_S = 0)."""
+    from umodel.tuning import cache
+    from umodel.tuning.pid import GRID_POINTS
+    monkeypatch.setenv("UMODEL_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(cache, "MEMORY", {})
+    monkeypatch.setattr(cache, "LINE_EVERY_S", 0.0)
+    plant = FunctionPlant(lambda x, u: x + 0.2 * (u - x), lambda x: x, x0=[0.5],
+                          u_min=[0.0], u_max=[1.0])
+    r = np.repeat([[0.5], [0.2], [0.7]], 60, axis=0)
+    lines = []
+    cache.tune_pid_cached(plant, r, max_evals=5, notify=lines.append)
+    steps = [m for m in lines if m.startswith("tuning the PID: ")]
+    done = [int(m.split()[3]) for m in steps]
+    assert len(steps) >= GRID_POINTS and all(f"of up to {GRID_POINTS + 5} runs" in m
+                                            for m in steps)
+    assert done == sorted(done) and 1 <= done[0] and done[-1] <= GRID_POINTS + 5

@@ -17,6 +17,7 @@ import json
 import os
 import sys
 import tempfile
+import time
 
 import numpy as np
 
@@ -34,6 +35,9 @@ MEMORY: dict = {}
 
 #: samples each probe level is held (slow plants move between levels)
 PROBE_HOLD = 10
+
+#: off a terminal, the Python engine's tuning says how far it got this often (seconds)
+LINE_EVERY_S = 15.0
 
 
 def pid_cache_dir():
@@ -184,9 +188,20 @@ def tune_pid_cached(plant, reference, warmup: int = 0, decouple: bool = True, u0
         from tqdm import tqdm
         bar = tqdm(total=runs, desc="tuning the PID", unit="run", file=sys.stderr,
                    disable=None if notify else True, leave=False)
+        # off a terminal (a log, a pipe, CI) a line every LINE_EVERY_S instead of the bar
+        lines = notify if notify and bar.disable else None
+        t0 = last = time.monotonic()
+
+        def progress(k, _):
+            nonlocal last
+            bar.update(k - bar.n)
+            now = time.monotonic()
+            if lines is not None and now - last >= LINE_EVERY_S:
+                last = now
+                lines(f"tuning the PID: {k} of up to {runs} runs ({now - t0:.0f} s)")
         try:
             return tune_pid(plant, reference, warmup, decouple, u0, max_evals,
-                            progress=lambda k, _: bar.update(k - bar.n), **extra)
+                            progress=progress, **extra)
         finally:
             bar.close()
     return tune() if key is None else cached_gains(key, tune)
