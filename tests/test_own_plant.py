@@ -344,6 +344,14 @@ class Growing(Tank):
 
 def make_growing():
     return Growing()
+
+class Bounded(Tank):
+    """Says its steady-state range: y = b sqrt(u) / (1 - a) for u in [0, 4]."""
+    def steady_state_range(self):
+        return np.zeros(1), np.array([2 * self.b / (1 - self.a)])
+
+def make_bounded():
+    return Bounded()
 '''
 
 
@@ -462,6 +470,23 @@ factory = "my_tank_plants:make_growing"
     code, _, err = run_cli("simulate", cfg, "--engine", engine)
     assert code == 2 and err.count("\n") == 1, err
     assert "error: plant: " in err and "of shape (2,)" in err and "Traceback" not in err
+
+
+def test_a_python_plant_with_a_steady_state_range_has_its_unreachable_levels_refused(
+        user_dir):
+    """docs/configuration.md, References: a user's plant that offers
+    steady_state_range() gets the built-in plants' check of explicit levels (its range
+    here is [0, 4], 2 b / (1 - a) with a = 0.9, b = 0.2); one without it does not."""
+    from umodel.errors import ConfigError
+    base = {"steps": 20, "plant": {"type": "python", "factory": "my_tank_plants:make_bounded"},
+            "reference": {"type": "steps", "levels": [[1.0], [50.0]], "hold": 5}}
+    with pytest.raises(ConfigError, match=r"reference\.levels\[1\]: .*50 is outside the "
+                                          r"plant's steady-state range \[0, 4\]"):
+        parse_config(base, base_dir=user_dir)
+    parse_config({**base, "reference": {**base["reference"], "allow_unreachable": True}},
+                 base_dir=user_dir)
+    parse_config({**base, "plant": {"type": "python", "factory": "my_tank_plants:make"}},
+                 base_dir=user_dir)
 
 
 def test_file_reference_with_time_column_named_columns_and_parquet(user_dir):
