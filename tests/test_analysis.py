@@ -217,6 +217,8 @@ def test_energy_analysis_without_true_parameters(data_dir):
     assert out["lossless_max_abs_deviation"] is None
     assert out["contraction_violations"] is None
     assert out["updates"] == 599
+    assert "true parameters are unknown" in out["note"]      # says why they are null
+    assert "note" not in energy_analysis(res, b.true_theta)
 
 
 def test_energy_analysis_of_rls_checks_nothing(data_dir):
