@@ -125,8 +125,16 @@ def _fmt(v):
     return f"{'n/a':>10}" if v is None else f"{v:10.4g}"
 
 
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'s' * (n != 1)}"
+
+
 def print_summary(s: dict, cfg):
-    print(f"plant {cfg.plant.kind} ({s['outputs']} outputs, {s['inputs']} inputs), "
+    kind = cfg.plant.kind
+    if kind == "plant":             # a user's Plant that does not name its kind
+        kind = type(cfg.plant).__name__
+    print(f"plant {kind} ({_plural(s['outputs'], 'output')}, "
+          f"{_plural(s['inputs'], 'input')}), "
           f"{describe_controller(cfg)}, {s['steps']} steps, seed {cfg.seed}")
     names = cfg.plant.output_names_or_default()
     print(f"{'output':>10} {'rmse':>10} {'rel. rmse':>10} {'iae':>10} {'max |e|':>10}")
@@ -142,7 +150,10 @@ def print_summary(s: dict, cfg):
         print(f"supervisor: {s['reexcitations']} re-excitation(s)")
     if s.get("handover_at") is not None:
         print(f"supervisor: handed over to the receding horizon (N = {s.get('horizon')}) "
-              f"at step {s['handover_at']}")
+              f"at step {s['handover_at']}: the one-step inverse did not track this plant "
+              f"(non-minimum-phase, slow, or with dead time); a horizon from the start "
+              f"([controller] horizon, with input_lags covering any dead time) may do "
+              f"better, docs/results-literature.md")
     if s["diverged"]:
         if s["steps_run"] < s["steps"] and s["diverged_at"] == s["steps_run"]:
             print(f"DIVERGED at step {s['diverged_at']}: the plant's output left every "
