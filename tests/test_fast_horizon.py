@@ -215,6 +215,9 @@ def test_a_sweep_whose_runs_may_hand_over_says_the_horizon_compiles_in_a_worker(
     assert said({"estimator": "nlms", "learning_rate": 0.5}) == ""
     assert said({"type": "pid"}) == ""
     assert said({"supervisor_handover": 0}) == ""
+    assert said({"supervisor": False}) == ""
+    monkeypatch.setattr(prep, "is_cached", lambda name: True)     # compiled already
+    assert said(None) == ""
 
 
 _PLAIN = """

@@ -229,3 +229,20 @@ def test_handover_at_ignores_a_disabled_supervisor():
     assert handover_at(SupervisorOptions(enabled=False), Y, Y, Y, no, no, 2,
                        *LIMITS) is None
     assert handover_at(SupervisorOptions(handover=0), Y, Y, Y, no, no, 2, *LIMITS) is None
+
+
+def test_the_summary_of_a_run_that_hands_over_says_what_to_try():
+    """umodel simulate's human summary: the hand-over's sample and N, why the one-step
+    inverse gave way, and the horizon from the start as what to try."""
+    import contextlib
+    import io
+    from umodel.cli.simulate import print_summary
+    cfg = nmp_config()
+    s = run(cfg, engine="auto").summary()
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        print_summary(s, cfg)
+    text = buf.getvalue()
+    assert (f"handed over to the receding horizon (N = 10) at step {s['handover_at']}: "
+            f"the one-step inverse did not track this plant") in text
+    assert "[controller] horizon" in text and "docs/results-literature.md" in text

@@ -4,6 +4,7 @@ and results in CSV, Parquet, MAT and python-control's TimeResponseData."""
 
 from __future__ import annotations
 
+import io
 import json
 import subprocess
 import sys
@@ -352,6 +353,14 @@ class Bounded(Tank):
 
 def make_bounded():
     return Bounded()
+
+class Scalar(Tank):
+    """A one-output plant whose output is a plain number."""
+    def output(self, s):
+        return float(s[0])
+
+def make_scalar():
+    return Scalar()
 '''
 
 
@@ -732,6 +741,7 @@ def test_a_long_python_engine_tuning_says_how_far_it_got_off_a_terminal(tmp_path
     monkeypatch.setenv("UMODEL_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(cache, "MEMORY", {})
     monkeypatch.setattr(cache, "LINE_EVERY_S", 0.0)
+    monkeypatch.setattr(sys, "stderr", io.StringIO())    # not a terminal: no bar
     plant = FunctionPlant(lambda x, u: x + 0.2 * (u - x), lambda x: x, x0=[0.5],
                           u_min=[0.0], u_max=[1.0])
     r = np.repeat([[0.5], [0.2], [0.7]], 60, axis=0)
@@ -742,3 +752,27 @@ def test_a_long_python_engine_tuning_says_how_far_it_got_off_a_terminal(tmp_path
     assert len(steps) >= GRID_POINTS and all(f"of up to {GRID_POINTS + 5} runs" in m
                                             for m in steps)
     assert done == sorted(done) and 1 <= done[0] and done[-1] <= GRID_POINTS + 5
+    # at most one line per LINE_EVERY_S: none in a tuning shorter than that
+    monkeypatch.setattr(cache, "MEMORY", {})
+    monkeypatch.setattr(cache, "LINE_EVERY_S", 1e9)
+    lines.clear()
+    cache.tune_pid_cached(plant, r, max_evals=5, notify=lines.append, cache=False)
+    assert len(lines) == 1 and not lines[0].startswith("tuning the PID: ")
+
+
+@pytest.mark.parametrize("engine", ["auto", "python"])
+def test_a_one_output_plant_may_give_its_output_as_a_number(user_dir, run_cli, engine):
+    """docs/api.md: p numbers, or one number for p = 1; the summary names a user's plant
+    by its class."""
+    cfg = _write(user_dir, """
+        steps = 300
+        [plant]
+        type = "python"
+        factory = "my_tank_plants:make_scalar"
+        [reference]
+        type = "reachable-steps"
+        hold = 100
+    """)
+    code, out, err = run_cli("simulate", cfg, "--engine", engine)
+    assert code == 0, err
+    assert out.startswith("plant Scalar (1 output, 1 input), U-model IMC")

@@ -79,10 +79,10 @@ def energy_analysis(result, true_theta: np.ndarray | None = None) -> dict:
         out.update(lossless_max_abs_deviation=None, contraction_violations=None,
                    energy_ratio_max=None, energy_ratio_max_mu_below_eta=None)
         if "note" not in out:
-            out["note"] = ("the plant's true parameters are unknown (it is not a U-model "
-                           "plant), so the lossless identity (Eq. 32) and the energy "
-                           "ratios (Eq. 28), which need them, are not formed; the rate "
-                           "bounds above are")
+            out["note"] = ("the true parameters are unknown (the plant is not a U-model of "
+                           "the controller's structure), so the lossless identity (Eq. "
+                           "32), the energy ratios (Eq. 28) and the parameter error, which "
+                           "need them, are not formed; the rate bounds above are")
         return out
     T = np.asarray(true_theta, float)
     before = T[None] - th[t_idx - 1]            # Theta~(t)   (before the update)

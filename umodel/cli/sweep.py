@@ -146,42 +146,34 @@ def _prepare_kernels(runs=()) -> None:
                   and (r.data["controller"].get("horizon") or 1) > 1 for r in runs)
     notify = notifier("sweep")
     prepare(("closed_loop",) + (("horizon_s",) if horizon else ()), notify)
-    if not horizon and _may_hand_over(runs):
+    if not horizon and any(_may_hand_over(r.data) for r in runs):
         from ..fast.prepare import COMPILE_ESTIMATE_S, is_cached
         if not is_cached("horizon_s"):
             notify(f"a run whose supervisor hands over to the receding horizon compiles "
-                   f"its kernel once, about {COMPILE_ESTIMATE_S['horizon_s']} s, in the "
-                   f"worker that meets it first")
+                   f"that kernel on first use (about {COMPILE_ESTIMATE_S['horizon_s']} s, "
+                   f"in a worker, behind the progress bar)")
 
 
-def _may_hand_over(runs, most: int = 64) -> bool:
+def _may_hand_over(data: dict) -> bool:
     """Whether a run's controller may hand over to the receding horizon
-    (:func:`umodel.control.imc.hands_over`), judged on the distinct plant tables (less
-    their noise level) and controller tables of the runs (beyond ``most`` of them, or
-    one that does not parse: yes)."""
-    import json
-    from ..config import default_imc, parse_config
-    from ..control.imc import hands_over
-    seen = set()
-    for r in runs:
-        plant = r.data.get("plant")
-        if isinstance(plant, dict):
-            plant = {k: v for k, v in plant.items() if k != "noise_snr_db"}
-        key = json.dumps([plant, r.data.get("controller")], sort_keys=True, default=str)
-        if key in seen:
-            continue
-        if len(seen) >= most:
-            return True
-        seen.add(key)
-        try:
-            cfg = parse_config(r.data)
-        except Exception:  # noqa: BLE001 - the run reports its own error later
-            return True
-        spec = cfg.controller
-        imc = default_imc(cfg.plant) if spec is None else spec.get("imc")
-        if imc is not None and hands_over(imc):
-            return True
-    return False
+    (:func:`umodel.control.imc.hands_over`), from its tables alone (no plant is built):
+    the supervisor on with ``supervisor_handover > 0``, the one-step inverse, RLS. An
+    estimator left to its default is RLS except on a ``umodel`` plant (NLMS,
+    :func:`umodel.config.default_imc`)."""
+    from ..control.supervisor import SupervisorOptions
+    c = data.get("controller")
+    c = c if isinstance(c, dict) else {}
+    if c.get("type", "umodel-imc") != "umodel-imc":
+        return False
+    d = SupervisorOptions()
+    if c.get("supervisor", d.enabled) is False or not c.get("supervisor_handover",
+                                                              d.handover):
+        return False
+    if (c.get("horizon") or 1) != 1 or c.get("inverse") == "coincidence":
+        return False
+    plant = data.get("plant")
+    default = "nlms" if isinstance(plant, dict) and plant.get("type") == "umodel" else "rls"
+    return c.get("estimator", default) == "rls"
 
 
 def main(args: argparse.Namespace) -> int:

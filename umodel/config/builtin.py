@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from ..errors import ConfigError, UModelError
+from ..errors import ConfigError, DimensionError, UModelError
 from ..model import UModel
 from ..plants import HammersteinPlant, UModelPlant, heat_exchanger
 from ..plants.base import recursion_steady_state
@@ -363,6 +363,8 @@ def _reachable(t: Table, plant):
     t.finish(_names(REACHABLE_STEPS_KEYS))
     try:
         plant.steady_state(plant.rest_input())
+    except DimensionError as exc:                       # the plant breaks its protocol
+        raise ConfigError("plant", str(exc)) from None
     except Exception as exc:  # noqa: BLE001
         raise ConfigError(t.key("type"), f"'reachable-steps' needs a plant with a steady "
                                          f"state: {exc}")

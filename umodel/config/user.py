@@ -154,7 +154,8 @@ def check_plant(plant, key: str = "plant.factory") -> Plant:
     try:
         state = plant.initial_state()
         try:
-            y = np.asarray(plant.output(state), float)
+            # (a number for p = 1 is one output, as checked_output takes it in the run)
+            y = np.atleast_1d(np.asarray(plant.output(state), float))
         finally:
             plant.release(state)
     except UModelError as exc:

@@ -91,27 +91,25 @@ def recursion_steady_state(a: np.ndarray, w: np.ndarray) -> np.ndarray:
         raise UnreachableError("plant: I - sum(a) is singular, no steady state")
 
 
-def checked_output(plant, state, when: str) -> np.ndarray:
-    """``plant.output(state)`` as a float array, refused with one line naming the plant
-    and ``when`` (e.g. "at sample 37") when it is not ``p`` numbers: a plant whose output
-    changes size during a run breaks the Plant protocol, and numpy's own message about it
-    would name nothing the user wrote."""
-    y = plant.output(state)
+def checked_output(plant, state, when) -> np.ndarray:
+    """``plant.output(state)`` as a new float array of ``p`` numbers (a number or a
+    0-d array for ``p = 1``, a list or an array of another number type are taken),
+    refused with one line naming the plant and ``when`` (a string, e.g. "at sample 37",
+    or a function that makes it, called only then) when it is not ``p`` numbers: a plant
+    whose output changes size during a run breaks the Plant protocol, and numpy's own
+    message about it would name nothing the user wrote. The copy keeps a plant that
+    returns a view of a state it advances in place from changing the output later."""
+    raw = plant.output(state)
     try:
-        y = np.asarray(y, float)
+        y = np.array(raw, dtype=float)
     except (TypeError, ValueError):
-        y = np.asarray(y, object)
-    if y.shape != (plant.p,) or y.dtype != float:
-        raise DimensionError(f"{plant.kind}: the plant's output {when} is "
-                             f"{_describe(y)}; the Plant protocol asks for p = {plant.p} "
-                             f"number{'s' * (plant.p != 1)}")
-    return y
-
-
-def _describe(y: np.ndarray) -> str:
-    if y.dtype == object:
-        return f"not an array of numbers ({type(y.flat[0]).__name__ if y.size else 'empty'})"
-    return f"of shape {y.shape}"
+        y = None
+    if y is not None and y.ndim <= 1 and y.size == plant.p:
+        return y.reshape(plant.p)
+    what = ("not an array of numbers" if y is None else f"of shape {y.shape}")
+    when = when() if callable(when) else when
+    raise DimensionError(f"{plant.kind}: the plant's output {when} is {what}; the Plant "
+                         f"protocol asks for p = {plant.p} number{'s' * (plant.p != 1)}")
 
 
 def simulated_steady_state(plant, u, max_steps: int = SETTLE_MAX_STEPS,
@@ -135,8 +133,9 @@ def simulated_steady_state(plant, u, max_steps: int = SETTLE_MAX_STEPS,
         marks = [y]
         for t in range(1, max_steps + 1):
             state = plant.step(state, u)
-            y = checked_output(plant, state, f"after {t} samples of the constant input "
-                                             f"{np.round(u, 6).tolist()}")
+            y = checked_output(plant, state, lambda: (
+                f"after {t} sample{'s' * (t != 1)} of the constant input "
+                f"{np.round(u, 6).tolist()}"))
             if not np.all(np.isfinite(y)):
                 raise UnreachableError(f"{plant.kind}: the output is not finite after "
                                        f"{t} sample{'s' * (t != 1)} at the constant input "
