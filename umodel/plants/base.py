@@ -53,8 +53,8 @@ import numpy as np
 
 from ..errors import DimensionError, UnreachableError
 
-__all__ = ["Plant", "checked_output", "recursion_stable", "recursion_steady_state", "simulated_steady_state",
-           "checked_plant"]
+__all__ = ["Plant", "checked_output", "recursion_stable", "recursion_steady_state",
+           "simulated_steady_state", "checked_plant"]
 
 #: the steady-state search by simulation: at most this many samples ...
 SETTLE_MAX_STEPS = 20000
