@@ -151,7 +151,7 @@ def _prepare_kernels(runs=()) -> None:
         if not is_cached("horizon_s"):
             notify(f"a run whose supervisor hands over to the receding horizon compiles "
                    f"that kernel on first use (about {COMPILE_ESTIMATE_S['horizon_s']} s, "
-                   f"in a worker, behind the progress bar)")
+                   f"behind the progress bar)")
 
 
 def _may_hand_over(data: dict) -> bool:
