@@ -155,25 +155,27 @@ def _prepare_kernels(runs=()) -> None:
 
 
 def _may_hand_over(data: dict) -> bool:
-    """Whether a run's controller may hand over to the receding horizon
-    (:func:`umodel.control.imc.hands_over`), from its tables alone (no plant is built):
-    the supervisor on with ``supervisor_handover > 0``, the one-step inverse, RLS. An
-    estimator left to its default is RLS except on a ``umodel`` plant (NLMS,
-    :func:`umodel.config.default_imc`)."""
-    from ..control.supervisor import SupervisorOptions
+    """Whether a run's controller may hand over to the receding horizon: its
+    ``[controller]`` keys read over the plant's default estimator
+    (:func:`umodel.config.default_imc`: NLMS on a ``umodel`` plant, RLS elsewhere), then
+    :func:`umodel.control.imc.hands_over`. No plant is built. A table that does not
+    read is the run's own error, reported when it runs."""
+    from ..config.keys import read_imc
+    from ..config.schema import Table
+    from ..control.imc import IMCConfig, hands_over
+    from ..errors import UModelError
     c = data.get("controller")
     c = c if isinstance(c, dict) else {}
     if c.get("type", "umodel-imc") != "umodel-imc":
         return False
-    d = SupervisorOptions()
-    if c.get("supervisor", d.enabled) is False or not c.get("supervisor_handover",
-                                                              d.handover):
-        return False
-    if (c.get("horizon") or 1) != 1 or c.get("inverse") == "coincidence":
-        return False
     plant = data.get("plant")
-    default = "nlms" if isinstance(plant, dict) and plant.get("type") == "umodel" else "rls"
-    return c.get("estimator", default) == "rls"
+    base = (IMCConfig(estimator="nlms", learning_rate=0.5)
+            if isinstance(plant, dict) and plant.get("type") == "umodel"
+            else IMCConfig(estimator="rls", learning_rate=0.999))
+    try:
+        return hands_over(read_imc(Table(c, "controller"), base))
+    except UModelError:
+        return False
 
 
 def main(args: argparse.Namespace) -> int:
