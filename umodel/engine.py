@@ -167,7 +167,20 @@ def _handover_sample(res, ctrl) -> int | None:
         return None
     return handover_at(ctrl.config.supervisor, res.measured, res.inputs, res.reference,
                        res.flags["exciting"], res.flags["rejected"], ctrl.n_excitation,
-                       ctrl.u_min, ctrl.u_max, end=res.diverged_at)
+                       ctrl.u_min, ctrl.u_max, end=res.diverged_at,
+                       unreachable=res.flags["unreachable"])
+
+
+def _handover_model(res, ctrl, at: int):
+    """S6 on the record of the compiled run ``res``: the longer model and its replayed
+    state the controller goes on with at the hand-over sample ``at``, or ``None``
+    (:func:`umodel.control.imc.handover_model`, on the samples the Python controller
+    keeps, :func:`umodel.control.supervisor.handover_data`)."""
+    from .control.imc import handover_model
+    from .control.supervisor import handover_data
+    Y, U, before = handover_data(res.measured, res.inputs, res.flags["rejected"], at,
+                                 ctrl.u_rest)
+    return handover_model(ctrl.config, ctrl.model, Y, U, before)
 
 
 def _after_handover(res, plant, controller, ctrl, reference, noise, steps, warmup,
@@ -182,7 +195,7 @@ def _after_handover(res, plant, controller, ctrl, reference, noise, steps, warmu
     from .fast.layout import horizon_covers, supports_plant
     if horizon_covers(ctrl.model):
         fast.prepare(("horizon_s",), notify)
-        again = ctrl.with_handover(at)
+        again = ctrl.with_handover(at, _handover_model(res, ctrl, at))
         if supports_plant(plant):
             return fast.simulate_fast(plant, again, reference, noise, steps, warmup,
                                       record_parameters=record_parameters)

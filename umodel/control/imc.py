@@ -55,6 +55,7 @@ is re-excited.
 from __future__ import annotations
 
 import copy
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -65,10 +66,12 @@ from ..inversion import NewtonOptions, NewtonSolver, roots_inverse
 from ..model import A0Spec, Normalisation, UModel
 from ..params import MAX_STEPS, check_fields, param
 from .horizon import HorizonOptions, HorizonSolver, UModelPredictor
-from .supervisor import (HANDOVER_MOVE_WEIGHT, HandoverWatch, Supervisor, SupervisorOptions,
-                         output_range)
+from .structure import describe, grow_input_lags, grows, replay
+from .supervisor import (HANDOVER_DATA, HANDOVER_GUARD, HANDOVER_MOVE_WEIGHT, HandoverWatch,
+                         Supervisor, SupervisorOptions, output_range)
 
-__all__ = ["IMCConfig", "UModelIMC", "StepInfo", "hands_over"]
+__all__ = ["IMCConfig", "UModelIMC", "StepInfo", "hands_over", "handover_choice",
+           "handover_model"]
 
 ESTIMATORS = ("lms", "nlms", "eq38", "eq36", "rls")
 
@@ -145,6 +148,36 @@ class IMCConfig:
             raise ParameterError("IMCConfig.learning_rate", f"rls forgetting factor must be "
                                                             f"in (0, 1], got "
                                                             f"{self.learning_rate}")
+
+
+def handover_choice(config: IMCConfig, model: UModel, Y, U, u_before, norm):
+    """The longer model S6 of :mod:`umodel.control.supervisor` goes on with at the
+    hand-over, chosen on the data ``Y`` (``y(t0..t)``), ``U`` (``U(t0..t-1)``) and the
+    input before them, as a :class:`~umodel.control.structure.StructureChoice`; ``None``
+    when the model stays."""
+    sup = config.supervisor
+    if sup.handover_lags <= model.a0.nb or not grows(model):
+        return None
+    choice = grow_input_lags(model, np.asarray(Y, float), np.asarray(U, float),
+                             np.asarray(u_before, float), norm, sup.handover_lags,
+                             HANDOVER_GUARD)
+    return None if choice.model == model else choice
+
+
+def handover_model(config: IMCConfig, model: UModel, Y, U, u_before, norm=None):
+    """S6 for a recorded run (the compiled engine, :mod:`umodel.engine`): ``(model,
+    replayed state)`` of :func:`handover_choice` and
+    :func:`~umodel.control.structure.replay` on the same data, or ``None``."""
+    norm = Normalisation.identity(model.p) if norm is None else norm
+    choice = handover_choice(config, model, Y, U, u_before, norm)
+    if choice is None:
+        return None
+    rate = None if config.estimator == "rls" else make_rate(config.estimator,
+                                                            config.learning_rate)
+    return choice.model, replay(choice.model, np.asarray(Y, float), np.asarray(U, float),
+                                np.asarray(u_before, float), norm, config.estimator,
+                                config.learning_rate, config.rls_p0, rate,
+                                config.feedback_filter)
 
 
 def hands_over(config: IMCConfig) -> bool:
@@ -225,6 +258,7 @@ class UModelIMC:
     def __init__(self, model: UModel, config: IMCConfig, u_min, u_max,
                  rng: np.random.Generator, u_rest=None, theta0=None):
         self.model = model
+        self._model0 = model              # the configured structure (reset goes back to it)
         self.config = config
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
@@ -244,6 +278,7 @@ class UModelIMC:
 
     def _init_state(self):
         """The state of construction (used by :meth:`reset`)."""
+        self.model = self._model0
         model, config = self.model, self.config
         theta0, u_rest = self._theta0, self._u_rest
         n = model.n_features
@@ -324,10 +359,17 @@ class UModelIMC:
                             if cfg.supervisor.enabled else None)
         self._watch = None
         self.handover_at = None
+        self._ho_data = None
+        self._grown = False
+        self._unreachable_prev = False        # the inverse held U(t-1)'s target out of reach
         if hands_over(cfg):
             self._watch = HandoverWatch(cfg.supervisor.handover_window,
                                         cfg.supervisor.tolerance, self.u_min, self.u_max,
                                         cfg.supervisor.handover_chatter)
+            if cfg.supervisor.handover_lags > self.model.a0.nb and grows(self.model):
+                # (S6) y(t) and, first, the input before them (module doc of supervisor)
+                self._ho_data = (deque(maxlen=HANDOVER_DATA + 1),
+                                 deque([self.u_prev.copy()], maxlen=HANDOVER_DATA + 1))
         self._prev_exciting = True
         self._structure_pending = cfg.structure == "select"
         self.structure_choice = None
@@ -360,8 +402,7 @@ class UModelIMC:
         out = {}
         if self._supervisor is not None:
             out["reexcitations"] = int(self._supervisor.reexcitations)
-        if self.config.structure == "select":
-            from .structure import describe
+        if self.config.structure == "select" or self._grown:
             out["structure"] = describe(self.model)
         if self._horizon is not None:
             out["horizon"] = int(self._horizon.options.horizon)
@@ -378,7 +419,7 @@ class UModelIMC:
 
     def _select_structure(self, y):
         """End of the start-up: choose the structure (T1) and replay the estimator."""
-        from .structure import candidate_models, replay, select_structure
+        from .structure import candidate_models, select_structure
         self._structure_pending = False
         Y = np.array(self._rec_y + [y])
         U = np.array(self._rec_u)
@@ -390,10 +431,15 @@ class UModelIMC:
         choice = select_structure(Y, U, self._u_rest0, norm,
                                   candidate_models(model.p, model.m), fixed=model)
         self.structure_choice = choice
+        self._adopt(choice.model, Y, U, self._u_rest0, norm)
+
+    def _adopt(self, model, Y, U, u_rest, norm):
+        """Go on with the structure ``model``: the estimator replayed over the data ``Y``,
+        ``U`` (:func:`umodel.control.structure.replay`), as if ``model`` had run them."""
         cfg = self.config
-        new = replay(choice.model, Y, U, self._u_rest0, norm, cfg.estimator,
-                     cfg.learning_rate, cfg.rls_p0, self._rate, cfg.feedback_filter)
-        self.model, self.norm = choice.model, norm
+        new = replay(model, Y, U, u_rest, norm, cfg.estimator, cfg.learning_rate,
+                     cfg.rls_p0, self._rate, cfg.feedback_filter)
+        self.model, self.norm = model, norm
         self._est, self._phi_prev, self._ym_next, self._d_f, self._y_hist, \
             self._u_hist = new
         self._phi0_prev = self._phi_prev[:self.model.n_features0]
@@ -409,8 +455,17 @@ class UModelIMC:
             self._horizon.reset()
 
     def _hand_over(self):
-        """S4: the receding horizon from this sample on (``N = handover``)."""
+        """S4: the receding horizon from this sample on (``N = handover``), after S6 has
+        chosen the model's input lags from the data of the run."""
         cfg = self.config
+        data, self._ho_data = self._ho_data, None
+        if data is not None:
+            Y, U, u_rest = np.array(data[0]), np.array(list(data[1])[1:]), data[1][0]
+            choice = handover_choice(cfg, self.model, Y, U, u_rest, self.norm)       # S6
+            if choice is not None:
+                self.structure_choice = choice
+                self._adopt(choice.model, Y, U, u_rest, self.norm)
+                self._grown = True
         opts = replace(cfg.horizon, horizon=cfg.supervisor.handover,
                        move_weight=HANDOVER_MOVE_WEIGHT)
         self._horizon = HorizonSolver(self.u_min, self.u_max, opts, cfg.newton.max_step)
@@ -446,6 +501,8 @@ class UModelIMC:
         nan_p = np.full(model.p, np.nan)
         if not np.all(np.isfinite(y)):
             return self._reject()
+        if self._ho_data is not None:
+            self._ho_data[0].append(y.copy())
         startup = self.t < self.n_excitation
         if self._structure_pending:
             if startup:
@@ -464,8 +521,9 @@ class UModelIMC:
                 if self._prev_exciting:
                     self._watch.pause()
                 elif self._watch.observe(y, self._r_now, y_range, self.u_prev,
-                                         self._u_prev2):
+                                         self._u_prev2, self._unreachable_prev):
                     self._hand_over()
+                    model = self.model
         self._r_now = r_next.copy()
         exciting = startup or reexciting
         if startup:
@@ -553,10 +611,13 @@ class UModelIMC:
         self._phi_prev, self._phi0_prev = phi_next, phi0
         if self._structure_pending and startup:
             self._rec_u.append(u.copy())
+        if self._ho_data is not None:
+            self._ho_data[1].append(u.copy())
         if reexciting:
             self._supervisor.tick()
         self._u_prev2 = self.u_prev
         self.u_prev = u
+        self._unreachable_prev = unreachable
         self._prev_exciting = exciting
         self.t += 1
         return u.copy(), StepInfo(y_m, e, mu, eta, yprime, target, updated, exciting,
@@ -601,6 +662,10 @@ class UModelIMC:
             phi_next = model.regressor(phi0, self.u_prev)
             self._ym_next = model.output(self.theta, phi_next)
             self._phi_prev, self._phi0_prev = phi_next, phi0
+        if self._ho_data is not None:        # S6 takes the data after the gap
+            self._ho_data[0].clear()
+            self._ho_data[1].clear()
+            self._ho_data[1].append(self.u_prev.copy())
         exciting = self.exciting
         self._prev_exciting = exciting
         self.t += 1

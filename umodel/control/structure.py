@@ -35,7 +35,7 @@ from ..model.umodel import A0Spec, Normalisation, UModel
 
 __all__ = ["OutputPolyUModel", "StructureChoice", "candidate_models", "select_structure",
            "regressor_matrix", "largest_candidate", "histories", "replay", "select_length",
-           "VALIDATION", "TIE", "RIDGE", "GUARD"]
+           "grows", "grow_input_lags", "VALIDATION", "TIE", "RIDGE", "GUARD"]
 
 #: share of the excitation samples (the last ones) held out for validation
 VALIDATION = 0.3
@@ -221,25 +221,90 @@ def select_structure(Y: np.ndarray, U: np.ndarray, u_rest: np.ndarray,
     n_fit = T - n_val
     target = Y[1:]
     var = np.maximum(np.var(target, axis=0), 1e-12)
-    table, best = [], None
+    table = []
     for model in candidates:
         if model.n_features >= n_fit:
             continue
-        Phi = regressor_matrix(model, Y, U, u_rest, norm)
-        X, Z = Phi[:n_fit], target[:n_fit]
-        ridge = RIDGE * max(float(np.mean(X * X)), 1e-300)
-        G = X.T @ X + ridge * n_fit * np.eye(model.n_features)
-        try:
-            theta = np.linalg.solve(G, X.T @ Z).T
-        except np.linalg.LinAlgError:
-            continue
-        err = target[n_fit:] - Phi[n_fit:] @ theta.T
-        V = float(np.sum(np.mean(err * err, axis=0) / var))
-        if not np.isfinite(V):
-            continue
-        table.append((model, V))
+        V = _validation_error(regressor_matrix(model, Y, U, u_rest, norm), target, var, n_fit)
+        if V is not None:
+            table.append((model, V))
     if not table:
         return StructureChoice(candidates[0], float("nan"), [])
+    return _choose(table, fixed, guard)
+
+
+def grows(model: UModel) -> bool:
+    """Whether :func:`grow_input_lags` may lengthen ``model``'s input memory: a plain
+    U-model whose ``A_0`` is the ARX part alone (the models the compiled horizon covers)."""
+    return type(model) is UModel and model.a0.kind == "arx"
+
+
+def _lag_columns(model: UModel, nb: int) -> np.ndarray:
+    """The columns of ``model``'s regressor (Eq. 15) that the same model with ``nb <=
+    model.a0.nb`` input lags has, in its order: ``phi_0 = [1; y(t)..y(t-na+1); the
+    powers of the lagged inputs, lag by lag]`` (Eq. 14), so the first ``nb`` lags are a
+    prefix of the lagged part, and the powers of ``U(t)`` close the regressor."""
+    head = 1 + model.a0.na * model.p
+    per_lag = model.degree * model.m
+    n0 = model.n_features0
+    return np.r_[0:head + nb * per_lag, n0:model.n_features]
+
+
+def grow_input_lags(model: UModel, Y: np.ndarray, U: np.ndarray, u_rest: np.ndarray,
+                    norm: Normalisation | None, max_lags: int, guard: float
+                    ) -> StructureChoice:
+    """The input lags of ``A_0``, from ``model``'s own up to ``max_lags``, of least held-out
+    one-step prediction error (T1) on the data ``Y``, ``U`` (as :func:`select_structure`;
+    the supervisor's hand-over, S6 of :mod:`umodel.control.supervisor`).
+
+    Only longer input memories are candidates: they are what a plant with dead time, or a
+    non-minimum-phase response that the past outputs alone do not carry, needs of a model
+    that predicts ``N`` samples ahead. ``model`` is kept unless a candidate's ``V`` is below
+    ``1 - guard`` times its own (T2). The candidates' regressors are the columns of the
+    longest one's (:func:`_lag_columns`), built once.
+    """
+    nb0 = model.a0.nb
+    if not grows(model) or max_lags <= nb0:
+        return StructureChoice(model, float("nan"), [])
+    def with_lags(nb):
+        return UModel(model.p, model.m, model.degree, A0Spec("arx", model.a0.na, nb))
+    longest = with_lags(max_lags)
+    Phi_all = regressor_matrix(longest, Y, U, u_rest, norm)
+    T = U.shape[0]
+    n_fit = T - max(1, int(round(VALIDATION * T)))
+    target = Y[1:]
+    var = np.maximum(np.var(target, axis=0), 1e-12)
+    table = []
+    for nb in range(nb0, max_lags + 1):
+        cand = model if nb == nb0 else with_lags(nb)
+        if cand.n_features >= n_fit:
+            break
+        Phi = Phi_all[:, _lag_columns(longest, nb)]
+        V = _validation_error(Phi, target, var, n_fit)
+        if V is not None:
+            table.append((cand, V))
+    return _choose(table, model, guard)
+
+
+def _validation_error(Phi, target, var, n_fit):
+    """``V`` of (T1) for the regressors ``Phi`` (None when the fit is not defined)."""
+    X, Z = Phi[:n_fit], target[:n_fit]
+    ridge = RIDGE * max(float(np.mean(X * X)), 1e-300)
+    G = X.T @ X + ridge * n_fit * np.eye(Phi.shape[1])
+    try:
+        theta = np.linalg.solve(G, X.T @ Z).T
+    except np.linalg.LinAlgError:
+        return None
+    err = target[n_fit:] - Phi[n_fit:] @ theta.T
+    V = float(np.sum(np.mean(err * err, axis=0) / var))
+    return V if np.isfinite(V) else None
+
+
+def _choose(table, fixed, guard) -> StructureChoice:
+    """The choice of (T1) among ``table``'s ``(model, V)``, with the guard (T2) for the
+    configured ``fixed``."""
+    if not table:
+        return StructureChoice(fixed, float("nan"), [])
     v_min = min(v for _, v in table)
     tied = [(mo, v) for mo, v in table if v <= (1 + TIE) * v_min]
     model, V = min(tied, key=lambda mv: (mv[0].n_features, mv[1]))

@@ -45,15 +45,23 @@ plant is one it cannot control: a non-minimum-phase plant, whose one-step invers
 the input the wrong way, or a slow one, where it asks for a full step in one sample. The
 supervisor keeps, over the last ``handover_window`` closed-loop samples ``t`` whose
 input ``U(t-1)`` the inverse chose (not an excitation), whether an input ``U(t-1)`` sat
-on a limit and the error ``epsilon(t)`` of (S1). A sample of a pinned loop (S2) enters
-only when the error has grown by more than ``tolerance`` since the loop was pinned: an
-input resting on the limit nearest a target out of reach brings the output towards it
-(the error shrinks, and S3 is the remedy), where a one-step inverse that drove the input
-the wrong way into the limit takes the output away (probing, ``probe_after``, moves a
-resting input, so with it on a target out of reach can hand over). When the window is
-full, at least half of its samples have an input on a limit and its mean error exceeds
-``tolerance``, the controller hands over, once and for the rest of the run, to the
-receding-horizon controller of :mod:`umodel.control.horizon` with ``N = handover`` and
+on a limit or the inverse held its target out of reach (the best-effort input, flag
+``unreachable``), and the error ``epsilon(t)`` of (S1). A best-effort input counts as a
+limit: it is the model's own limit, the extremum of its polynomial in ``U(t)``. On a
+plant with dead time, whose output does not answer ``U(t)`` at the next sample, the
+one-step inverse sits there with the error persisting, its input nearly constant but
+not pinned (the Hammerstein plant with two samples of dead time of
+``tests/test_handover_lags.py``, seed 0: over samples 50-100 and 200-300 the input
+stayed within 1.5% of its range and the target was out of reach on 96-100% of them). A
+sample of a pinned loop (S2) enters only when the error has grown by more than
+``tolerance`` since the loop was pinned: an input resting on the limit nearest a target
+out of reach brings the output towards it (the error shrinks, and S3 is the remedy),
+where a one-step inverse that drove the input the wrong way into the limit takes the
+output away (probing, ``probe_after``, moves a resting input, so with it on a target out
+of reach can hand over). When the window is full, at least half of its samples have an
+input on a limit (or out of reach) and its mean error exceeds ``tolerance``, the
+controller hands over, once and for the rest of the run, to the receding-horizon
+controller of :mod:`umodel.control.horizon` with ``N = handover`` and
 the move weight :data:`HANDOVER_MOVE_WEIGHT` (``handover = 0``: never). It hands over
 the same way, whatever the error, when the inverse chatters: the window's mean of
 ``max_k |U_k(t-1) - U_k(t-2)| / (u_max,k - u_min,k)`` exceeds ``handover_chatter`` (S5)
@@ -75,6 +83,24 @@ one-step inverse fails (docs/results-literature.md). :class:`HandoverWatch` hold
 window; :func:`handover_at` finds the same sample in a recorded run (the compiled
 engine runs such a run again with the hand-over at that sample: :mod:`umodel.engine`).
 
+**The model the horizon plans with (S6).** The horizon predicts ``N`` samples ahead with
+the model, and a model whose memory of past inputs is shorter than the plant's cannot
+plan through it: a plant with dead time, whose output first answers ``U(t)`` some samples
+later, or a non-minimum-phase response that two past outputs do not carry. The data of a
+failed one-step loop, which moved its inputs from limit to limit, show that memory
+better than the start-up does. So at the hand-over the input lags of an ARX ``A_0`` are
+chosen again, from the model's own up to ``handover_lags``, by the held-out one-step
+prediction error of (T1) of :mod:`umodel.control.structure`
+(:func:`~umodel.control.structure.grow_input_lags`) on the last :data:`HANDOVER_DATA`
+samples (those after the last rejected reading; :func:`handover_data`). A longer memory
+replaces the model's only when its error is below ``1 - HANDOVER_GUARD`` times the
+model's (T2, with a looser guard than the start-up's: the one-step loop has failed). The
+estimator is then replayed over those samples with the chosen model
+(:func:`~umodel.control.structure.replay`), the horizon plans with it, and the run's
+summary says so (``structure``). On the dead-time plants of ``benchmarks/dead_time.py``
+and on vdv-cstr and wiener (docs/results-literature.md) the plan then tracks where the
+configured model's did not.
+
 The logic is :func:`supervisor_observe`, a function of float arrays (the state is
 ``[streak, eps_ref, remaining, reexcitations]``), so that it can be compiled with the
 rest of the step; :class:`Supervisor` holds that state for the Python controller.
@@ -87,12 +113,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import check_fields, param
+from ..params import MAX_LAGS, check_fields, param
 
 __all__ = ["SupervisorOptions", "Supervisor", "supervisor_observe", "supervisor_state",
            "pool_size", "HandoverWatch", "handover_at", "output_range", "tracking_error",
-           "is_pinned", "input_move", "STILL", "PROGRESS", "CHATTER", "POOL_INTERVENTIONS",
-           "HANDOVER_MOVE_WEIGHT"]
+           "is_pinned", "input_move", "handover_data", "STILL", "PROGRESS", "CHATTER",
+           "POOL_INTERVENTIONS", "HANDOVER_MOVE_WEIGHT", "HANDOVER_GUARD", "HANDOVER_DATA"]
 
 #: an input counts as not moving when it moved at most this fraction of its range
 STILL = 1e-3
@@ -106,6 +132,12 @@ CHATTER = 0.35
 #: ``lambda`` of (H1) for the horizon the supervisor hands over to (S4): the value of
 #: the horizon rows of docs/results-literature.md
 HANDOVER_MOVE_WEIGHT = 0.01
+#: (S6) a longer input memory replaces the model's at the hand-over only when its held-out
+#: prediction error is below ``1 - HANDOVER_GUARD`` times the model's (T2 of
+#: :mod:`umodel.control.structure`, with a looser guard: the one-step loop has failed)
+HANDOVER_GUARD = 0.1
+#: (S6) the closed-loop samples, the last ones before the hand-over, its choice is made on
+HANDOVER_DATA = 2000
 
 # the supervisor's state vector
 _STREAK, _EPS_REF, _REMAINING, _COUNT = range(4)
@@ -204,6 +236,10 @@ class SupervisorOptions:
                                     "window, as a fraction of the input range a sample, "
                                     "above which the one-step inverse chatters and the "
                                     "controller hands over (S5); 0: never", min=0.0)
+    handover_lags: int = param(12, doc="input lags the model's ARX `A_0` may grow to at "
+                               "the hand-over, chosen from the run's data by held-out "
+                               "prediction error (S6); at most the model's own: never",
+                               min=0, max=MAX_LAGS)
 
     def __post_init__(self):
         check_fields(self)
@@ -303,9 +339,10 @@ class HandoverWatch:
         """A sample left out (its input was an excitation): a pinned streak ends."""
         self._pinned_eps = None
 
-    def observe(self, y, r_now, y_range, u_prev, u_prev2) -> bool:
+    def observe(self, y, r_now, y_range, u_prev, u_prev2, unreachable=False) -> bool:
         """Take the closed-loop sample ``t`` (``y(t)``, its set point ``r(t)``, the inputs
-        ``U(t-1)``, which the inverse chose, and ``U(t-2)``); whether to hand over now.
+        ``U(t-1)``, which the inverse chose, ``U(t-2)``, and whether that inverse held
+        ``U(t-1)``'s target out of reach); whether to hand over now.
         The window's error is summed by ``math.fsum``, exactly, so that the sum does not
         depend on the order of the samples (:func:`handover_at` sums them in another)."""
         u = np.asarray(u_prev, float)
@@ -319,7 +356,8 @@ class HandoverWatch:
         else:
             self._pinned_eps = None
         k = self._n % self.window
-        self._on[k] = bool(np.any((u <= self.u_min) | (u >= self.u_max)))
+        self._on[k] = (bool(np.any((u <= self.u_min) | (u >= self.u_max)))
+                       or bool(unreachable))
         self._eps[k] = eps
         self._move[k] = input_move(u, np.asarray(u_prev2, float), self.u_min, self.u_max)
         self._n += 1
@@ -331,16 +369,32 @@ class HandoverWatch:
                     and math.fsum(self._move) > self.chatter * self.window))        # S5
 
 
+def handover_data(outputs, inputs, rejected, at: int, u_rest):
+    """The data (S6) chooses the input lags on at a hand-over at sample ``at`` of a recorded
+    run: ``(Y, U, u_before)`` with ``Y`` the measured ``y(t0..at)``, ``U`` the inputs
+    ``U(t0..at-1)`` and ``u_before`` the input before ``t0`` (``u_rest``, the controller's
+    input before the run, when ``t0 = 0``); ``t0`` is the later of ``at - HANDOVER_DATA``
+    and the sample after the last rejected reading before ``at``. The Python controller
+    keeps the same samples as it runs (:meth:`umodel.control.imc.UModelIMC.step`)."""
+    rej = np.flatnonzero(np.asarray(rejected, bool)[:at])
+    t0 = max(0, at - HANDOVER_DATA, int(rej[-1]) + 1 if rej.size else 0)
+    U = np.asarray(inputs, float)
+    before = U[t0 - 1] if t0 > 0 else np.asarray(u_rest, float)
+    return (np.array(np.asarray(outputs, float)[t0:at + 1]), np.array(U[t0:at]),
+            np.array(before))
+
+
 def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting, rejected,
-                n_excitation: int, u_min, u_max, end: int | None = None) -> int | None:
+                n_excitation: int, u_min, u_max, end: int | None = None,
+                unreachable=None) -> int | None:
     """The sample at which a controller with these supervisor ``options`` hands over
     (S4 or S5) in a recorded run, or ``None``; only for a controller that may hand over at all
     (:func:`umodel.control.imc.hands_over`, which the caller checks: this function
     looks at the options and the record alone).
 
     ``outputs`` (steps, p) are the measured ``y(t)``, ``inputs`` (steps, m) the inputs
-    ``U(t)``, ``reference`` (>= steps, p) ``r(t)``, ``exciting`` and ``rejected``
-    (steps,) the flags of those names (a rejected sample holds the input and leaves the
+    ``U(t)``, ``reference`` (>= steps, p) ``r(t)``, ``exciting``, ``rejected`` and
+    ``unreachable`` (steps,) the flags of those names (``unreachable`` None: none) (a rejected sample holds the input and leaves the
     controller's ``U(t-1)``, ``U(t-2)`` alone); the samples from ``end`` on are not looked
     at (the controller left the loop).
 
@@ -381,7 +435,9 @@ def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting
     fresh[1:] = ~pin[:-1] | (np.diff(seq) > 1)
     first = np.maximum.accumulate(np.where(pin & fresh, np.arange(t.size), 0))
     enter = ~pin | (eps > eps[first] + options.tolerance)
-    on = np.any((u1 <= lo) | (u1 >= hi), axis=1)[enter]
+    unr = (np.zeros(Y.shape[0], bool) if unreachable is None
+           else np.asarray(unreachable, bool))
+    on = (np.any((u1 <= lo) | (u1 >= hi), axis=1) | unr[normal[ko - 1]])[enter]
     move = input_move(u1, u2, lo, hi)[enter]                                         # S5
     eps, t = eps[enter], t[enter]
     W = int(options.handover_window)

@@ -14,7 +14,8 @@ from ..errors import DimensionError, ParameterError
 from ..simulation.closed_loop import SimulationResult
 from ..simulation.metrics import tracking_metrics
 from . import record as R
-from .layout import pack_controller, pack_plant, supports_controller, supports_plant
+from .layout import (grow_controller, pack_controller, pack_plant, supports_controller,
+                     supports_plant)
 from .prepare import (compile_entry, compile_lock, specialised_inverse_helper,
                       wait_helper)
 from .newton import solve_address
@@ -65,8 +66,14 @@ class FastIMC:
     """
 
     def __init__(self, model, config, u_min, u_max, rng, u_rest=None, theta0=None,
-                 info: bool = True, specialise: bool = False, handover_at=None):
+                 info: bool = True, specialise: bool = False, handover_at=None,
+                 handover_model=None):
+        if handover_model is not None and handover_at is None:
+            raise ParameterError("FastIMC.handover_model", "needs handover_at")
         self.model = model
+        self._model0 = model
+        self._growth = handover_model
+        self._grown = False
         self.config = config
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
@@ -76,6 +83,7 @@ class FastIMC:
                                            self.handover_sample)
         self._with_info = bool(info)
         self.specialised = bool(specialise)
+        self._specialise0 = self.specialised
         self.n_excitation = int(self._I[R.I_NEXC])
         self._kernels()
         self._views()
@@ -86,8 +94,16 @@ class FastIMC:
         rewound generator), as :meth:`UModelIMC.reset`."""
         rng, state, u_rest, theta0 = self._args
         rng.bit_generator.state = copy.deepcopy(state)
-        S, I = pack_controller(self.model, self.config, self.u_min, self.u_max, rng,
+        S, I = pack_controller(self._model0, self.config, self.u_min, self.u_max, rng,
                                u_rest, theta0, self.handover_sample)
+        if self._grown:                    # back to the configured model's record
+            self.model, self._grown = self._model0, False
+            self.specialised = self._specialise0
+            self._S, self._I = S, I
+            self._kernels()
+            self._views()
+            self._bind()
+            return
         self._S[:], self._I[:] = S, I
         if self._I[R.I_HZ_CAP]:
             self._I[R.I_HZ_SOLVE] = self._one_step
@@ -166,8 +182,28 @@ class FastIMC:
                 if yv.ndim != 1 or rv.ndim != 1 or kernel(S, I, yv, rv, solve):
                     raise shape_error(y, r_next)
                 return copy(), None
+        if self._growth is not None and not self._grown:
+            fast, at = step, self.handover_sample
+
+            def step(y, r_next):
+                if I[R.I_T] == at:          # S6 at the hand-over, then the step
+                    self._grow()
+                    return self.step(y, r_next)
+                return fast(y, r_next)
         step.__doc__ = FastIMC.step.__doc__
         self.step = step
+
+    def _grow(self):
+        """S6 at the hand-over: go on with the longer model of ``handover_model``
+        (:func:`umodel.fast.layout.grow_controller`), on the generic step (a specialised
+        one is for the configured model's shape)."""
+        model, state = self._growth
+        self._S, self._I = grow_controller(self._S, self._I, model, self.config, state)
+        self.model, self._grown = model, True
+        self.specialised = False
+        self._kernels()
+        self._views()
+        self._bind()
 
     def _shape_error(self, y, r_next) -> DimensionError:
         p = self.model.p
@@ -284,6 +320,9 @@ class FastIMC:
             out["horizon"] = int(I[R.I_HZ_CAP])
         if handed:
             out["handover_at"] = int(I[R.I_HZ_AT])
+        if self._grown:
+            from ..control.structure import describe
+            out["structure"] = describe(self.model)
         return out
 
     @property
@@ -309,15 +348,24 @@ class FastIMC:
         R.block(self._S, self._I, "hz_ref", N * p)[:k * p] = r[:k].reshape(-1)
         self._I[R.I_HZ_NREF] = k
 
-    def with_handover(self, at: int) -> "FastIMC":
+    def with_handover(self, at: int, handover_model=None) -> "FastIMC":
         """A fresh copy of this controller as constructed (its random generator rewound)
-        that hands over to the receding horizon at sample ``at`` (S4)."""
+        that hands over to the receding horizon at sample ``at`` (S4), going on there with
+        ``handover_model``, ``(model, replayed state)``, when given (S6;
+        :func:`umodel.control.imc.handover_model`)."""
         rng, state, u_rest, theta0 = self._args
         twin = copy.deepcopy(rng)
         twin.bit_generator.state = copy.deepcopy(state)
-        return FastIMC(self.model, self.config, self.u_min, self.u_max, twin, u_rest,
-                       theta0, info=self._with_info, specialise=self.specialised,
-                       handover_at=at)
+        return FastIMC(self._model0, self.config, self.u_min, self.u_max, twin, u_rest,
+                       theta0, info=self._with_info, specialise=self._specialise0,
+                       handover_at=at, handover_model=handover_model)
+
+    @property
+    def u_rest(self) -> np.ndarray:
+        """The input before the first sample (``UModelIMC``'s first ``u_prev``)."""
+        u_rest = self._args[2]
+        return (0.5 * (self.u_min + self.u_max) if u_rest is None
+                else np.clip(np.asarray(u_rest, float), self.u_min, self.u_max))
 
     @property
     def u_prev(self) -> np.ndarray:
@@ -447,6 +495,13 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
          else np.ascontiguousarray(np.asarray(noise, float)[:steps]))
     PS, PI = pack_plant(plant)
     rec = _records((steps,), p, m)
+    # S6: a controller whose model grows at its hand-over runs in two calls, the model's
+    # parameters of both sizes not recorded (as the Python loop: the structure changed)
+    at = (controller.handover_sample if controller._growth is not None
+          and not controller._grown and controller.t == 0 else None)
+    if at is not None and not 0 < at < steps:
+        at = None
+    record_parameters = record_parameters and at is None
     n = controller.model.n_features
     if record_parameters:
         TH = np.full((steps, p, n), np.nan)
@@ -454,10 +509,22 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
     else:
         TH, PHI = np.empty((1, 1, 1)), np.empty((1, 1))
     bound = DIVERGENCE_FACTOR * (1.0 + float(np.max(np.abs(reference))))
+    loop = compile_entry("closed_loop")
     t0 = time.perf_counter()
-    n_done, diverged_at = compile_entry("closed_loop")(
-        controller._step, controller._solve, controller._S, controller._I, PS, PI,
-        reference, v, steps, bound, record_parameters, *rec, TH, PHI)
+    if at is None:
+        n_done, diverged_at = loop(controller._step, controller._solve, controller._S,
+                                   controller._I, PS, PI, reference, v, steps, bound,
+                                   record_parameters, *rec, TH, PHI)
+    else:
+        n_done, diverged_at = loop(controller._step, controller._solve, controller._S,
+                                   controller._I, PS, PI, reference, v, at, bound, False,
+                                   *rec, TH, PHI)
+        if n_done == at and diverged_at < 0:
+            controller._grow()
+            n2, d2 = loop(controller._step, controller._solve, controller._S,
+                          controller._I, PS, PI, reference[at:], v[at:], steps - at, bound,
+                          False, *[r[at:] for r in rec], TH, PHI)
+            n_done, diverged_at = at + n2, (at + d2 if d2 >= 0 else -1)
     seconds = time.perf_counter() - t0
     if record_parameters and not np.any(rec[-1][:int(n_done), 4] == 0):
         PHI = None  # phi never built (every sample rejected), as the reference

@@ -28,7 +28,8 @@ from ..plants import HammersteinPlant, UModelPlant
 from . import record as R
 
 __all__ = ["pack_controller", "pack_plant", "supports_controller", "supports_plant",
-           "controller_dims", "horizon_covers", "EST_CODES", "REMEDY_CODES"]
+           "controller_dims", "horizon_covers", "grow_controller", "EST_CODES",
+           "REMEDY_CODES"]
 
 EST_CODES = {"lms": R.EST_LMS, "nlms": R.EST_NLMS, "eq38": R.EST_EQ38, "eq36": R.EST_EQ36,
              "rls": R.EST_RLS}
@@ -202,6 +203,60 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
     for name, (o, _) in blocks.items():
         I[R.BLOCK_SLOT[name]] = o
     return S, I
+
+
+#: the int fields that are sizes of the model (set anew when a controller's model grows)
+_MODEL_SIZES = ("n0", "n", "na", "nb", "nah", "nbh")
+#: the blocks that hold the estimator's state and the past data (set from the replay)
+_REPLAYED = ("theta", "P", "phi", "phi0", "ymn", "df", "yh", "uh")
+
+
+def grow_controller(S, I, model: UModel, config: IMCConfig, state):
+    """``(S, I)`` of the packed controller ``(S, I)`` gone on with the longer ``model``
+    at the supervisor's hand-over (S6 of :mod:`umodel.control.supervisor`), as
+    ``UModelIMC._adopt``: every field and block copied by name, the model's sizes and
+    the trace cap of ``P`` set for ``model``, and the estimator and the past data from
+    ``state``, the :func:`umodel.control.structure.replay` of the data with ``model``
+    (``(estimator state, phi, y_m, d_f, y_hist, u_hist)``)."""
+    est, phi, ymn, df, y_hist, u_hist = state
+    old = {name: int(I[i]) for name, i in R.INT_INDEX.items()}
+    rls = old["est"] == R.EST_RLS
+    d_old = R.Dims(p=old["p"], m=old["m"], deg=old["deg"], n0=old["n0"], n=old["n"],
+                   nah=old["nah"], nbh=old["nbh"], k=old["k"], nlev=old["nlev"], rls=rls,
+                   nrex=old["nrex"], hz=old["hz_cap"])
+    d = d_old._replace(n0=model.n_features0, n=model.n_features,
+                       nah=max(model.a0.na, 1), nbh=max(model.a0.nb, 1))
+    if (model.p, model.m, model.degree, model.n_rbf) != (d.p, d.m, d.deg, d.k):
+        raise DimensionError("grow_controller: the model's outputs, inputs, degree and RBF "
+                             "part must be the controller's")
+    blocks, total = R.offsets(d)
+    sizes_old = {name: size for name, (_, size) in R.offsets(d_old)[0].items()}
+    S2 = np.zeros(total)
+    I2 = np.array(I, np.int64)
+    S2[:R.F_SIZE] = S[:R.F_SIZE]
+    for name, (o, size) in blocks.items():
+        o_old = int(I[R.BLOCK_SLOT[name]])
+        if name not in _REPLAYED and size == sizes_old[name]:
+            S2[o:o + size] = S[o_old:o_old + size]
+        I2[R.BLOCK_SLOT[name]] = o
+    values = {"theta": est.theta, "P": est.P if rls else np.zeros(1), "phi": phi,
+              "phi0": phi[:model.n_features0], "ymn": ymn, "df": df, "yh": y_hist,
+              "uh": u_hist}
+    for name, v in values.items():
+        o, size = blocks[name]
+        v = np.asarray(v, float).reshape(-1)
+        if v.size != size:  # pragma: no cover - a replay out of step with the model
+            raise RuntimeError(f"block {name}: {v.size} values for {size} places")
+        S2[o:o + size] = v
+    if rls:
+        S2[R.FLOAT_INDEX["trace_cap"]] = est.trace_cap
+    sizes = {"n0": d.n0, "n": d.n, "na": model.a0.na, "nb": model.a0.nb, "nah": d.nah,
+             "nbh": d.nbh}
+    for name in _MODEL_SIZES:
+        I2[R.INT_INDEX[name]] = sizes[name]
+    I2[R.INT_INDEX["has_phi"]] = 1
+    I2[R.INT_INDEX["has_yh"]] = 1
+    return S2, I2
 
 
 def pack_plant(plant):

@@ -1,0 +1,185 @@
+"""The input lags chosen at the hand-over (S6 of umodel/control/supervisor.py): the
+choice on data whose delay is known, the data both engines take it on, the compiled
+record grown by name, and the engines' agreement on a plant with dead time."""
+
+import numpy as np
+import pytest
+
+from umodel.config import parse_config
+from umodel.control.structure import (_lag_columns, grow_input_lags, regressor_matrix,
+                                      replay)
+from umodel.control.supervisor import HANDOVER_DATA, HANDOVER_GUARD, handover_data
+from umodel.engine import run
+from umodel.model import A0Spec, UModel
+
+#: y(t) = 1.2 y(t-1) - 0.4 y(t-2) + 0.15 x(t-2) + 0.05 x(t-3), x(t) = N(u(t-1)): u(t) first
+#: moves y(t+3), two samples later than the one-step inverse assumes (the plant
+#: HammersteinDeadTime of benchmarks/dead_time_plants.py, d = 2, as a built-in plant)
+DEAD_TIME = {"type": "hammerstein", "poly": [[0.0, 1.0, 0.5, -0.1]],
+             "a": [[[1.2]], [[-0.4]]], "b": [[[0.0]], [[0.0]], [[0.15]], [[0.05]]],
+             "u_min": [0.0], "u_max": [2.0], "noise_snr_db": 30}
+
+
+def arx(nb, p=1, m=1, degree=3, na=2):
+    return UModel(p, m, degree, A0Spec("arx", na, nb))
+
+
+def delayed_data(delay, T=600, seed=0, noise=0.01):
+    """A linear plant ``y(t+1) = 0.6 y(t) + u(t - delay)`` under a random staircase,
+    with output noise: its ``U(t)`` first moves ``y(t + 1 + delay)``."""
+    rng = np.random.default_rng(seed)
+    U = np.repeat(rng.uniform(-1, 1, T // 5 + 1), 5)[:T, None]
+    Y = np.zeros((T + 1, 1))
+    for t in range(T):
+        u = U[t - delay, 0] if t - delay >= 0 else 0.0
+        Y[t + 1, 0] = 0.6 * Y[t, 0] + u
+    return Y + noise * rng.standard_normal(Y.shape), U
+
+
+def test_the_candidates_regressors_are_columns_of_the_longest():
+    # _lag_columns against each candidate's own regressor matrix (Eq. 14-15), 2x2
+    rng = np.random.default_rng(1)
+    Y, U = rng.standard_normal((41, 2)), rng.uniform(-1, 1, (40, 2))
+    longest = arx(6, p=2, m=2)
+    Phi = regressor_matrix(longest, Y, U, np.zeros(2), None)
+    for nb in range(0, 7):
+        np.testing.assert_array_equal(Phi[:, _lag_columns(longest, nb)],
+                                      regressor_matrix(arx(nb, p=2, m=2), Y, U,
+                                                       np.zeros(2), None))
+
+
+@pytest.mark.parametrize("delay", [2, 3, 5])
+def test_the_lags_grow_to_cover_a_known_delay(delay):
+    # y(t+1) depends on U(t - delay), which the regressor has from `delay` input lags on
+    # (u_hist holds U(t-1), U(t-2), ...): fewer cannot predict it. With noise in the
+    # past outputs one more input lag may predict a little better (the ARX fit of a plant
+    # with output noise is biased, and the lag makes up part of it: 7.2e-5 against
+    # 8.3e-5 for a delay of 2)
+    Y, U = delayed_data(delay)
+    choice = grow_input_lags(arx(1), Y, U, np.zeros(1), None, 8, HANDOVER_GUARD)
+    assert choice.model.a0.nb in (delay, delay + 1)
+    table = dict((d["input_lags"], v) for d, v in choice.table)
+    assert table[delay] < 0.01 * table[delay - 1]
+
+
+def test_the_model_stays_without_a_delay_and_never_shortens():
+    Y, U = delayed_data(0)
+    assert grow_input_lags(arx(1), Y, U, np.zeros(1), None, 8, HANDOVER_GUARD).model \
+        == arx(1)
+    # only longer memories are candidates: a model with more lags than the data need
+    choice = grow_input_lags(arx(4), Y, U, np.zeros(1), None, 8, HANDOVER_GUARD)
+    assert choice.model == arx(4)
+    assert min(d["input_lags"] for d, _ in choice.table) == 4
+
+
+def test_the_data_are_the_last_samples_after_the_last_rejected_reading():
+    T = HANDOVER_DATA + 500
+    Y = np.arange(T, dtype=float)[:, None]
+    U = -np.arange(T, dtype=float)[:, None]
+    rej = np.zeros(T, bool)
+    y, u, before = handover_data(Y, U, rej, 100, np.array([7.0]))
+    np.testing.assert_array_equal(y[:, 0], np.arange(101))
+    np.testing.assert_array_equal(u[:, 0], -np.arange(100))
+    assert before[0] == 7.0                       # the input before the run
+    y, u, before = handover_data(Y, U, rej, T - 1, np.array([7.0]))
+    assert y.shape[0] == HANDOVER_DATA + 1 and y[0, 0] == T - 1 - HANDOVER_DATA
+    assert before[0] == U[T - 2 - HANDOVER_DATA, 0]
+    rej[60] = True                                # the window starts after it
+    y, u, before = handover_data(Y, U, rej, 100, np.array([7.0]))
+    assert y[0, 0] == 61 and u.shape[0] == 39 and before[0] == U[60, 0]
+
+
+def test_the_grown_record_has_the_replay_and_keeps_every_other_field():
+    from umodel.control.imc import IMCConfig
+    from umodel.fast import record as R
+    from umodel.fast.layout import grow_controller, pack_controller
+    cfg = IMCConfig(estimator="rls")
+    small, big = arx(1), arx(4)
+    S, I = pack_controller(small, cfg, [0.0], [2.0], np.random.default_rng(3),
+                           handover_at=50)
+    S[R.FLOAT_INDEX["yscale"]] = 3.5
+    R.block(S, I, "sup", 4)[:] = [1.0, 0.2, 0.0, 2.0]
+    Y, U = delayed_data(2, T=80)
+    state = replay(big, Y, U, np.zeros(1), None, "rls", cfg.learning_rate, cfg.rls_p0)
+    S2, I2 = grow_controller(S, I, big, cfg, state)
+    n = big.n_features
+    assert I2[R.I_N] == n and I2[R.I_NB] == 4 and I2[R.I_NBH] == 4
+    assert I2[R.I_HZ_AT] == 50 and I2[R.I_NEXC] == I[R.I_NEXC]
+    np.testing.assert_array_equal(R.block(S2, I2, "theta", n), state[0].theta.ravel())
+    np.testing.assert_array_equal(R.block(S2, I2, "P", n * n), state[0].P.ravel())
+    np.testing.assert_array_equal(R.block(S2, I2, "uh", 4), state[5].ravel())
+    assert S2[R.FLOAT_INDEX["trace_cap"]] == cfg.rls_p0 * n      # RLSState.initial's
+    assert S2[R.FLOAT_INDEX["yscale"]] == 3.5
+    for name in ("lev", "sup", "umin", "umax", "uprev", "ylo", "yhi"):
+        size = int(I[R.BLOCK_SLOT[name] + 1] - I[R.BLOCK_SLOT[name]])
+        np.testing.assert_array_equal(R.block(S2, I2, name, size),
+                                      R.block(S, I, name, size), err_msg=name)
+
+
+def dead_time_config(**controller):
+    return parse_config({"steps": 800, "seed": 1, "plant": dict(DEAD_TIME),
+                         "reference": {"type": "reachable-steps", "hold": 100},
+                         "controller": controller})
+
+
+def rmse(res, window):
+    return float(np.sqrt(np.mean((res.reference[window] - res.output[window]) ** 2)))
+
+
+def test_a_plant_with_dead_time_grows_its_lags_on_both_engines_alike():
+    """The compiled whole loop runs in two calls around the hand-over, the Python
+    controller grows in its step: the same sample, the same lags, the same run to
+    rounding; and from 50 samples after the hand-over the grown model's plan tracks
+    better than the configured model's (measured: RMSE 0.077 against 0.55)."""
+    notes = []
+    res = run(dead_time_config(), engine="auto", notify=notes.append)
+    s = res.summary()
+    at = s["handover_at"]
+    assert s["structure"]["input_lags"] > 2          # beyond the two samples of delay
+    assert not any("Python reference engine" in n for n in notes)
+    assert res.parameters is None                    # two sizes: not recorded
+    ref = run(dead_time_config(), engine="python")
+    assert ref.summary()["handover_at"] == at
+    assert ref.summary()["structure"] == s["structure"]
+    np.testing.assert_allclose(res.inputs, ref.inputs, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(res.output, ref.output, rtol=0, atol=1e-7)
+    kept = run(dead_time_config(supervisor_handover_lags=0), engine="auto")
+    assert kept.summary()["handover_at"] == at and "structure" not in kept.summary()
+    np.testing.assert_array_equal(res.inputs[:at], kept.inputs[:at])
+    after = slice(at + 50, None)
+    assert rmse(res, after) < 0.5 * rmse(kept, after)
+
+
+def test_the_compiled_controller_against_a_python_plant_grows_in_its_step():
+    """The compiled controller driven step by step (a user's plant) grows at the hand-over
+    sample as the whole compiled loop does."""
+    from umodel.config.run import build
+    from umodel.engine import simulate
+    cfg = dead_time_config()
+    whole = run(cfg, engine="auto")
+    b = build(cfg)
+
+    class Wrapped:                         # the same plant, not a compiled plant class
+        def __init__(self, plant):
+            self._p = plant
+        def __getattr__(self, name):
+            return getattr(self._p, name)
+
+    res = simulate(Wrapped(b.plant), b.controller, b.reference, b.noise, cfg.steps,
+                   b.warmup, engine="auto")
+    assert res.summary()["structure"] == whole.summary()["structure"]
+    np.testing.assert_allclose(res.inputs, whole.inputs, rtol=0, atol=1e-7)
+
+
+def test_a_reset_controller_runs_its_configured_model_again():
+    from umodel.config.run import build
+    from umodel.simulation import simulate
+    cfg = dead_time_config()
+    b = build(cfg)
+    ctrl = b.controller
+    first = simulate(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup)
+    assert ctrl.model.a0.nb > 1
+    ctrl.reset()
+    assert ctrl.model.a0.nb == 1
+    again = simulate(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup)
+    np.testing.assert_array_equal(first.inputs, again.inputs)
