@@ -3,8 +3,10 @@ the chatter test (S5 of umodel/control/supervisor.py, ``supervisor_handover_chat
 
     python benchmarks/chatter_windows.py [--set literature|heat-exchanger] [--seeds 3]
 
-Each run is the default controller with S5 off (``supervisor_handover_chatter = 0``:
-the default as it was without it), on the protocol of ``benchmarks/literature.py`` or of
+Each run is the default controller with S5 off (``supervisor_handover_chatter = 0``)
+and S4 counting inputs on a limit only (``supervisor_handover_unreachable = false``, so
+that the one-step inverse runs until its input sits on limits; the model kept,
+``supervisor_handover_lags = 0``), on the protocol of ``benchmarks/literature.py`` or of
 ``benchmarks/heat_exchanger_seeds.py``. Per run it prints the largest mean, over windows
 of ``handover_window`` (100) consecutive closed-loop samples before any hand-over (S4)
 and without an excitation, of ``max_k |U_k(t) - U_k(t-1)| / (u_max,k - u_min,k)``, and
@@ -45,9 +47,11 @@ def largest_window_move(res, u_min, u_max) -> float:
 
 
 def without_s5(ctrl):
-    """The fresh controller ``ctrl`` with the chatter hand-over (S5) off."""
-    ctrl.config = replace(ctrl.config, supervisor=replace(ctrl.config.supervisor,
-                                                          handover_chatter=0.0))
+    """The fresh controller ``ctrl`` with the chatter hand-over (S5) off, S4 on limits
+    only and the model kept at a hand-over (the module doc)."""
+    ctrl.config = replace(ctrl.config, supervisor=replace(
+        ctrl.config.supervisor, handover_chatter=0.0, handover_unreachable=False,
+        handover_lags=0))
     ctrl.reset()
     return ctrl
 

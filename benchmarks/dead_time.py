@@ -8,7 +8,12 @@ first moves the output after two more samples than the one-step inverse assumes,
 the Wood-Berry column, whose four paths have 1-7 minutes of dead time. Reachable-step
 references, 30 dB output noise. Per plant and seed, ``max_i relative_rmse_i`` of
 
-* ``default``: the default controller (no ``[controller]`` table);
+* ``default``: the default controller (no ``[controller]`` table): it hands over to the
+  receding horizon when the one-step inverse fails (S4), with the input lags chosen from
+  the run at that sample (S6, umodel/control/supervisor.py);
+* ``limits, kept``: the default with ``supervisor_handover_unreachable = false`` and
+  ``supervisor_handover_lags = 0``: the hand-over's window counts inputs on a limit only,
+  and the model stays as configured;
 * ``pid``: the tuned PID baseline (``type = "pid"``);
 * ``horizon``: ``horizon = 20``, ``move_weight = 0.01``, the default model;
 * ``horizon + lags``: the same with ``input_lags`` covering the dead time (3 for the
@@ -43,9 +48,13 @@ PLANTS = {
 HORIZON = {"horizon": 20, "move_weight": 0.01}
 
 
+#: the hand-over's window counting inputs on a limit only (S4), the model kept (no S6)
+LIMITS_KEPT = {"supervisor_handover_unreachable": False, "supervisor_handover_lags": 0}
+
+
 def controllers(lags: int) -> dict:
-    return {"default": None, "pid": {"type": "pid"}, "horizon": dict(HORIZON),
-            "horizon + lags": {**HORIZON, "input_lags": lags}}
+    return {"default": None, "limits, kept": dict(LIMITS_KEPT), "pid": {"type": "pid"},
+            "horizon": dict(HORIZON), "horizon + lags": {**HORIZON, "input_lags": lags}}
 
 
 def one(name: str, seed: int, controller) -> dict:

@@ -22,6 +22,10 @@ Controllers:
 ``supervisor``  the default with ``supervisor = true`` (the default since the supervisor
                 is on by default)
 ``no-supervisor``  the default with ``supervisor = false``
+``handover-limits``  the default with ``supervisor_handover_unreachable = false`` and
+                ``supervisor_handover_lags = 0``: the hand-over's window counts inputs on
+                a limit only (S4), and the model stays at the hand-over (no S6)
+``no-growth``   the default with ``supervisor_handover_lags = 0`` (no S6)
 ``structure``   the default with ``structure = "select"``
 ``horizon``     the default with ``horizon = N``, ``move_weight = w`` (per plant, below)
 ``horizon-lags4``  ``horizon`` with four output lags and two input lags in ``A_0``
@@ -87,7 +91,7 @@ SETUP.update({f"rh5000-{i}": dict(plant=f"rh5000-{i}", hold=300, steps=1500, N=3
               for i in (10, 14, 23)})
 LITERATURE = [c for c in SETUP if not c.startswith("rh")]
 CONTROLLERS = ("default", "default-python", "pid", "supervisor", "no-supervisor", "structure",
-               "horizon", "horizon-lags4", "coincidence",
+               "horizon", "horizon-lags4", "coincidence", "handover-limits", "no-growth",
                "robust", "all", "anchor-ss", "anchor-mpc")
 DEFAULT_CONTROLLERS = ("default", "default-python", "pid", "supervisor", "structure", "horizon", "anchor-ss",
                        "anchor-mpc")
@@ -239,6 +243,11 @@ def imc_config(plant, name, setup):
         cfg = replace(cfg, supervisor=SupervisorOptions(enabled=True))
     if name == "no-supervisor":
         cfg = replace(cfg, supervisor=SupervisorOptions(enabled=False))
+    if name == "handover-limits":
+        cfg = replace(cfg, supervisor=SupervisorOptions(handover_unreachable=False,
+                                                        handover_lags=0))
+    if name == "no-growth":
+        cfg = replace(cfg, supervisor=SupervisorOptions(handover_lags=0))
     if name in ("structure", "all"):
         cfg = replace(cfg, structure="select")
     if name in ("horizon", "horizon-lags4", "all"):

@@ -365,7 +365,8 @@ class UModelIMC:
         if hands_over(cfg):
             self._watch = HandoverWatch(cfg.supervisor.handover_window,
                                         cfg.supervisor.tolerance, self.u_min, self.u_max,
-                                        cfg.supervisor.handover_chatter)
+                                        cfg.supervisor.handover_chatter,
+                                        cfg.supervisor.handover_unreachable)
             if cfg.supervisor.handover_lags > self.model.a0.nb and grows(self.model):
                 # (S6) y(t) and, first, the input before them (module doc of supervisor)
                 self._ho_data = (deque(maxlen=HANDOVER_DATA + 1),

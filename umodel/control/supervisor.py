@@ -236,6 +236,9 @@ class SupervisorOptions:
                                     "window, as a fraction of the input range a sample, "
                                     "above which the one-step inverse chatters and the "
                                     "controller hands over (S5); 0: never", min=0.0)
+    handover_unreachable: bool = param(True, doc="the hand-over test (S4) counts a sample "
+                                       "whose target the one-step inverse held out of "
+                                       "reach (its best-effort input) as one on a limit")
     handover_lags: int = param(12, doc="input lags the model's ARX `A_0` may grow to at "
                                "the hand-over, chosen from the run's data by held-out "
                                "prediction error (S6); at most the model's own: never",
@@ -323,10 +326,11 @@ class HandoverWatch:
     """
 
     def __init__(self, window: int, tolerance: float, u_min, u_max,
-                 chatter: float = CHATTER):
+                 chatter: float = CHATTER, unreachable: bool = True):
         self.window = int(window)
         self.tolerance = float(tolerance)
         self.chatter = float(chatter)
+        self.count_unreachable = bool(unreachable)
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
         self._on = np.zeros(self.window, bool)
@@ -357,7 +361,7 @@ class HandoverWatch:
             self._pinned_eps = None
         k = self._n % self.window
         self._on[k] = (bool(np.any((u <= self.u_min) | (u >= self.u_max)))
-                       or bool(unreachable))
+                       or (self.count_unreachable and bool(unreachable)))
         self._eps[k] = eps
         self._move[k] = input_move(u, np.asarray(u_prev2, float), self.u_min, self.u_max)
         self._n += 1
@@ -436,7 +440,7 @@ def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting
     first = np.maximum.accumulate(np.where(pin & fresh, np.arange(t.size), 0))
     enter = ~pin | (eps > eps[first] + options.tolerance)
     unr = (np.zeros(Y.shape[0], bool) if unreachable is None
-           else np.asarray(unreachable, bool))
+           or not options.handover_unreachable else np.asarray(unreachable, bool))
     on = (np.any((u1 <= lo) | (u1 >= hi), axis=1) | unr[normal[ko - 1]])[enter]
     move = input_move(u1, u2, lo, hi)[enter]                                         # S5
     eps, t = eps[enter], t[enter]
