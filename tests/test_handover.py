@@ -243,6 +243,7 @@ def test_the_summary_of_a_run_that_hands_over_says_what_to_try():
     with contextlib.redirect_stdout(buf):
         print_summary(s, cfg)
     text = buf.getvalue()
-    assert (f"handed over to the receding horizon (N = 10) at step {s['handover_at']}: "
-            f"the one-step inverse did not track this plant") in text
+    assert (f"handed over to the receding horizon (N = 10) at step "
+            f"{s['handover_at']}") in text
+    assert "the one-step inverse did not track this plant" in text
     assert "[controller] horizon" in text and "docs/results-literature.md" in text

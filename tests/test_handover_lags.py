@@ -116,8 +116,8 @@ def test_the_grown_record_has_the_replay_and_keeps_every_other_field():
                                       R.block(S, I, name, size), err_msg=name)
 
 
-def dead_time_config(**controller):
-    return parse_config({"steps": 800, "seed": 1, "plant": dict(DEAD_TIME),
+def dead_time_config(steps=500, **controller):
+    return parse_config({"steps": steps, "seed": 1, "plant": dict(DEAD_TIME),
                          "reference": {"type": "reachable-steps", "hold": 100},
                          "controller": controller})
 
@@ -130,7 +130,7 @@ def test_a_plant_with_dead_time_grows_its_lags_on_both_engines_alike():
     """The compiled whole loop runs in two calls around the hand-over, the Python
     controller grows in its step: the same sample, the same lags, the same run to
     rounding; and from 50 samples after the hand-over the grown model's plan tracks
-    better than the configured model's (measured: RMSE 0.077 against 0.55)."""
+    better than the configured model's (measured: RMSE 0.046 against 0.26)."""
     notes = []
     res = run(dead_time_config(), engine="auto", notify=notes.append)
     s = res.summary()
@@ -174,7 +174,7 @@ def test_the_compiled_controller_against_a_python_plant_grows_in_its_step():
 def test_a_reset_controller_runs_its_configured_model_again():
     from umodel.config.run import build
     from umodel.simulation import simulate
-    cfg = dead_time_config()
+    cfg = dead_time_config(steps=270)             # it hands over at sample 142
     b = build(cfg)
     ctrl = b.controller
     first = simulate(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup)
@@ -183,3 +183,32 @@ def test_a_reset_controller_runs_its_configured_model_again():
     assert ctrl.model.a0.nb == 1
     again = simulate(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup)
     np.testing.assert_array_equal(first.inputs, again.inputs)
+
+
+def test_the_summary_says_the_model_grew():
+    import contextlib
+    import io
+    from umodel.cli.simulate import print_summary
+    cfg = dead_time_config()
+    s = run(cfg, engine="auto").summary()
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        print_summary(s, cfg)
+    assert (f"at step {s['handover_at']}, its model grown to "
+            f"{s['structure']['input_lags']} input lags from the run's data") in buf.getvalue()
+
+
+@pytest.mark.parametrize("na, nb, degree, p, m", [(2, 1, 3, 1, 1), (2, 6, 3, 2, 2),
+                                                  (0, 3, 2, 1, 2), (3, 0, 1, 2, 1)])
+def test_the_arx_regressor_matrix_is_the_row_by_row_one(na, nb, degree, p, m):
+    """The regressors of a plain ARX model built all at once equal, bit for bit, the
+    rows of Eq. 14-15 built one by one from the controller's histories."""
+    from umodel.control.structure import histories
+    rng = np.random.default_rng(4)
+    Y, U = rng.standard_normal((31, p)), rng.uniform(-1, 1, (30, m))
+    u_rest = rng.uniform(-1, 1, m)
+    model = UModel(p, m, degree, A0Spec("arx", na, nb))
+    rows = [model.regressor(model.features0(*histories(model, Y, U, u_rest, s)), U[s])
+            for s in range(30)]
+    np.testing.assert_array_equal(regressor_matrix(model, Y, U, u_rest, None),
+                                  np.array(rows))

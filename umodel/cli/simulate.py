@@ -149,11 +149,16 @@ def print_summary(s: dict, cfg):
     if s.get("reexcitations"):
         print(f"supervisor: {s['reexcitations']} re-excitation(s)")
     if s.get("handover_at") is not None:
+        spec = cfg.controller
+        select = spec is not None and spec.get("imc") is not None \
+            and spec["imc"].structure == "select"
+        grown = (f", its model grown to {s['structure']['input_lags']} input lags from the "
+                 f"run's data" if s.get("structure") and not select else "")
         print(f"supervisor: handed over to the receding horizon (N = {s.get('horizon')}) "
-              f"at step {s['handover_at']}: the one-step inverse did not track this plant "
-              f"(non-minimum-phase, slow, or with dead time); a horizon from the start "
-              f"([controller] horizon, with input_lags covering any dead time) may do "
-              f"better, docs/results-literature.md")
+              f"at step {s['handover_at']}{grown}: the one-step inverse did not track "
+              f"this plant (non-minimum-phase, slow, or with dead time); a horizon from "
+              f"the start ([controller] horizon, with input_lags covering any dead time) "
+              f"may do better, docs/results-literature.md")
     if s["diverged"]:
         if s["steps_run"] < s["steps"] and s["diverged_at"] == s["steps_run"]:
             print(f"DIVERGED at step {s['diverged_at']}: the plant's output left every "

@@ -182,12 +182,33 @@ def regressor_matrix(model: UModel, Y: np.ndarray, U: np.ndarray, u_rest: np.nda
     histories before ``t = 0`` hold ``y(0)`` and ``u_rest``, as the controller's do.
     Returns ``Phi`` (T, n), row ``s`` predicting ``Y[s + 1]``.
     """
+    if grows(model):
+        return _arx_regressor_matrix(model, np.asarray(Y, float), np.asarray(U, float),
+                                     np.asarray(u_rest, float))
     T = U.shape[0]
     rows = []
     for s in range(T):
         y_hist, u_hist = histories(model, Y, U, u_rest, s)
         rows.append(model.regressor(model.features0(y_hist, u_hist, norm), U[s]))
     return np.array(rows)
+
+
+def _arx_regressor_matrix(model: UModel, Y, U, u_rest):
+    """:func:`regressor_matrix` of a plain ARX U-model, every row at once: the same
+    histories (:func:`histories`) and the same products for the powers
+    (``umodel.model.umodel._powers``), so the same numbers as row by row."""
+    from ..model.umodel import _powers
+    T, na, nb, M = U.shape[0], model.a0.na, model.a0.nb, model.degree
+    s = np.arange(T)
+    parts = [np.ones((T, 1))]
+    if na:
+        parts.append(Y[np.maximum(s[:, None] - np.arange(na)[None, :], 0)].reshape(T, -1))
+    if nb:
+        U_ext = np.vstack([np.tile(u_rest, (nb, 1)), U])        # U_ext[nb + k] = U[k]
+        Uh = U_ext[nb + s[:, None] - 1 - np.arange(nb)[None, :]]        # (T, nb, m)
+        parts.append(_powers(Uh, M).transpose(1, 2, 0, 3).reshape(T, -1))
+    parts.append(_powers(U, M).transpose(1, 0, 2).reshape(T, -1))
+    return np.concatenate(parts, axis=1)
 
 
 def select_structure(Y: np.ndarray, U: np.ndarray, u_rest: np.ndarray,
