@@ -212,3 +212,62 @@ def test_the_arx_regressor_matrix_is_the_row_by_row_one(na, nb, degree, p, m):
             for s in range(30)]
     np.testing.assert_array_equal(regressor_matrix(model, Y, U, u_rest, None),
                                   np.array(rows))
+
+
+def test_a_reading_lost_right_before_the_hand_over_leaves_the_model_as_it_is():
+    """A non-finite reading at sample 171 moves the hand-over to 172: the data after the
+    gap are one sample, too few to choose from, so both engines keep the model."""
+    from umodel.config.run import build
+    from umodel.engine import simulate
+    cfg = dead_time_config(steps=300)
+    runs = {}
+    for engine in ("auto", "python"):
+        b = build(cfg)
+        noise = np.array(b.noise, float)
+        noise[171] = np.nan
+        runs[engine] = simulate(b.plant, b.controller, b.reference, noise, cfg.steps,
+                                b.warmup, record_parameters=False, engine=engine)
+    s = runs["auto"].summary()
+    assert s["handover_at"] == runs["python"].summary()["handover_at"] == 172
+    assert "structure" not in s and "structure" not in runs["python"].summary()
+    np.testing.assert_allclose(runs["auto"].inputs, runs["python"].inputs, rtol=0,
+                               atol=1e-7)
+    Y, U = np.zeros((1, 1)), np.zeros((0, 1))
+    assert grow_input_lags(arx(1), Y, U, np.zeros(1), None, 8, HANDOVER_GUARD).model \
+        == arx(1)
+
+
+def test_a_re_excitation_on_the_hand_over_sample_re_opens_the_grown_model():
+    """S3 and S4 on the same sample (seed 13, supervisor_after = 100: sample 131): both
+    engines re-open the covariance of the grown model, so they agree."""
+    cfg = parse_config({"steps": 400, "seed": 13, "plant": dict(DEAD_TIME),
+                        "reference": {"type": "reachable-steps", "hold": 300},
+                        "controller": {"supervisor_after": 100}})
+    fast, ref = run(cfg, engine="auto"), run(cfg, engine="python")
+    s = fast.summary()
+    assert s["handover_at"] == ref.summary()["handover_at"] == 131
+    assert s["reexcitations"] == 1 and s["structure"] == ref.summary()["structure"]
+    np.testing.assert_allclose(fast.inputs, ref.inputs, rtol=0, atol=1e-7)
+
+
+def test_a_grown_compiled_controller_s_twin_and_batch_runs():
+    """reference_twin is the configured model's; simulate_batch runs a controller that
+    grows as simulate_fast does."""
+    from umodel.config.run import build
+    from umodel.engine import _handover_model
+    from umodel.fast import FastIMC, simulate_batch, simulate_fast
+    cfg = dead_time_config()
+    b = build(cfg)
+    ctrl = FastIMC.from_reference(b.controller)
+    first = simulate_fast(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup)
+    at = run(cfg, engine="auto").summary()["handover_at"]
+    grow = _handover_model(first, ctrl, at)
+    one = simulate_fast(b.plant, ctrl.with_handover(at, grow), b.reference, b.noise,
+                        cfg.steps, b.warmup)
+    batch = simulate_batch([b.plant], [ctrl.with_handover(at, grow)], [b.reference],
+                           [b.noise], cfg.steps, b.warmup)[0]
+    np.testing.assert_array_equal(one.inputs, batch.inputs)
+    assert batch.info["structure"] == one.info["structure"]
+    twin = ctrl.with_handover(at, grow)
+    simulate_fast(b.plant, twin, b.reference, b.noise, cfg.steps, b.warmup)
+    assert twin.model.a0.nb > 1 and twin.reference_twin().model == b.controller.model

@@ -461,7 +461,10 @@ class UModelIMC:
         cfg = self.config
         data, self._ho_data = self._ho_data, None
         if data is not None:
-            Y, U, u_rest = np.array(data[0]), np.array(list(data[1])[1:]), data[1][0]
+            m = self.model.m
+            Y = np.array(data[0]).reshape(-1, self.model.p)
+            U = np.array(list(data[1])[1:]).reshape(-1, m)
+            u_rest = data[1][0]
             choice = handover_choice(cfg, self.model, Y, U, u_rest, self.norm)       # S6
             if choice is not None:
                 self.structure_choice = choice
@@ -514,8 +517,9 @@ class UModelIMC:
         reexciting = False
         if self._supervisor is not None and not startup:
             y_range = self._y_range()          # S1's scale, for both tests below
-            if self._r_now is not None and self._supervisor.observe(
-                    y, self._r_now, y_range, self.u_prev, self._u_prev2):
+            reopened = self._r_now is not None and self._supervisor.observe(
+                y, self._r_now, y_range, self.u_prev, self._u_prev2)
+            if reopened:
                 self._reopen()
             reexciting = self._supervisor.active
             if self._watch is not None:
@@ -525,6 +529,8 @@ class UModelIMC:
                                          self._u_prev2, self._unreachable_prev):
                     self._hand_over()
                     model = self.model
+                    if reopened:          # S3 on this sample re-opens the grown model's
+                        self._reopen()    # P too (the compiled step grows, then S3)
         self._r_now = r_next.copy()
         exciting = startup or reexciting
         if startup:

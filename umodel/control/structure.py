@@ -285,14 +285,14 @@ def grow_input_lags(model: UModel, Y: np.ndarray, U: np.ndarray, u_rest: np.ndar
     longest one's (:func:`_lag_columns`), built once.
     """
     nb0 = model.a0.nb
-    if not grows(model) or max_lags <= nb0:
-        return StructureChoice(model, float("nan"), [])
+    T = U.shape[0]
+    n_fit = T - max(1, int(round(VALIDATION * T)))
+    if not grows(model) or max_lags <= nb0 or model.n_features >= n_fit:
+        return StructureChoice(model, float("nan"), [])     # (too few samples to choose)
     def with_lags(nb):
         return UModel(model.p, model.m, model.degree, A0Spec("arx", model.a0.na, nb))
     longest = with_lags(max_lags)
     Phi_all = regressor_matrix(longest, Y, U, u_rest, norm)
-    T = U.shape[0]
-    n_fit = T - max(1, int(round(VALIDATION * T)))
     target = Y[1:]
     var = np.maximum(np.var(target, axis=0), 1e-12)
     table = []

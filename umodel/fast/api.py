@@ -254,7 +254,7 @@ class FastIMC:
         rng, state, u_rest, theta0 = self._args
         twin = copy.deepcopy(rng)
         twin.bit_generator.state = copy.deepcopy(state)
-        return UModelIMC(self.model, self.config, self.u_min, self.u_max, twin,
+        return UModelIMC(self._model0, self.config, self.u_min, self.u_max, twin,
                          u_rest=u_rest, theta0=theta0)
 
     @classmethod
@@ -552,6 +552,12 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
         return []
     ctrls = [FastIMC.from_reference(c) if isinstance(c, UModelIMC) else c
              for c in controllers]
+    if any(c._growth is not None and not c._grown for c in ctrls):
+        # a model that grows at its hand-over (S6) runs in two calls: one by one
+        noises = [None] * R if noises is None else noises
+        warm = warmups if np.ndim(warmups) else [warmups] * R
+        return [simulate_fast(plants[k], ctrls[k], references[k], noises[k], steps,
+                              int(warm[k]), record_parameters=False) for k in range(R)]
     refs = []
     for r in references:
         ref, st = _extend_reference(r, steps)
