@@ -271,3 +271,35 @@ def test_a_grown_compiled_controller_s_twin_and_batch_runs():
     twin = ctrl.with_handover(at, grow)
     simulate_fast(b.plant, twin, b.reference, b.noise, cfg.steps, b.warmup)
     assert twin.model.a0.nb > 1 and twin.reference_twin().model == b.controller.model
+
+
+@pytest.mark.parametrize("which", ["dead-time", "non-minimum-phase"])
+def test_the_compiled_controller_hands_over_live_as_the_python_one(which):
+    """FastIMC(live_handover=True), the real-time loop's compiled controller, watches for
+    the hand-over around its compiled step: driven sample by sample it hands over at the
+    Python controller's sample, with the same lags, and the same inputs to rounding."""
+    from test_handover import nmp_config
+    from umodel.config.run import build
+    from umodel.fast import FastIMC
+    from umodel.simulation import simulate
+    cfg = dead_time_config() if which == "dead-time" else nmp_config()
+    b = build(cfg)
+    ctrl = FastIMC.from_reference(b.controller, live_handover=True)
+    # the preview the hand-over's horizon needs, from the first sample (as UModelIMC)
+    assert ctrl.preview_length == b.controller.preview_length \
+        == b.controller.config.supervisor.handover
+    res = simulate(b.plant, ctrl, b.reference, b.noise, cfg.steps, b.warmup)
+    ref = run(cfg, engine="python")
+    assert res.summary()["handover_at"] == ref.summary()["handover_at"]
+    assert res.summary().get("structure") == ref.summary().get("structure")
+    np.testing.assert_allclose(res.inputs, ref.inputs, rtol=0, atol=1e-7)
+    ctrl.reset()                     # back to the watch, the configured model
+    assert ctrl.model == b.controller.model and "handover_at" not in ctrl.run_info()
+
+
+def test_the_real_time_loop_takes_the_live_hand_over():
+    from umodel.cli.realtime import _controller_for
+    from umodel.config.run import build
+    assert _controller_for(build(dead_time_config()), "fast").live_handover
+    lms = dead_time_config(estimator="nlms", learning_rate=0.5)
+    assert not _controller_for(build(lms), "fast").live_handover     # no hand-over (RLS only)

@@ -407,11 +407,15 @@ def test_realtime_says_when_it_compiles_the_kernels_before_the_loop(monkeypatch)
     monkeypatch.setattr(P, "is_cached", lambda name: False)
     monkeypatch.setattr(P, "_cpus", lambda: 1)
     _controller_for(build(cfg), "fast", said.append)
+    # the default controller may hand over live: the horizon's kernel compiles up front
+    est = P.COMPILE_ESTIMATE_S
     assert said == [f"compiling the controller kernels once, about "
-                    f"{P.COMPILE_ESTIMATE_S['imc_step'] + P.COMPILE_ESTIMATE_S['solve_s']} s "
+                    f"{est['imc_step'] + est['solve_s'] + est['horizon_s']} s "
                     f"(cached for later runs)"]
     said.clear()
     monkeypatch.setattr(spec, "is_cached", lambda *shape: False)
     _controller_for(build(cfg), "fast-specialised", said.append)
     assert said == [f"compiling the kernels specialised on this model's shape once, about "
-                    f"{spec.COMPILE_ESTIMATE_S} s (cached for later runs)"]
+                    f"{spec.COMPILE_ESTIMATE_S} s (cached for later runs)",
+                    f"compiling the controller kernels once, about {est['horizon_s']} s "
+                    f"(cached for later runs)"]

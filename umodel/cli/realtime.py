@@ -280,9 +280,13 @@ def _controller_for(built, engine: str, notify=None):
             raise ConfigError("--engine", "the compiled engine does not cover this "
                                           "controller configuration")
         return ctrl
+    from ..control.imc import hands_over
     from ..fast import prepare
+    from ..fast.layout import horizon_covers
     specialise = engine == "fast-specialised"
-    hz = ("horizon_s",) if ctrl.config.horizon.horizon > 1 else ()
+    # the supervisor's hand-over watched live around the compiled step (FastIMC)
+    live = hands_over(ctrl.config) and horizon_covers(ctrl.model)
+    hz = ("horizon_s",) if ctrl.config.horizon.horizon > 1 or live else ()
     if specialise:
         from ..fast import specialise as spec
         m = ctrl.model
@@ -291,7 +295,8 @@ def _controller_for(built, engine: str, notify=None):
                    f"{spec.COMPILE_ESTIMATE_S} s (cached for later runs)")
     # the specialised step compiles in FastIMC below; the horizon's kernel is shared
     prepare(hz if specialise else ("imc_step",) + hz, notify)
-    fast = FastIMC.from_reference(ctrl, info=True, specialise=specialise)
+    fast = FastIMC.from_reference(ctrl, info=True, specialise=specialise,
+                                  live_handover=live)
     # load (or compile) the kernels before the first deadline: one step of a throwaway
     # twin with its own generator, so the real controller's state and rng are untouched
     import numpy as np

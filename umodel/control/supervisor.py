@@ -333,9 +333,16 @@ class HandoverWatch:
         self.count_unreachable = bool(unreachable)
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
-        self._on = np.zeros(self.window, bool)
-        self._eps = np.zeros(self.window)
-        self._move = np.zeros(self.window)
+        # (the window in Python floats: a sample's test costs a few microseconds, so that
+        # the compiled controller can run it live, umodel.fast.FastIMC)
+        self._lo, self._hi = self.u_min.tolist(), self.u_max.tolist()
+        self._span = (self.u_max - self.u_min).tolist()
+        self._still = (STILL * (self.u_max - self.u_min)).tolist()
+        self._on = [False] * self.window
+        self._count = 0
+        self._eps = [0.0] * self.window
+        self._move = [0.0] * self.window
+        self._sums = [0.0, 0.0]       # running sums of _eps and _move (a filter for fsum)
         self._n = 0
         self._pinned_eps = None       # the error when the loop was last pinned (S2)
 
@@ -348,11 +355,16 @@ class HandoverWatch:
         ``U(t-1)``, which the inverse chose, ``U(t-2)``, and whether that inverse held
         ``U(t-1)``'s target out of reach); whether to hand over now.
         The window's error is summed by ``math.fsum``, exactly, so that the sum does not
-        depend on the order of the samples (:func:`handover_at` sums them in another)."""
-        u = np.asarray(u_prev, float)
-        eps = float(tracking_error(np.asarray(y, float), np.asarray(r_now, float),
-                                   y_range))                                        # S1
-        if is_pinned(u, np.asarray(u_prev2, float), self.u_min, self.u_max):        # S2
+        depend on the order of the samples (:func:`handover_at` sums them in another).
+        The same operations as :func:`tracking_error`, :func:`is_pinned` and
+        :func:`input_move`, on Python floats."""
+        y, r, g = _floats(y), _floats(r_now), _floats(y_range)
+        u1, u2 = _floats(u_prev), _floats(u_prev2)
+        lo, hi = self._lo, self._hi
+        eps = max(abs(ri - yi) / max(gi, 1e-12) for yi, ri, gi in zip(y, r, g))     # S1
+        pinned = all(abs(a - b) <= st or (a <= l and b <= l) or (a >= h and b >= h)
+                     for a, b, st, l, h in zip(u1, u2, self._still, lo, hi))        # S2
+        if pinned:
             if self._pinned_eps is None:
                 self._pinned_eps = eps
             if eps <= self._pinned_eps + self.tolerance:
@@ -360,17 +372,32 @@ class HandoverWatch:
         else:
             self._pinned_eps = None
         k = self._n % self.window
-        self._on[k] = (bool(np.any((u <= self.u_min) | (u >= self.u_max)))
-                       or (self.count_unreachable and bool(unreachable)))
-        self._eps[k] = eps
-        self._move[k] = input_move(u, np.asarray(u_prev2, float), self.u_min, self.u_max)
+        on = (any(a <= l or a >= h for a, l, h in zip(u1, lo, hi))
+              or (self.count_unreachable and bool(unreachable)))
+        move = max(abs(a - b) / sp for a, b, sp in zip(u1, u2, self._span))        # S5
+        self._count += int(on) - int(self._on[k])
+        sums = self._sums
+        sums[0] += eps - self._eps[k]
+        sums[1] += move - self._move[k]
+        self._on[k], self._eps[k], self._move[k] = on, eps, move
         self._n += 1
+        if k == self.window - 1:      # once a window: the running sums exact again
+            sums[0], sums[1] = math.fsum(self._eps), math.fsum(self._move)
         if self._n < self.window:
             return False
-        return ((2 * int(np.count_nonzero(self._on)) >= self.window
-                 and math.fsum(self._eps) > self.tolerance * self.window)           # S4
-                or (self.chatter > 0
-                    and math.fsum(self._move) > self.chatter * self.window))        # S5
+        # the exact sums decide; the running ones, with a margin far beyond their
+        # rounding, only skip them where the window is clearly below the threshold
+        W = self.window
+        limit, chatter = self.tolerance * W, self.chatter * W
+        return ((2 * self._count >= W and sums[0] > limit - 1e-9 * (1.0 + abs(sums[0]))
+                 and math.fsum(self._eps) > limit)                                  # S4
+                or (self.chatter > 0 and sums[1] > chatter - 1e-9 * (1.0 + abs(sums[1]))
+                    and math.fsum(self._move) > chatter))                           # S5
+
+
+def _floats(x) -> list:
+    """``x`` (a number or a vector) as a list of Python floats."""
+    return np.asarray(x, float).reshape(-1).tolist()
 
 
 def handover_data(outputs, inputs, rejected, at: int, u_rest):

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import copy
+import math
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from .._jitcache import kernel_opt
 from ..control.imc import DIVERGENCE_FACTOR, StepInfo, UModelIMC
+from ..control.imc import hands_over as sup_hands_over
 from ..errors import DimensionError, ParameterError
 from ..simulation.closed_loop import SimulationResult
 from ..simulation.metrics import tracking_metrics
@@ -22,6 +25,9 @@ from .newton import solve_address
 from .specialise import SIZE_FIELDS, solve_for, step_for
 from .specialise import is_cached as specialised_is_cached
 from .step import imc_step
+
+#: the hand-over sample packed for a live hand-over until its watch fires (never reached)
+_NEVER = 2 ** 62
 
 __all__ = ["FastIMC", "simulate_fast", "simulate_batch", "batch_key", "supports",
            "FLAG_NAMES"]
@@ -57,8 +63,16 @@ class FastIMC:
         The sample at which the supervisor hands this controller over to the receding
         horizon (S4), as found in an earlier run of it
         (:func:`umodel.control.supervisor.handover_at`; :func:`umodel.engine.simulate`
-        runs a controller again with it). Without it a compiled controller with the
-        supervisor stays on the one-step inverse.
+        runs a controller again with it). Without it (or ``live_handover``) a compiled
+        controller with the supervisor stays on the one-step inverse.
+    handover_model : (UModel, replayed state), optional
+        The longer model it goes on with at ``handover_at`` (S6;
+        :func:`umodel.control.imc.handover_model` on the earlier run's record).
+    live_handover : bool
+        Watch for the hand-over sample by sample, around the compiled step, as
+        :class:`UModelIMC` does (S4-S6 in Python; for a live loop, which has no earlier
+        run: ``umodel realtime``). About 13 us a sample until the hand-over
+        (``benchmarks/live_handover_step.py``).
 
     With a horizon (``config.horizon.horizon > 1``, or ``handover_at``) the step calls
     the compiled receding horizon of :mod:`umodel.fast.horizon` in place of the inverse,
@@ -67,9 +81,14 @@ class FastIMC:
 
     def __init__(self, model, config, u_min, u_max, rng, u_rest=None, theta0=None,
                  info: bool = True, specialise: bool = False, handover_at=None,
-                 handover_model=None):
+                 handover_model=None, live_handover: bool = False):
         if handover_model is not None and handover_at is None:
             raise ParameterError("FastIMC.handover_model", "needs handover_at")
+        if live_handover and (handover_at is not None or not sup_hands_over(config)):
+            raise ParameterError("FastIMC.live_handover", "for a controller that may hand "
+                                 "over (umodel.control.imc.hands_over), without "
+                                 "handover_at")
+        self.live_handover = bool(live_handover)
         self.model = model
         self._model0 = model
         self._growth = handover_model
@@ -80,7 +99,8 @@ class FastIMC:
         self.handover_sample = None if handover_at is None else int(handover_at)
         self._args = (rng, copy.deepcopy(rng.bit_generator.state), u_rest, theta0)
         self._S, self._I = pack_controller(model, config, u_min, u_max, rng, u_rest, theta0,
-                                           self.handover_sample)
+                                           self._packed_handover())
+        self._init_live()
         self._with_info = bool(info)
         self.specialised = bool(specialise)
         self._specialise0 = self.specialised
@@ -94,9 +114,12 @@ class FastIMC:
         rewound generator), as :meth:`UModelIMC.reset`."""
         rng, state, u_rest, theta0 = self._args
         rng.bit_generator.state = copy.deepcopy(state)
+        if self.live_handover:
+            self.handover_sample, self._growth = None, None
         S, I = pack_controller(self._model0, self.config, self.u_min, self.u_max, rng,
-                               u_rest, theta0, self.handover_sample)
-        if self._grown:                    # back to the configured model's record
+                               u_rest, theta0, self._packed_handover())
+        self._init_live()
+        if self._grown or self.live_handover:    # back to the configured model's record
             self.model, self._grown = self._model0, False
             self.specialised = self._specialise0
             self._S, self._I = S, I
@@ -107,6 +130,82 @@ class FastIMC:
         self._S[:], self._I[:] = S, I
         if self._I[R.I_HZ_CAP]:
             self._I[R.I_HZ_SOLVE] = self._one_step
+
+    def _packed_handover(self):
+        """The hand-over sample packed in the record: the known one, or for a live
+        hand-over one never reached (room for the horizon; the watch sets the sample)."""
+        return _NEVER if self.live_handover and self.handover_sample is None \
+            else self.handover_sample
+
+    def _init_live(self):
+        """The live hand-over's state (S4-S6 watched here, around the compiled step, as
+        ``UModelIMC.step`` does; the kernels take the sample)."""
+        self._live = None
+        if not self.live_handover:
+            return
+        from ..control.structure import grows
+        from ..control.supervisor import HANDOVER_DATA, HandoverWatch
+        sup = self.config.supervisor
+        watch = HandoverWatch(sup.handover_window, sup.tolerance, self.u_min, self.u_max,
+                              sup.handover_chatter, sup.handover_unreachable)
+        data = None
+        if sup.handover_lags > self._model0.a0.nb and grows(self._model0):
+            data = (deque(maxlen=HANDOVER_DATA + 1),
+                    deque([self.u_rest.copy()], maxlen=HANDOVER_DATA + 1))
+        # [watch, S6 data, r(t), the last inverse's target out of reach, S1's scale]
+        self._live = [watch, data, None, False, None]
+
+    def _live_before(self, y):
+        """Sample ``t`` before the kernel's step: record ``y(t)``, and hand over now if the
+        watch says so (``UModelIMC.step``: after S3, which the kernel runs, before the
+        estimation)."""
+        live = self._live
+        watch, data, r_now, unreach, y_range = live
+        I = self._I
+        t = int(I[R.I_T])
+        if data is not None:
+            data[0].append(np.array(y, float))
+        if t < self.n_excitation or not self.supervised:
+            return
+        if I[R.I_EXCITING]:                  # the last input was an excitation
+            watch.pause()
+            return
+        m, p = self.model.m, self.model.p
+        if y_range is None:                  # the start-up's output range (S1), as it ended
+            from ..control.supervisor import output_range
+            S = self._S
+            live[4] = y_range = output_range(R.block(S, I, "ylo", p),
+                                             R.block(S, I, "yhi", p))
+        if watch.observe(y, r_now, y_range, self._uprev, self._uprev2, unreach):
+            self._live = None
+            self.handover_sample = t
+            I[R.I_HZ_AT] = t
+            if data is not None:
+                from ..control.imc import handover_model
+                Y = np.array(data[0]).reshape(-1, p)
+                U = np.array(list(data[1])[1:]).reshape(-1, m)
+                self._growth = handover_model(self.config, self.model, Y, U, data[1][0])
+                if self._growth is not None:
+                    self._grow()
+                    return
+            self._bind()
+
+    def _live_after(self, y, r_next, u):
+        """Sample ``t`` after the kernel's step: what the next sample's watch needs."""
+        live = self._live
+        if live is None:
+            return
+        data = live[1]
+        if self._I[R.I_REJECTED]:            # S6 takes the data after the gap
+            if data is not None:
+                data[0].clear()
+                data[1].clear()
+                data[1].append(np.array(u, float))
+            return
+        live[2] = np.array(r_next, float)
+        live[3] = bool(self._I[R.I_UNREACHABLE])
+        if data is not None:
+            data[1].append(np.array(u, float))
 
     def _kernels(self):
         """The step this controller runs: the generic one, or the one specialised on its
@@ -142,7 +241,7 @@ class FastIMC:
             self._I[R.I_HZ_SOLVE] = self._one_step
             self._solve = solve_address(horizon_solve_s)
 
-    _VIEWS = ("_theta", "_phi", "_u", "_uprev", "_ym", "_e", "_mu", "_yp", "_tg")
+    _VIEWS = ("_theta", "_phi", "_u", "_uprev", "_ym", "_e", "_mu", "_yp", "_tg", "_uprev2")
 
     def _views(self):
         """Named views of the blocks of ``S`` (a copied or unpickled controller gets
@@ -158,6 +257,7 @@ class FastIMC:
         self._mu = R.block(S, I, "out_mu", p)
         self._yp = R.block(S, I, "out_yp", p)
         self._tg = R.block(S, I, "out_tg", p)
+        self._uprev2 = R.block(S, I, "uprev2", m)
 
     def _bind(self):
         """Put a closure over the state arrays in front of :meth:`step`: the same call
@@ -182,7 +282,21 @@ class FastIMC:
                 if yv.ndim != 1 or rv.ndim != 1 or kernel(S, I, yv, rv, solve):
                     raise shape_error(y, r_next)
                 return copy(), None
-        if self._growth is not None and not self._grown:
+        if self._live is not None:
+            fast, before, after = step, self._live_before, self._live_after
+
+            isfinite = math.isfinite
+
+            def step(y, r_next):
+                yv = np.asarray(y, float)
+                if all(map(isfinite, yv.reshape(-1).tolist())):
+                    before(yv)
+                if self.step is not step:       # handed over: the rebound step
+                    return self.step(y, r_next)
+                u, info = fast(y, r_next)
+                after(yv, r_next, u)
+                return u, info
+        elif self._growth is not None and not self._grown:
             fast, at = step, self.handover_sample
 
             def step(y, r_next):
@@ -259,7 +373,8 @@ class FastIMC:
 
     @classmethod
     def from_reference(cls, ctrl: UModelIMC, info: bool = True,
-                       specialise: bool = False, handover_at=None) -> "FastIMC":
+                       specialise: bool = False, handover_at=None,
+                       live_handover: bool = False) -> "FastIMC":
         """The compiled twin of a fresh :class:`UModelIMC` (same model, settings, rng)."""
         if ctrl.t != 0:
             raise ParameterError("FastIMC.from_reference.ctrl",
@@ -267,7 +382,7 @@ class FastIMC:
                                  f"{ctrl.t}")
         return cls(ctrl.model, ctrl.config, ctrl.u_min, ctrl.u_max, ctrl.rng,
                    u_rest=ctrl.u_prev, theta0=ctrl.theta, info=info, specialise=specialise,
-                   handover_at=handover_at)
+                   handover_at=handover_at, live_handover=live_handover)
 
     # ------------------------------------------------------------------ state
     @property
