@@ -97,6 +97,21 @@ def test_reference_tables():
     assert np.all((r >= 0.0) & (r <= [0.5, 0.4]))
 
 
+def test_a_single_output_s_levels_may_be_a_list_of_numbers():
+    """For one output, levels = [a, b] is levels = [[a], [b]]; for two outputs a flat list
+    is still refused, on the key."""
+    siso = dict(HAMMERSTEIN, poly=[[0.0, 1.0]], a=[[[0.5]]], b=[[[0.5]]], u_min=[0.0],
+                u_max=[2.0])
+    flat = build(parse_config(_cfg(siso, {"type": "steps", "levels": [0.5, 1.0],
+                                          "hold": 5}))).reference
+    rows = build(parse_config(_cfg(siso, {"type": "steps", "levels": [[0.5], [1.0]],
+                                          "hold": 5}))).reference
+    np.testing.assert_array_equal(flat, rows)
+    with pytest.raises(ConfigError) as exc:
+        parse_config(_cfg(reference={"type": "steps", "levels": [0.5, 1.0], "hold": 5}))
+    assert exc.value.path.startswith("reference.levels")
+
+
 def test_seed_determines_the_run_and_overrides_work():
     cfg = parse_config(_cfg(seed=4, plant=dict(UMODEL_PLANT, noise_snr_db=20)))
     b1, b2 = build(cfg), build(cfg)

@@ -75,8 +75,8 @@ _ALLOW = key("allow_unreachable", False,
 
 #: ``[reference] type = "steps"``
 STEPS_KEYS = (
-    key("levels", kind=None, form="a matrix, one row of `p` numbers per level",
-        doc="the levels, repeated cyclically"),
+    key("levels", kind=None, form="a matrix, one row of `p` numbers per level (one "
+        "output: a list of numbers too)", doc="the levels, repeated cyclically"),
     _HOLD,
     _ALLOW,
 )
@@ -184,6 +184,12 @@ def _umodel(t: Table):
 # -------------------------------------------------------------- references
 @register_reference("steps", STEPS_KEYS)
 def _steps(t: Table, plant):
+    raw = t.data.get("levels")
+    if plant.p == 1 and isinstance(raw, list) and raw and not any(
+            isinstance(v, list) for v in raw):
+        # one output: [0.5, 1.5] is [[0.5], [1.5]]
+        used, t = t._used, Table({**t.data, "levels": [[v] for v in raw]}, t.path)
+        t._used = set(used)
     levels = get_matrix(t, "levels", shape=(None, plant.p))
     _within_output_range(t, "levels", levels, plant)
     if not read(t, _ALLOW):
