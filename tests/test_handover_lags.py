@@ -273,7 +273,7 @@ def test_a_grown_compiled_controller_s_twin_and_batch_runs():
     assert twin.model.a0.nb > 1 and twin.reference_twin().model == b.controller.model
 
 
-@pytest.mark.parametrize("which", ["dead-time", "non-minimum-phase"])
+@pytest.mark.parametrize("which", ["dead-time", "non-minimum-phase", "no start-up"])
 def test_the_compiled_controller_hands_over_live_as_the_python_one(which):
     """FastIMC(live_handover=True), the real-time loop's compiled controller, watches for
     the hand-over around its compiled step: driven sample by sample it hands over at the
@@ -282,7 +282,8 @@ def test_the_compiled_controller_hands_over_live_as_the_python_one(which):
     from umodel.config.run import build
     from umodel.fast import FastIMC
     from umodel.simulation import simulate
-    cfg = dead_time_config() if which == "dead-time" else nmp_config()
+    cfg = {"dead-time": dead_time_config, "non-minimum-phase": nmp_config,
+           "no start-up": lambda: nmp_config(excitation_steps=0)}[which]()
     b = build(cfg)
     ctrl = FastIMC.from_reference(b.controller, live_handover=True)
     # the preview the hand-over's horizon needs, from the first sample (as UModelIMC)
@@ -303,3 +304,44 @@ def test_the_real_time_loop_takes_the_live_hand_over():
     assert _controller_for(build(dead_time_config()), "fast").live_handover
     lms = dead_time_config(estimator="nlms", learning_rate=0.5)
     assert not _controller_for(build(lms), "fast").live_handover     # no hand-over (RLS only)
+
+
+def test_a_live_controller_runs_sample_by_sample_only():
+    """The whole compiled loop cannot run the live watch: simulate_fast refuses such a
+    controller, umodel.engine.simulate runs it sample by sample (and hands over)."""
+    from umodel.config.run import build
+    from umodel.engine import simulate
+    from umodel.errors import ParameterError
+    from umodel.fast import FastIMC, simulate_fast
+    cfg = dead_time_config()
+    b = build(cfg)
+    with pytest.raises(ParameterError, match="sample by sample"):
+        simulate_fast(b.plant, FastIMC.from_reference(b.controller, live_handover=True),
+                      b.reference, b.noise, cfg.steps, b.warmup)
+    b = build(cfg)                     # (the first twin drew from the controller's rng)
+    res = simulate(b.plant, FastIMC.from_reference(b.controller, live_handover=True),
+                   b.reference, b.noise, cfg.steps, b.warmup)
+    assert res.summary()["handover_at"] == run(cfg, engine="auto").summary()["handover_at"]
+
+
+@pytest.mark.parametrize("spike", [1e17, 3e10])
+def test_the_watch_s_exact_sums_after_a_huge_error(spike):
+    """A huge error in the window, then errors just above the tolerance with every input
+    out of reach: the watch (exact sums, math.fsum) fires where handover_at does."""
+    from umodel.control.supervisor import HandoverWatch, SupervisorOptions, handover_at
+    W, n = 10, 64
+    eps = [0.0] * 12 + [spike] + [0.1000001] * (n - 13)
+    unreachable = [False] * 22 + [True] * (n - 22)
+    U = np.array([0.0 if i % 2 == 0 else 0.3 for i in range(n + 2)])[:, None]
+    w = HandoverWatch(W, 0.1, [-1.0], [1.0], 0.0)
+    fired = next(i for i, (e, on) in enumerate(zip(eps, unreachable))
+                 if w.observe(np.array([0.0]), np.array([e]), np.array([1.0]),
+                              U[i + 1], U[i], on))
+    R = np.zeros((n + 3, 1))
+    R[2:n + 2, 0] = eps
+    unr = np.zeros(n + 2, bool)
+    unr[1:n + 1] = unreachable
+    at = handover_at(SupervisorOptions(handover_window=W, handover_chatter=0.0),
+                     np.zeros((n + 2, 1)), U, R, np.zeros(n + 2, bool),
+                     np.zeros(n + 2, bool), 1, [-1.0], [1.0], unreachable=unr)
+    assert at - 2 == fired

@@ -417,5 +417,7 @@ def test_realtime_says_when_it_compiles_the_kernels_before_the_loop(monkeypatch)
     _controller_for(build(cfg), "fast-specialised", said.append)
     assert said == [f"compiling the kernels specialised on this model's shape once, about "
                     f"{spec.COMPILE_ESTIMATE_S} s (cached for later runs)",
-                    f"compiling the controller kernels once, about {est['horizon_s']} s "
+                    # and the generic ones a hand-over that grows the model goes on on
+                    f"compiling the controller kernels once, about "
+                    f"{est['imc_step'] + est['solve_s'] + est['horizon_s']} s "
                     f"(cached for later runs)"]

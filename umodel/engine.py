@@ -39,7 +39,6 @@ agree within the tolerances of ``tests/test_fast.py`` and have the same
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from typing import Callable
 
@@ -133,6 +132,12 @@ def simulate(plant, controller, reference, noise=None, steps=None, warmup: int =
         fast.prepare(("pid_loop",), notify)
         return fast.simulate_pid_fast(plant, controller, reference, noise, steps, warmup)
     hz = ("horizon_s",) if _has_horizon(controller) else ()
+    live = isinstance(controller, fast.FastIMC) and controller.live_handover
+    if live:                 # it hands over by itself, sample by sample (FastIMC)
+        fast.prepare(("imc_step", "horizon_s"), notify)
+        from .simulation import simulate as loop
+        return loop(plant, controller, reference, noise, steps, warmup,
+                    record_parameters=record_parameters)
     if plan.kind == "compiled":
         fast.prepare(("closed_loop",) + hz, notify)
         # the compiled twin made here, so that a hand-over's second run starts from the

@@ -294,7 +294,8 @@ def _controller_for(built, engine: str, notify=None):
             notify(f"compiling the kernels specialised on this model's shape once, about "
                    f"{spec.COMPILE_ESTIMATE_S} s (cached for later runs)")
     # the specialised step compiles in FastIMC below; the horizon's kernel is shared
-    prepare(hz if specialise else ("imc_step",) + hz, notify)
+    # (a hand-over that grows the model goes on on the generic step: loaded up front too)
+    prepare(hz if specialise and not live else ("imc_step",) + hz, notify)
     fast = FastIMC.from_reference(ctrl, info=True, specialise=specialise,
                                   live_handover=live)
     # load (or compile) the kernels before the first deadline: one step of a throwaway

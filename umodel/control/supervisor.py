@@ -342,7 +342,6 @@ class HandoverWatch:
         self._count = 0
         self._eps = [0.0] * self.window
         self._move = [0.0] * self.window
-        self._sums = [0.0, 0.0]       # running sums of _eps and _move (a filter for fsum)
         self._n = 0
         self._pinned_eps = None       # the error when the loop was last pinned (S2)
 
@@ -361,7 +360,8 @@ class HandoverWatch:
         y, r, g = _floats(y), _floats(r_now), _floats(y_range)
         u1, u2 = _floats(u_prev), _floats(u_prev2)
         lo, hi = self._lo, self._hi
-        eps = max(abs(ri - yi) / max(gi, 1e-12) for yi, ri, gi in zip(y, r, g))     # S1
+        terms = [abs(ri - yi) / max(gi, 1e-12) for yi, ri, gi in zip(y, r, g)]
+        eps = math.nan if any(e != e for e in terms) else max(terms)               # S1
         pinned = all(abs(a - b) <= st or (a <= l and b <= l) or (a >= h and b >= h)
                      for a, b, st, l, h in zip(u1, u2, self._still, lo, hi))        # S2
         if pinned:
@@ -374,25 +374,17 @@ class HandoverWatch:
         k = self._n % self.window
         on = (any(a <= l or a >= h for a, l, h in zip(u1, lo, hi))
               or (self.count_unreachable and bool(unreachable)))
-        move = max(abs(a - b) / sp for a, b, sp in zip(u1, u2, self._span))        # S5
         self._count += int(on) - int(self._on[k])
-        sums = self._sums
-        sums[0] += eps - self._eps[k]
-        sums[1] += move - self._move[k]
-        self._on[k], self._eps[k], self._move[k] = on, eps, move
+        self._on[k] = on
+        self._eps[k] = eps
+        self._move[k] = max(abs(a - b) / sp for a, b, sp in zip(u1, u2, self._span))  # S5
         self._n += 1
-        if k == self.window - 1:      # once a window: the running sums exact again
-            sums[0], sums[1] = math.fsum(self._eps), math.fsum(self._move)
         if self._n < self.window:
             return False
-        # the exact sums decide; the running ones, with a margin far beyond their
-        # rounding, only skip them where the window is clearly below the threshold
-        W = self.window
-        limit, chatter = self.tolerance * W, self.chatter * W
-        return ((2 * self._count >= W and sums[0] > limit - 1e-9 * (1.0 + abs(sums[0]))
-                 and math.fsum(self._eps) > limit)                                  # S4
-                or (self.chatter > 0 and sums[1] > chatter - 1e-9 * (1.0 + abs(sums[1]))
-                    and math.fsum(self._move) > chatter))                           # S5
+        return ((2 * self._count >= self.window
+                 and math.fsum(self._eps) > self.tolerance * self.window)           # S4
+                or (self.chatter > 0
+                    and math.fsum(self._move) > self.chatter * self.window))        # S5
 
 
 def _floats(x) -> list:

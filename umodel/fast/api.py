@@ -152,22 +152,23 @@ class FastIMC:
         if sup.handover_lags > self._model0.a0.nb and grows(self._model0):
             data = (deque(maxlen=HANDOVER_DATA + 1),
                     deque([self.u_rest.copy()], maxlen=HANDOVER_DATA + 1))
-        # [watch, S6 data, r(t), the last inverse's target out of reach, S1's scale]
-        self._live = [watch, data, None, False, None]
+        # [watch, S6 data, r(t), the last inverse's target out of reach, S1's scale,
+        #  the last input was an excitation (UModelIMC._prev_exciting, True at first)]
+        self._live = [watch, data, None, False, None, True]
 
     def _live_before(self, y):
         """Sample ``t`` before the kernel's step: record ``y(t)``, and hand over now if the
         watch says so (``UModelIMC.step``: after S3, which the kernel runs, before the
         estimation)."""
         live = self._live
-        watch, data, r_now, unreach, y_range = live
+        watch, data, r_now, unreach, y_range, prev_exciting = live
         I = self._I
         t = int(I[R.I_T])
         if data is not None:
             data[0].append(np.array(y, float))
         if t < self.n_excitation or not self.supervised:
             return
-        if I[R.I_EXCITING]:                  # the last input was an excitation
+        if prev_exciting:                    # the last input was an excitation
             watch.pause()
             return
         m, p = self.model.m, self.model.p
@@ -196,6 +197,7 @@ class FastIMC:
         if live is None:
             return
         data = live[1]
+        live[5] = bool(self._I[R.I_EXCITING])
         if self._I[R.I_REJECTED]:            # S6 takes the data after the gap
             if data is not None:
                 data[0].clear()
@@ -604,6 +606,10 @@ def simulate_fast(plant, controller, reference, noise=None, steps=None, warmup: 
         raise ParameterError("simulate_fast.controller",
                              f"expected a FastIMC or UModelIMC, got "
                              f"{type(controller).__name__}")
+    if controller.live_handover:
+        raise ParameterError("simulate_fast.controller", "a live hand-over is watched "
+                             "sample by sample, in Python: run it with "
+                             "umodel.simulation.simulate (umodel.engine.simulate does)")
     reference, steps = _extend_reference(reference, steps)
     p, m = plant.p, plant.m
     v = (np.zeros((steps, p)) if noise is None
@@ -667,6 +673,10 @@ def simulate_batch(plants, controllers, references, noises=None, steps=None, war
         return []
     ctrls = [FastIMC.from_reference(c) if isinstance(c, UModelIMC) else c
              for c in controllers]
+    if any(c.live_handover for c in ctrls):
+        raise ParameterError("simulate_batch.controllers", "a live hand-over is watched "
+                             "sample by sample, in Python: run it with "
+                             "umodel.simulation.simulate")
     if any(c._growth is not None and not c._grown for c in ctrls):
         # a model that grows at its hand-over (S6) runs in two calls: one by one
         noises = [None] * R if noises is None else noises
