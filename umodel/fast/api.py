@@ -71,7 +71,7 @@ class FastIMC:
     live_handover : bool
         Watch for the hand-over sample by sample, around the compiled step, as
         :class:`UModelIMC` does (S4-S6 in Python; for a live loop, which has no earlier
-        run: ``umodel realtime``). About 13 us a sample until the hand-over
+        run: ``umodel realtime``). About 14 us a sample until the hand-over
         (``benchmarks/live_handover_step.py``).
 
     With a horizon (``config.horizon.horizon > 1``, or ``handover_at``) the step calls
