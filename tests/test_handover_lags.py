@@ -345,3 +345,25 @@ def test_the_watch_s_exact_sums_after_a_huge_error(spike):
                      np.zeros((n + 2, 1)), U, R, np.zeros(n + 2, bool),
                      np.zeros(n + 2, bool), 1, [-1.0], [1.0], unreachable=unr)
     assert at - 2 == fired
+
+
+def test_the_samples_kept_as_a_controller_runs_are_those_of_a_record():
+    """HandoverData (kept by both controllers) and handover_data (on a recorded run) give
+    the same window, across a rejected reading and past HANDOVER_DATA samples."""
+    from umodel.control.supervisor import HandoverData
+    T = HANDOVER_DATA + 300
+    rng = np.random.default_rng(5)
+    Y, U = rng.standard_normal((T, 2)), rng.standard_normal((T, 1))
+    rej = np.zeros(T, bool)
+    rej[[40, 41, 700]] = True
+    kept = HandoverData(np.array([0.3]))
+    for t in range(T):
+        if rej[t]:
+            kept.restart(U[t - 1])           # the held input is the input of that sample
+            U[t] = U[t - 1]
+            continue
+        kept.add_output(Y[t])
+        if t in (39, 42, 900, T - 1):        # a hand-over at t: before U(t) is chosen
+            for a, b in zip(kept.window(2, 1), handover_data(Y, U, rej, t, np.array([0.3]))):
+                np.testing.assert_array_equal(a, b)
+        kept.add_input(U[t])

@@ -55,7 +55,6 @@ is re-excited.
 from __future__ import annotations
 
 import copy
-from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -67,11 +66,11 @@ from ..model import A0Spec, Normalisation, UModel
 from ..params import MAX_STEPS, check_fields, param
 from .horizon import HorizonOptions, HorizonSolver, UModelPredictor
 from .structure import describe, grow_input_lags, grows, replay
-from .supervisor import (HANDOVER_DATA, HANDOVER_GUARD, HANDOVER_MOVE_WEIGHT, HandoverWatch,
+from .supervisor import (HANDOVER_GUARD, HANDOVER_MOVE_WEIGHT, HandoverData, HandoverWatch,
                          Supervisor, SupervisorOptions, output_range)
 
-__all__ = ["IMCConfig", "UModelIMC", "StepInfo", "hands_over", "handover_choice",
-           "handover_model"]
+__all__ = ["IMCConfig", "UModelIMC", "StepInfo", "hands_over", "handover_grows",
+           "handover_choice", "handover_model"]
 
 ESTIMATORS = ("lms", "nlms", "eq38", "eq36", "rls")
 
@@ -150,17 +149,22 @@ class IMCConfig:
                                                             f"{self.learning_rate}")
 
 
+def handover_grows(config: IMCConfig, model: UModel) -> bool:
+    """Whether S6 of :mod:`umodel.control.supervisor` may grow ``model`` at the
+    hand-over: ``handover_lags`` beyond its input lags, and a plain ARX ``A_0``."""
+    return config.supervisor.handover_lags > model.a0.nb and grows(model)
+
+
 def handover_choice(config: IMCConfig, model: UModel, Y, U, u_before, norm):
     """The longer model S6 of :mod:`umodel.control.supervisor` goes on with at the
     hand-over, chosen on the data ``Y`` (``y(t0..t)``), ``U`` (``U(t0..t-1)``) and the
     input before them, as a :class:`~umodel.control.structure.StructureChoice`; ``None``
     when the model stays."""
-    sup = config.supervisor
-    if sup.handover_lags <= model.a0.nb or not grows(model):
+    if not handover_grows(config, model):
         return None
     choice = grow_input_lags(model, np.asarray(Y, float), np.asarray(U, float),
-                             np.asarray(u_before, float), norm, sup.handover_lags,
-                             HANDOVER_GUARD)
+                             np.asarray(u_before, float), norm,
+                             config.supervisor.handover_lags, HANDOVER_GUARD)
     return None if choice.model == model else choice
 
 
@@ -367,10 +371,8 @@ class UModelIMC:
                                         cfg.supervisor.tolerance, self.u_min, self.u_max,
                                         cfg.supervisor.handover_chatter,
                                         cfg.supervisor.handover_unreachable)
-            if cfg.supervisor.handover_lags > self.model.a0.nb and grows(self.model):
-                # (S6) y(t) and, first, the input before them (module doc of supervisor)
-                self._ho_data = (deque(maxlen=HANDOVER_DATA + 1),
-                                 deque([self.u_prev.copy()], maxlen=HANDOVER_DATA + 1))
+            if handover_grows(cfg, self.model):
+                self._ho_data = HandoverData(self.u_prev)                        # S6
         self._prev_exciting = True
         self._structure_pending = cfg.structure == "select"
         self.structure_choice = None
@@ -461,10 +463,7 @@ class UModelIMC:
         cfg = self.config
         data, self._ho_data = self._ho_data, None
         if data is not None:
-            m = self.model.m
-            Y = np.array(data[0]).reshape(-1, self.model.p)
-            U = np.array(list(data[1])[1:]).reshape(-1, m)
-            u_rest = data[1][0]
+            Y, U, u_rest = data.window(self.model.p, self.model.m)
             choice = handover_choice(cfg, self.model, Y, U, u_rest, self.norm)       # S6
             if choice is not None:
                 self.structure_choice = choice
@@ -506,7 +505,7 @@ class UModelIMC:
         if not np.all(np.isfinite(y)):
             return self._reject()
         if self._ho_data is not None:
-            self._ho_data[0].append(y.copy())
+            self._ho_data.add_output(y)
         startup = self.t < self.n_excitation
         if self._structure_pending:
             if startup:
@@ -619,7 +618,7 @@ class UModelIMC:
         if self._structure_pending and startup:
             self._rec_u.append(u.copy())
         if self._ho_data is not None:
-            self._ho_data[1].append(u.copy())
+            self._ho_data.add_input(u)
         if reexciting:
             self._supervisor.tick()
         self._u_prev2 = self.u_prev
@@ -670,9 +669,7 @@ class UModelIMC:
             self._ym_next = model.output(self.theta, phi_next)
             self._phi_prev, self._phi0_prev = phi_next, phi0
         if self._ho_data is not None:        # S6 takes the data after the gap
-            self._ho_data[0].clear()
-            self._ho_data[1].clear()
-            self._ho_data[1].append(self.u_prev.copy())
+            self._ho_data.restart(self.u_prev)
         exciting = self.exciting
         self._prev_exciting = exciting
         self.t += 1

@@ -109,6 +109,7 @@ rest of the step; :class:`Supervisor` holds that state for the Python controller
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,7 +118,7 @@ from ..params import MAX_LAGS, check_fields, param
 
 __all__ = ["SupervisorOptions", "Supervisor", "supervisor_observe", "supervisor_state",
            "pool_size", "HandoverWatch", "handover_at", "output_range", "tracking_error",
-           "is_pinned", "input_move", "handover_data", "STILL", "PROGRESS", "CHATTER",
+           "is_pinned", "input_move", "handover_data", "HandoverData", "STILL", "PROGRESS", "CHATTER",
            "POOL_INTERVENTIONS", "HANDOVER_MOVE_WEIGHT", "HANDOVER_GUARD", "HANDOVER_DATA"]
 
 #: an input counts as not moving when it moved at most this fraction of its range
@@ -390,6 +391,37 @@ class HandoverWatch:
 def _floats(x) -> list:
     """``x`` (a number or a vector) as a list of Python floats."""
     return np.asarray(x, float).reshape(-1).tolist()
+
+
+class HandoverData:
+    """The samples S6 chooses the input lags on, kept as a controller runs: the last
+    :data:`HANDOVER_DATA` outputs ``y(t)`` and inputs ``U(t)``, with the input before
+    the first of them, restarted after a rejected reading (the same samples as
+    :func:`handover_data` takes from a recorded run)."""
+
+    def __init__(self, u_rest):
+        self._y = deque(maxlen=HANDOVER_DATA + 1)
+        self._u = deque([np.array(u_rest, float)], maxlen=HANDOVER_DATA + 1)
+
+    def add_output(self, y) -> None:
+        """``y(t)``, a reading the controller took."""
+        self._y.append(np.array(y, float))
+
+    def add_input(self, u) -> None:
+        """``U(t)``, the input the controller chose after it."""
+        self._u.append(np.array(u, float))
+
+    def restart(self, u) -> None:
+        """A rejected reading: the samples start after it, ``u`` (the input it held)
+        the one before them."""
+        self._y.clear()
+        self._u.clear()
+        self._u.append(np.array(u, float))
+
+    def window(self, p: int, m: int):
+        """``(Y, U, u_before)`` as :func:`handover_data` gives them at this sample."""
+        u = list(self._u)
+        return (np.array(self._y).reshape(-1, p), np.array(u[1:]).reshape(-1, m), u[0])
 
 
 def handover_data(outputs, inputs, rejected, at: int, u_rest):

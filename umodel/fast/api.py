@@ -5,7 +5,6 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -143,15 +142,13 @@ class FastIMC:
         self._live = None
         if not self.live_handover:
             return
-        from ..control.structure import grows
-        from ..control.supervisor import HANDOVER_DATA, HandoverWatch
+        from ..control.imc import handover_grows
+        from ..control.supervisor import HandoverData, HandoverWatch
         sup = self.config.supervisor
         watch = HandoverWatch(sup.handover_window, sup.tolerance, self.u_min, self.u_max,
                               sup.handover_chatter, sup.handover_unreachable)
-        data = None
-        if sup.handover_lags > self._model0.a0.nb and grows(self._model0):
-            data = (deque(maxlen=HANDOVER_DATA + 1),
-                    deque([self.u_rest.copy()], maxlen=HANDOVER_DATA + 1))
+        data = (HandoverData(self.u_rest) if handover_grows(self.config, self._model0)
+                else None)
         # [watch, S6 data, r(t), the last inverse's target out of reach, S1's scale,
         #  the last input was an excitation (UModelIMC._prev_exciting, True at first)]
         self._live = [watch, data, None, False, None, True]
@@ -165,7 +162,7 @@ class FastIMC:
         I = self._I
         t = int(I[R.I_T])
         if data is not None:
-            data[0].append(np.array(y, float))
+            data.add_output(y)
         if t < self.n_excitation or not self.supervised:
             return
         if prev_exciting:                    # the last input was an excitation
@@ -183,9 +180,8 @@ class FastIMC:
             I[R.I_HZ_AT] = t
             if data is not None:
                 from ..control.imc import handover_model
-                Y = np.array(data[0]).reshape(-1, p)
-                U = np.array(list(data[1])[1:]).reshape(-1, m)
-                self._growth = handover_model(self.config, self.model, Y, U, data[1][0])
+                self._growth = handover_model(self.config, self.model,
+                                              *data.window(p, m))
                 if self._growth is not None:
                     self._grow()
                     return
@@ -200,14 +196,12 @@ class FastIMC:
         live[5] = bool(self._I[R.I_EXCITING])
         if self._I[R.I_REJECTED]:            # S6 takes the data after the gap
             if data is not None:
-                data[0].clear()
-                data[1].clear()
-                data[1].append(np.array(u, float))
+                data.restart(u)
             return
         live[2] = np.array(r_next, float)
         live[3] = bool(self._I[R.I_UNREACHABLE])
         if data is not None:
-            data[1].append(np.array(u, float))
+            data.add_input(u)
 
     def _kernels(self):
         """The step this controller runs: the generic one, or the one specialised on its
