@@ -28,6 +28,14 @@ def test_bench_json_has_the_figures(capsys):
     assert out["controller_step_us_p50"] == min(out["controller_step_us_p50_rounds"])
     assert out["controller_step_specialised_us_p50"] == min(
         out["specialised"]["step_us_p50_rounds"])
+    # padasip's update is timed in the controller's loop and back to back, and each
+    # ratio divides the reported step by its own figure
+    pa = out["padasip_nlms"]
+    assert pa["in_loop"] and len(pa["tight_update_us_p50_rounds"]) == 2
+    assert out["controller_step_over_padasip_nlms_update"] == (
+        out["controller_step_us_p50"] / pa["update_us_p50"])
+    assert out["controller_step_over_padasip_nlms_tight_update"] == (
+        out["controller_step_us_p50"] / pa["tight_update_us_p50"])
 
 
 def test_bench_bad_argument_is_a_config_error(capsys):

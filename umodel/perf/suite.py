@@ -43,7 +43,11 @@ comparisons
     installed; ``speedup_vs_python_control``), python-control driving the compiled
     controller (``speedup_vs_python_control_compiled_controller``: the cost of the
     simulator loop alone), and padasip's per-sample NLMS update (if ``padasip`` is
-    installed). The reference and python-control loops run twice, interleaved, and the
+    installed), timed in the controller's loop (between two updates the plant is
+    measured and stepped with the inputs of the controller's run, as between two
+    controller steps: ``controller_step_over_padasip_nlms_update``) and in a loop of
+    its own updates (``padasip_nlms.tight_update_us_p50``: a warm cache, which the
+    controller's step never has in a loop; ``..._over_padasip_nlms_tight_update``). The reference and python-control loops run twice, interleaved, and the
     faster run of each counts; the compiled closed loops are the best of three.
 
 The machine may be shared: compare the ratios measured in one run, not absolute figures
@@ -145,7 +149,8 @@ def _startup_costs() -> dict:
 
 
 def _controller_steps(steps, specialise=False, infos=(False, True)):
-    """Per-sample FastIMC.step times (us) in a Python loop, info off and on."""
+    """Per-sample FastIMC.step times (us) in a Python loop, info off and on: per
+    ``info``, the times, the start-up's samples and the inputs applied."""
     from ..config import build
     from ..fast import FastIMC
     cfg = _cfg(steps)
@@ -159,6 +164,7 @@ def _controller_steps(steps, specialise=False, infos=(False, True)):
         b = build(cfg)
         ctrl = FastIMC.from_reference(b.controller, info=info, specialise=specialise)
         ts = np.empty(steps)
+        inputs = []
         clock = time.perf_counter_ns
         for t in range(steps):
             y = plant.output(state) + noise[t]
@@ -166,8 +172,9 @@ def _controller_steps(steps, specialise=False, infos=(False, True)):
             t0 = clock()
             u, _ = ctrl.step(y, r)
             ts[t] = clock() - t0
+            inputs.append(u)
             state = plant.step(state, u)
-        res[info] = (ts / 1e3, ctrl.n_excitation)
+        res[info] = (ts / 1e3, ctrl.n_excitation, inputs)
     return res
 
 
@@ -266,9 +273,12 @@ def _step_rounds(steps, n_features, rounds):
     out = []
     for _ in range(rounds):
         rd = {}
-        rd["generic"], rd["n_excitation"] = _controller_steps(steps, infos=(False,))[False]
-        rd["specialised"], _ = _controller_steps(steps, specialise=True, infos=(False,))[False]
-        rd["padasip"] = _padasip_nlms(n_features)
+        rd["generic"], rd["n_excitation"], inputs = _controller_steps(
+            steps, infos=(False,))[False]
+        rd["specialised"], _, _ = _controller_steps(steps, specialise=True,
+                                                    infos=(False,))[False]
+        rd["padasip"] = _padasip_nlms(n_features, inputs)
+        rd["padasip_tight"] = _padasip_nlms(n_features)
         out.append(rd)
     return out
 
@@ -427,23 +437,41 @@ def _python_control_loop(steps, compiled=False):
             "version": ct.__version__}
 
 
-def _padasip_nlms(n_features, samples=20000):
+def _padasip_nlms(n_features, inputs=None, samples=20000):
     """padasip's FilterNLMS.adapt per sample (us), regressor length of the controller;
-    None without padasip."""
+    None without padasip.
+
+    With ``inputs`` (those of a run of :func:`_controller_steps`), one update per
+    sample of that loop: between two updates the heat exchanger is measured and
+    stepped with the run's inputs, so the update meets the cache the controller's step
+    meets there. Without, ``samples`` updates back to back."""
     try:
         import padasip as pa
     except ImportError:
         return None
+    n = samples if inputs is None else len(inputs)
     rng = np.random.default_rng(0)
     f = pa.filters.FilterNLMS(n=n_features, mu=0.5, w="zeros")
-    X = rng.normal(size=(samples, n_features))
-    d = rng.normal(size=samples)
-    ts = np.empty(samples)
+    X = rng.normal(size=(n, n_features))
+    d = rng.normal(size=n)
+    ts = np.empty(n)
     clock = time.perf_counter_ns
-    for k in range(samples):
+    if inputs is None:
+        for k in range(n):
+            t0 = clock()
+            f.adapt(d[k], X[k])
+            ts[k] = clock() - t0
+        return ts / 1e3
+    from ..config import build
+    b = build(_cfg(n))
+    plant, noise = b.plant, b.noise
+    state = plant.initial_state()
+    for k in range(n):
+        plant.output(state) + noise[k]          # measured, as in the controller's loop
         t0 = clock()
         f.adapt(d[k], X[k])
         ts[k] = clock() - t0
+        state = plant.step(state, inputs[k])
     return ts / 1e3
 
 
@@ -480,7 +508,7 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True,
     out["controller_step_us_p50_closed"] = float(np.median(ts[n_exc:]))
     out["controller_step_us_mean"] = float(np.mean(ts))
     out["controller_step_us_p50_rounds"] = [float(np.median(r["generic"])) for r in rounds]
-    ti, _ = _controller_steps(steps, infos=(True,))[True]
+    ti, _, _ = _controller_steps(steps, infos=(True,))[True]
     out["controller_step_with_info_us_p50"] = float(np.median(ti))
     out["controller_step_with_info_us_p99"] = float(np.percentile(ti, 99))
     rate, res = _closed_loop(steps)
@@ -539,10 +567,13 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True,
         pa = None
     else:
         pts = min(pa_rounds, key=lambda t: float(np.median(t)))
+        tight = [r["padasip_tight"] for r in rounds]
         pa = {"update_us_p50": float(np.median(pts)),
               "update_us_p99": float(np.percentile(pts, 99)),
               "update_us_p50_rounds": [float(np.median(t)) for t in pa_rounds],
-              "outputs": 1}
+              "tight_update_us_p50": min(float(np.median(t)) for t in tight),
+              "tight_update_us_p50_rounds": [float(np.median(t)) for t in tight],
+              "in_loop": True, "outputs": 1}
     out["padasip_nlms"] = pa
     out.update(_horizon_steps(min(steps, 600)))
     from .plants import plant_costs
@@ -551,6 +582,8 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True,
         None if pa is None else out["controller_step_us_p50"] / pa["update_us_p50"])
     out["controller_step_specialised_over_padasip_nlms_update"] = (
         None if pa is None else sp["step_us_p50"] / pa["update_us_p50"])
+    out["controller_step_over_padasip_nlms_tight_update"] = (
+        None if pa is None else out["controller_step_us_p50"] / pa["tight_update_us_p50"])
     # the same ratios round by round (each round's three figures side by side)
     if pa is not None:
         out["controller_step_over_padasip_nlms_update_rounds"] = [
@@ -618,8 +651,10 @@ def human_summary(out) -> str:
     pa = out["padasip_nlms"]
     lines.append("padasip NLMS update       " + (
         "not installed" if pa is None else
-        f"p50 {pa['update_us_p50']:.2f} us per sample (one output); the whole controller "
-        f"step is {out['controller_step_over_padasip_nlms_update']:.2f}x that"))
+        f"p50 {pa['update_us_p50']:.2f} us per sample in the same loop (one output); the "
+        f"whole controller step is {out['controller_step_over_padasip_nlms_update']:.2f}x "
+        f"that (back to back {pa['tight_update_us_p50']:.2f} us: "
+        f"{out['controller_step_over_padasip_nlms_tight_update']:.2f}x)"))
     pl = out.get("plants")
     if pl is not None:
         parts = [f"{name.replace('_', ' ')} {pl[name]['us_per_step']:.1f}"
