@@ -245,5 +245,5 @@ def test_the_summary_of_a_run_that_hands_over_says_what_to_try():
     text = buf.getvalue()
     assert (f"handed over to the receding horizon (N = 10) at step "
             f"{s['handover_at']}") in text
-    assert "the one-step inverse did not track this plant" in text
+    assert "the one-step inverse kept an input on a limit or its target out of reach" in text
     assert "[controller] horizon" in text and "docs/results-literature.md" in text

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -23,9 +25,9 @@ control = pytest.importorskip("control")
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _cli(*args, cwd=None):
+def _cli(*args, cwd=None, env=None):
     return subprocess.run([sys.executable, "-m", "umodel", *map(str, args)],
-                          capture_output=True, text=True, timeout=300, cwd=cwd)
+                          capture_output=True, text=True, timeout=300, cwd=cwd, env=env)
 
 
 # ------------------------------------------------------------------ protocols
@@ -128,7 +130,7 @@ def test_steady_state_by_simulation_and_an_integrator_that_never_settles():
                           u_max=[1])
     with pytest.raises(UnreachableError, match="did not settle"):
         integ.steady_state([0.5])
-    # the PID tuner says why it cannot tune instead of tuning on something else
+    # without a run's reference to tune on, the PID tuner says why it cannot tune
     from umodel.config.run import tuned_pid
     with pytest.raises(UnreachableError, match="cannot tune the PID"):
         tuned_pid(integ, None, 100)
@@ -361,6 +363,29 @@ class Scalar(Tank):
 
 def make_scalar():
     return Scalar()
+
+class Integrating(Tank):
+    """A level fed by u against a fixed outflow of 2: no steady state off u = 2."""
+    def initial_state(self):
+        return np.ones(1)
+    def step(self, s, u):
+        return s + 0.1 * (u - 2.0)
+
+def make_integrating():
+    return Integrating()
+
+def make_kw(**kw):
+    return Tank(**kw)
+
+class Raising(Tank):
+    """Refuses a level above 0.5, as a plant with a safety interlock would."""
+    def step(self, s, u):
+        if s[0] > 0.5:
+            raise ValueError("level above the interlock")
+        return Tank.step(self, s, u)
+
+def make_raising():
+    return Raising()
 '''
 
 
@@ -435,6 +460,7 @@ def test_python_factory_returning_a_control_system(user_dir):
     ('factory = "my_tank_plants"', "plant.factory", "module:callable"),
     ('factory = "my_tank_plants:not_a_plant"', "plant.factory", "umodel.Plant"),
     ('factory = "my_tank_plants:make"\nparams = { gain = 2 }', "plant.params", "gain"),
+    ('factory = "my_tank_plants:make_kw"\nparams = { gain = 2 }', "plant.params", "gain"),
     ('factory = "my_tank_plants:make_ss"', "plant.u_min", "missing"),
     ('factory = "my_tank_plants:make_ss"\nu_min = [0]\nu_max = [1]', "plant.dt", "dt"),
 ])
@@ -453,6 +479,57 @@ hold = 5
     assert p.returncode == 2, p.stderr
     assert p.stderr.count("\n") == 1 and key in p.stderr and words in p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_the_pid_baseline_of_an_integrating_plant_is_tuned_on_the_run_s_reference(
+        user_dir, tmp_path):
+    """No steady state to step between: the tuned PID is tuned on the run's own
+    reference, says so in one line, and tracks; the reference for "tracks" is the same
+    plant with its input held at the rest (u = 2 holds the level where it starts)."""
+    cfg = _write(user_dir, """
+        steps = 400
+        [plant]
+        type = "python"
+        factory = "my_tank_plants:make_integrating"
+        [reference]
+        type = "steps"
+        levels = [1.5, 2.5]
+        hold = 100
+        [controller]
+        type = "pid"
+    """)
+    env = dict(os.environ, UMODEL_CACHE_DIR=str(tmp_path / "cache"))
+    p = _cli("simulate", cfg, "--json", env=env)
+    assert p.returncode == 0, p.stderr
+    assert "tuned on the run's own reference (its first 400 samples)" in p.stderr
+    assert "did not settle" in p.stderr
+    s = json.loads(p.stdout)
+    assert not s["diverged"]
+    # relative RMSE as docs/contract.md defines it, over t >= warmup (one hold)
+    r = np.array([2.5] * 100 + [1.5] * 100 + [2.5] * 100)
+    held = np.sqrt(np.mean((r - 1.0) ** 2)) / np.std(r)
+    assert s["relative_rmse"][0] < min(0.5, 0.5 * held), (s["relative_rmse"], held)
+
+
+@pytest.mark.parametrize("engine", ["auto", "python"])
+def test_a_plant_that_raises_is_one_line_naming_its_sample(user_dir, engine):
+    """The plant's own exception, its type and message, and the sample where its step
+    raised it: exit 1 (a failure while running), no traceback."""
+    cfg = _write(user_dir, """
+        steps = 300
+        [plant]
+        type = "python"
+        factory = "my_tank_plants:make_raising"
+        [reference]
+        type = "steps"
+        levels = [0.3, 1.0]
+        hold = 100
+    """)
+    p = _cli("simulate", cfg, "--engine", engine)
+    assert p.returncode == 1, p.stderr
+    assert p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
+    assert "ValueError: level above the interlock" in p.stderr
+    assert re.search(r"raised by the plant's step\(\) at sample \d+", p.stderr), p.stderr
 
 
 @pytest.mark.parametrize("engine", ["auto", "python"])

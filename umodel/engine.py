@@ -239,7 +239,8 @@ def pid_tuner(engine: str = "auto", notify: Notify = None) -> Callable:
     :func:`umodel.fast.tune_pid_fast` (the ITAE tuning on the compiled loop), or the
     reference :func:`~umodel.tuning.pid.tune_pid` where the kernels do not run (``python``,
     numba missing, a plant without a compiled form). Both keep their gains
-    (:mod:`umodel.tuning.cache`)."""
+    (:mod:`umodel.tuning.cache`). The tuner's ``notify`` attribute is ``notify``, for
+    what :func:`~umodel.config.run.tuned_pid` has to say about the tuning."""
     _check_engine(engine)
     fast, why = (None, "--engine python") if engine == "python" else _fast()
     if fast is None and engine == "fast":
@@ -260,6 +261,7 @@ def pid_tuner(engine: str = "auto", notify: Notify = None) -> Callable:
         from .tuning.cache import tune_pid_cached
         return tune_pid_cached(plant, reference, warmup, decouple, notify=notify,
                                why=why_python, **kwargs)
+    tune.notify = notify
     return tune
 
 

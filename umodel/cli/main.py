@@ -176,8 +176,10 @@ def _dispatch(handlers, args, debug) -> int:
                   f"'{extra[0]}': pip install 'umodel[{extra[1]}]' (in a clone of the "
                   f"repository: pip install '.[{extra[1]}]')", file=sys.stderr)
             return 1
+        where = "".join(f"{n[len('umodel: '):]}; " for n in getattr(exc, "__notes__", ())
+                        if isinstance(n, str) and n.startswith("umodel: "))
         print(f"umodel {args.command}: failed: {type(exc).__name__}: {exc} "
-              f"(run with --debug for the traceback)", file=sys.stderr)
+              f"({where}run with --debug for the traceback)", file=sys.stderr)
         return 1
 
 

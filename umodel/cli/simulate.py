@@ -155,18 +155,20 @@ def print_summary(s: dict, cfg):
         grown = (f", its model grown to {s['structure']['input_lags']} input lags from the "
                  f"run's data" if s.get("structure") and not select else "")
         print(f"supervisor: handed over to the receding horizon (N = {s.get('horizon')}) "
-              f"at step {s['handover_at']}{grown}: the one-step inverse did not track "
-              f"this plant (non-minimum-phase, slow, or with dead time); a horizon from "
-              f"the start ([controller] horizon, with input_lags covering any dead time) "
-              f"may do better, docs/results-literature.md")
+              f"at step {s['handover_at']}{grown}: the one-step inverse kept an input on "
+              f"a limit or its target out of reach while the error persisted, or "
+              f"chattered (S4, S5: typical of non-minimum-phase, slow or dead-time plants, "
+              f"and of a model that does not fit the plant); a horizon from the start "
+              f"([controller] horizon, with input_lags covering any dead time) may do "
+              f"better, docs/results-literature.md")
     if s["diverged"]:
         if s["steps_run"] < s["steps"] and s["diverged_at"] == s["steps_run"]:
-            print(f"DIVERGED at step {s['diverged_at']}: the plant's output left every "
-                  f"bound, the run stopped there")
+            print(f"DIVERGED at step {s['diverged_at']}: the plant's output was not "
+                  f"finite or left every bound there, and the run stopped")
         elif s["steps_run"] < s["steps"]:
             print(f"DIVERGED at step {s['diverged_at']}: the controller left the loop "
-                  f"there (input held); the plant's output then left every bound at "
-                  f"step {s['steps_run']}, where the run stopped")
+                  f"there (input held); the plant's output then was not finite or left "
+                  f"every bound at step {s['steps_run']}, where the run stopped")
         else:
             print(f"DIVERGED at step {s['diverged_at']}: the controller left the loop "
                   f"there and the input was held to the end (the metrics include that)")

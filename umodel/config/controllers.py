@@ -115,18 +115,30 @@ def make_pid(spec: dict, plant, reference: np.ndarray, warmup: int) -> PIDContro
     return PIDController(gains, plant.u_min, plant.u_max)
 
 
+#: samples of the run's own reference the PID baseline is tuned on when the plant has no
+#: steady state to step between (an integrating plant): as long as the corner steps of
+#: :func:`pid_tuning_reference` of three inputs (10 levels of 200 samples)
+OWN_REFERENCE_TUNING = 2000
+
+
 def tuned_pid(plant, reference, warmup, decouple=True, tune=None) -> PIDGains:
     """The project's tuned baseline: the plant's own tuner if it has one, else ITAE over
     :func:`pid_tuning_reference` (steps between steady states of the operating range);
     ``tune`` (default :func:`~umodel.tuning.cache.tune_pid_cached`, the reference
     :func:`~umodel.tuning.pid.tune_pid` with its gains kept) does the tuning.
 
+    A plant without a steady state at some corner of its operating range (it did not
+    settle there: an integrating plant, a level fed against a fixed outflow) has no
+    steps between steady states to tune on. The gains are then tuned on the first
+    :data:`OWN_REFERENCE_TUNING` samples of the run's own ``reference``, and the
+    tuner's ``notify`` (the attribute of :func:`umodel.engine.pid_tuner`'s tuner, if
+    any) says so in one line.
+
     Raises
     ------
     UnreachableError
-        The plant has no steady state at some corner of its operating range (it did not
-        settle there): fixed gains cannot be tuned over that range, and the tuner says so
-        rather than tune on something else.
+        Neither: the plant has no steady state at a corner and no ``reference`` is
+        given.
     """
     tune = tune_pid_cached if tune is None else tune
     from ..tuning import PID_TUNERS
@@ -137,8 +149,15 @@ def tuned_pid(plant, reference, warmup, decouple=True, tune=None) -> PIDGains:
     try:
         tuning = pid_tuning_reference(plant, hold)
     except UnreachableError as exc:
-        raise UnreachableError(f"cannot tune the PID baseline: its tuning steps between the "
-                               f"steady states of the operating range, and {exc}")
+        if reference is None or len(reference) < 2:
+            raise UnreachableError(f"cannot tune the PID baseline: its tuning steps between "
+                                   f"the steady states of the operating range, and {exc}")
+        tuning = np.asarray(reference, float)[:OWN_REFERENCE_TUNING + 1]
+        hold = min(int(warmup or 0), len(tuning) - 1)
+        notify = getattr(tune, "notify", None)
+        if notify is not None:
+            notify(f"the PID baseline is tuned on the run's own reference (its first "
+                   f"{len(tuning) - 1} samples): {exc}")
     return tune(plant, tuning, warmup=hold, decouple=decouple)
 
 

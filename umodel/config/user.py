@@ -187,7 +187,11 @@ def python_plant(t: Table):
     except UModelError as exc:
         raise ConfigError(t.key("factory"), f"the factory raised: {exc}")
     except Exception as exc:  # noqa: BLE001 - the user's code
-        raise ConfigError(t.key("factory"), f"the factory raised {type(exc).__name__}: {exc}")
+        # a factory taking **kwargs passes them on: a keyword refused further down is
+        # still one of params
+        key = "params" if (isinstance(exc, TypeError) and "keyword" in str(exc) and any(
+            f"'{k}'" in str(exc) for k in params)) else "factory"
+        raise ConfigError(t.key(key), f"the factory raised {type(exc).__name__}: {exc}")
     u_min, u_max, dt, x0 = (read(t, _P[n]) for n in ("u_min", "u_max", "dt", "x0"))
     if isinstance(obj, Plant):
         if x0 is not None:

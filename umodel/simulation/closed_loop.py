@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..control.imc import DIVERGENCE_FACTOR
-from ..errors import DimensionError, DivergenceError
+from ..errors import DimensionError, DivergenceError, UModelError
 from ..plants.base import checked_output, checked_plant
 from .metrics import tracking_metrics
 
@@ -190,6 +190,14 @@ def default_warmup(reference: np.ndarray, steps: int, controller=None) -> int:
     return int(min(hold, steps // 2))
 
 
+def _note_sample(exc: BaseException, method: str, t: int) -> None:
+    """A note on ``exc``, raised by the plant's ``method``, naming the sample (its type
+    and message stay the plant's own; the command line quotes the note). umodel's own
+    errors name the sample already."""
+    if not isinstance(exc, UModelError):
+        exc.add_note(f"umodel: raised by the plant's {method}() at sample {t}")
+
+
 def simulate(plant, controller, reference, noise: np.ndarray | None = None,
              steps: int | None = None, warmup: int | None = None,
              record_parameters: bool = True) -> SimulationResult:
@@ -270,7 +278,11 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
     state = plant.initial_state()
     try:
         for t in range(steps):
-            y0 = checked_output(plant, state, f"at sample {t}")
+            try:
+                y0 = checked_output(plant, state, f"at sample {t}")
+            except Exception as exc:
+                _note_sample(exc, "output", t)
+                raise
             if not np.all(np.isfinite(y0)) or np.max(np.abs(y0)) > bound:
                 # the plant's output itself diverged: nothing left to run
                 diverged_at = t if diverged_at is None else diverged_at
@@ -307,7 +319,11 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
                 if getattr(controller, "diverged", False):
                     diverged_at, tripped = t, True
             Y0[t], Y[t], U[t] = y0, y, u
-            state = plant.step(state, u)
+            try:
+                state = plant.step(state, u)
+            except Exception as exc:
+                _note_sample(exc, "step", t)
+                raise
     finally:
         plant.release(state)
     seconds = time.perf_counter() - t0
