@@ -47,8 +47,9 @@ comparisons
     measured and stepped with the inputs of the controller's run, as between two
     controller steps: ``controller_step_over_padasip_nlms_update``) and in a loop of
     its own updates (``padasip_nlms.tight_update_us_p50``: a warm cache, which the
-    controller's step never has in a loop; ``..._over_padasip_nlms_tight_update``). The reference and python-control loops run twice, interleaved, and the
-    faster run of each counts; the compiled closed loops are the best of three.
+    controller's step never has in a loop; ``..._over_padasip_nlms_tight_update``).
+    The reference and python-control loops run twice, interleaved, and the faster run
+    of each counts; the compiled closed loops are the best of three.
 
 The machine may be shared: compare the ratios measured in one run, not absolute figures
 across runs.
@@ -573,7 +574,7 @@ def run_bench(steps=3000, batch=32, compare_steps=None, compile_cost=True,
               "update_us_p50_rounds": [float(np.median(t)) for t in pa_rounds],
               "tight_update_us_p50": min(float(np.median(t)) for t in tight),
               "tight_update_us_p50_rounds": [float(np.median(t)) for t in tight],
-              "in_loop": True, "outputs": 1}
+              "outputs": 1}
     out["padasip_nlms"] = pa
     out.update(_horizon_steps(min(steps, 600)))
     from .plants import plant_costs
