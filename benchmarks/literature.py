@@ -18,7 +18,10 @@ Controllers:
 ``coincidence`` the default with ``inverse = "coincidence"`` (umodel/control/coincidence.py)
 ``robust``      ``coincidence`` and ``supervisor`` together
 ``pid``         the project's tuned PID (``umodel.config.run.tuned_pid``), tuned once
-                per plant
+                per plant (ITAE of noise-free runs)
+``pid-noisy``   the same tuning with the runs' measurement noise in its simulations
+                (white, of the standard deviation of seed 0's noise per output, one fixed
+                draw): gains a tuning that sees the noise takes, usually gentler
 ``supervisor``  the default with ``supervisor = true`` (the default since the supervisor
                 is on by default)
 ``no-supervisor``  the default with ``supervisor = false``
@@ -90,7 +93,8 @@ SETUP = {
 SETUP.update({f"rh5000-{i}": dict(plant=f"rh5000-{i}", hold=300, steps=1500, N=30, w=0.01)
               for i in (10, 14, 23)})
 LITERATURE = [c for c in SETUP if not c.startswith("rh")]
-CONTROLLERS = ("default", "default-python", "pid", "supervisor", "no-supervisor", "structure",
+CONTROLLERS = ("default", "default-python", "pid", "pid-noisy", "supervisor", "no-supervisor",
+               "structure",
                "horizon", "horizon-lags4", "coincidence", "handover-limits", "no-growth",
                "robust", "all", "anchor-ss", "anchor-mpc")
 DEFAULT_CONTROLLERS = ("default", "default-python", "pid", "supervisor", "structure", "horizon", "anchor-ss",
@@ -266,7 +270,7 @@ def make_controller(plant, name, setup, reference, inputs, seed, pid_gains=None)
     from umodel.control import UModelIMC
     from umodel.control.pid import PIDController
     from umodel.model import UModel
-    if name == "pid":
+    if name in ("pid", "pid-noisy"):
         return PIDController(pid_gains, plant.u_min, plant.u_max)
     if name == "anchor-ss":
         return SteadyStateAnchor(plant, reference, inputs)
@@ -281,13 +285,34 @@ def make_controller(plant, name, setup, reference, inputs, seed, pid_gains=None)
                      np.random.default_rng([seed, 3]), u_rest=plant.rest_input())
 
 
-def tune(case):
-    """The tuned PID of a plant (the project's baseline), once per plant."""
-    from umodel.config.run import tuned_pid
+def gain_key(case, name):
+    """The key of a plant's PID gains in ``--pid-cache``: the plant, and for
+    ``pid-noisy`` the plant with " noisy"."""
+    return f"{case} noisy" if name == "pid-noisy" else case
+
+
+def tune(key):
+    """The tuned PID of a plant (the project's baseline), once per plant; for a
+    :func:`gain_key` of ``pid-noisy``, tuned on the same reference with the runs'
+    measurement noise in every simulation of the tuning."""
+    from umodel.config.run import pid_tuning_reference, tuned_pid
+    from umodel.simulation import simulate
+    from umodel.tuning.pid import tune_pid
+    case, noisy = key.removesuffix(" noisy"), key.endswith(" noisy")
     setup = SETUP[case]
     plant = make_plant(setup["plant"])
     reference, _ = reference_for(plant, setup, 0)
-    return case, tuned_pid(plant, reference, setup["hold"])
+    if not noisy:
+        return key, tuned_pid(plant, reference, setup["hold"])
+    sigma = noise_for(reference, setup["steps"], 0).std(axis=0)
+    hold = int(np.clip(setup["hold"], 50, 200))         # as tuned_pid
+    tuning = pid_tuning_reference(plant, hold)
+    v = np.random.default_rng([0, 4]).normal(size=tuning.shape) * sigma
+
+    def noisy_run(plant, ctrl, reference, noise, n, warmup=0, record_parameters=False):
+        return simulate(plant, ctrl, reference, v[:n], n, warmup=warmup,
+                        record_parameters=record_parameters)
+    return key, tune_pid(plant, tuning, warmup=hold, decouple=True, simulate_fn=noisy_run)
 
 
 ANCHORS = ("anchor-ss", "anchor-mpc")
@@ -423,7 +448,8 @@ def run_jobs(a, cases, names):
         gains = {c: PIDGains(**{k: (None if v is None else np.asarray(v) if isinstance(
             v, list) else v) for k, v in g.items()})
             for c, g in json.loads(Path(a.pid_cache).read_text()).items()}
-    todo = [c for c in cases if c not in gains] if "pid" in names else []
+    todo = [gain_key(c, n) for n in ("pid", "pid-noisy") if n in names for c in cases
+            if gain_key(c, n) not in gains]
     if todo:
         pool = ProcessPoolExecutor(a.workers) if a.workers > 1 else None
         for c, g in (pool.map(tune, todo) if pool else map(tune, todo)):
@@ -437,8 +463,8 @@ def run_jobs(a, cases, names):
     opts = {"engine": a.engine, "anchor_cache": None if a.no_anchor_cache
             else a.anchor_cache}
     # seed by seed, the cheap jobs first: a partial run still fills whole rows
-    jobs = [(c, n, s, gains.get(c), opts) for s in range(a.seeds) for c in cases
-            for n in names]
+    jobs = [(c, n, s, gains.get(gain_key(c, n)), opts) for s in range(a.seeds)
+            for c in cases for n in names]
     jobs.sort(key=lambda j: (j[2], SETUP[j[0]]["N"] if j[1] in (
         "horizon", "horizon-lags4", "all", "anchor-mpc") else 0))
     if a.rows and Path(a.rows).exists():      # resume: skip the rows already there
