@@ -14,6 +14,9 @@ references, 30 dB output noise. Per plant and seed, ``max_i relative_rmse_i`` of
 * ``limits, kept``: the default with ``supervisor_handover_unreachable = false`` and
   ``supervisor_handover_lags = 0``: the hand-over's window counts inputs on a limit only,
   and the model stays as configured;
+* ``held off``: the default with ``supervisor_handover_held = false``: a pinned input
+  resting inside the limits with the target out of reach does not count towards the
+  hand-over (S4);
 * ``pid``: the tuned PID baseline (``type = "pid"``);
 * ``horizon``: ``horizon = 20``, ``move_weight = 0.01``, the default model;
 * ``horizon + lags``: the same with ``input_lags`` covering the dead time (3 for the
@@ -53,7 +56,8 @@ LIMITS_KEPT = {"supervisor_handover_unreachable": False, "supervisor_handover_la
 
 
 def controllers(lags: int) -> dict:
-    return {"default": None, "limits, kept": dict(LIMITS_KEPT), "pid": {"type": "pid"},
+    return {"default": None, "limits, kept": dict(LIMITS_KEPT),
+            "held off": {"supervisor_handover_held": False}, "pid": {"type": "pid"},
             "horizon": dict(HORIZON), "horizon + lags": {**HORIZON, "input_lags": lags}}
 
 

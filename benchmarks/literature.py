@@ -29,6 +29,9 @@ Controllers:
                 ``supervisor_handover_lags = 0``: the hand-over's window counts inputs on
                 a limit only (S4), and the model stays at the hand-over (no S6)
 ``no-growth``   the default with ``supervisor_handover_lags = 0`` (no S6)
+``held-off``    the default with ``supervisor_handover_held = false``: a pinned input
+                resting inside the limits with its target out of reach does not count
+                towards the hand-over (S4)
 ``structure``   the default with ``structure = "select"``
 ``horizon``     the default with ``horizon = N``, ``move_weight = w`` (per plant, below)
 ``horizon-lags4``  ``horizon`` with four output lags and two input lags in ``A_0``
@@ -95,7 +98,7 @@ SETUP.update({f"rh5000-{i}": dict(plant=f"rh5000-{i}", hold=300, steps=1500, N=3
 LITERATURE = [c for c in SETUP if not c.startswith("rh")]
 CONTROLLERS = ("default", "default-python", "pid", "pid-noisy", "supervisor", "no-supervisor",
                "structure",
-               "horizon", "horizon-lags4", "coincidence", "handover-limits", "no-growth",
+               "horizon", "horizon-lags4", "coincidence", "handover-limits", "no-growth", "held-off",
                "robust", "all", "anchor-ss", "anchor-mpc")
 DEFAULT_CONTROLLERS = ("default", "default-python", "pid", "supervisor", "structure", "horizon", "anchor-ss",
                        "anchor-mpc")
@@ -252,6 +255,8 @@ def imc_config(plant, name, setup):
                                                         handover_lags=0))
     if name == "no-growth":
         cfg = replace(cfg, supervisor=SupervisorOptions(handover_lags=0))
+    if name == "held-off":
+        cfg = replace(cfg, supervisor=SupervisorOptions(handover_held=False))
     if name in ("structure", "all"):
         cfg = replace(cfg, structure="select")
     if name in ("horizon", "horizon-lags4", "all"):

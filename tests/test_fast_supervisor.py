@@ -42,8 +42,11 @@ LOCKED_LONG["reference"]["levels"] = [[0.5], [1.5], [-0.8], [1.5], [-0.8], [0.3]
 
 
 def _cfg(base, **controller):
+    """The supervisor's re-excitations (S1-S3) alone: these plants' targets are out of
+    reach, so the hand-over (S4) would fire, and its horizon agrees between the engines
+    to 1e-7 (tests/test_handover.py), not bit for bit."""
     d = copy.deepcopy(base)
-    d["controller"] = {"supervisor": True, **controller}
+    d["controller"] = {"supervisor": True, "supervisor_handover": 0, **controller}
     return parse_config(d)
 
 

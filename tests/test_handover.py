@@ -1,6 +1,8 @@
 """The supervisor's hand-over to the receding horizon (S4, umodel/control/supervisor.py):
 its window, the same sample found in a recorded run, and the engines' agreement."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -46,6 +48,36 @@ def test_does_not_fire_on_a_loop_that_is_off_its_limits_tracks_or_is_pinned(samp
     assert not any(feed(watch(), samples, u_before=u_before))
 
 
+def feed_unreachable(w, samples, u_before):
+    """``feed`` with every target out of reach (the best-effort input)."""
+    out, u2 = [], u_before
+    for u, e in samples:
+        out.append(w.observe(np.array([e]), np.array([0.0]), np.array([1.0]),
+                             np.array([u]), np.array([u2]), True))
+        u2 = u
+    return out
+
+
+@pytest.mark.parametrize("u, errors, fires", [
+    (0.4, [0.5] * 8, True),                         # resting inside the limits, stuck
+    (0.4, [0.5, 0.45, 0.42, 0.4] * 2, True),        # above 0.8 of 0.5: no progress
+    (0.4, [0.5 * 0.9 ** k for k in range(8)], False),   # shrinking: the plant follows
+    (1.0, [0.5] * 8, False),                        # resting on a limit: S3's case
+])
+def test_a_best_effort_input_held_inside_the_limits_enters_unless_the_error_shrinks(
+        u, errors, fires):
+    """A pinned loop whose target is out of reach with its input inside the limits (the
+    model's own extremum) counts towards S4 while its error stays above PROGRESS (0.8)
+    of its value when the loop was pinned; on a limit, or with the error shrinking
+    below that, it stays out of the window as before."""
+    from umodel.control.supervisor import PROGRESS
+    assert PROGRESS == 0.8
+    out = feed_unreachable(watch(), list(zip([u] * 8, errors)), u_before=u)
+    assert any(out) == fires
+    if fires:
+        assert out.index(True) == 3            # the window of 4 full at the 4th sample
+
+
 def test_the_window_slides():
     # four tracking samples on and just off a limit (half of them on it), then large
     # errors: it fires once the mean of the last four exceeds 0.1 (0.4 / 4 at the fifth
@@ -65,24 +97,26 @@ def test_fires_when_the_inverse_chatters_whatever_the_error():
         == [False, False, False, True, True, True]
 
 
-def watched(options, Y, U, R, ex, rej, n0, lo, hi):
+def watched(options, Y, U, R, ex, rej, n0, lo, hi, unreachable=None):
     """handover_at's reference: the controller's watch, one sample after another, with
-    the controller's U(t-1), U(t-2) (held across a rejected sample)."""
+    the controller's U(t-1), U(t-2) (held across a rejected sample) and whether the
+    inverse held U(t-1)'s target out of reach."""
     start = Y[:n0][~rej[:n0]]
     y_range = (np.ptp(start, axis=0) if len(start) else np.zeros(Y.shape[1]))
     y_range = np.where(y_range > 0, y_range, 1.0)
-    w = HandoverWatch(options.handover_window, options.tolerance, lo, hi,
-                      options.handover_chatter)
+    w = HandoverWatch.of(options, lo, hi)
+    unr = np.zeros(len(Y), bool) if unreachable is None else unreachable
     prev = prev2 = None
+    prev_unr = False
     for t in range(len(Y)):
         if rej[t]:
             continue
         if t >= n0 and prev2 is not None:
             if ex[t - 1]:
                 w.pause()
-            elif w.observe(Y[t], R[t], y_range, prev, prev2):
+            elif w.observe(Y[t], R[t], y_range, prev, prev2, prev_unr):
                 return t
-        prev, prev2 = U[t], prev
+        prev, prev2, prev_unr = U[t], prev, bool(unr[t])
     return None
 
 
@@ -108,6 +142,12 @@ def test_handover_at_on_a_record_is_the_watch_sample_by_sample(seed):
     Y[rej] = np.nan
     want = watched(opts, Y, U, R, ex, rej, 30, lo, hi)
     assert handover_at(opts, Y, U, R, ex, rej, 30, lo, hi) == want
+    # targets out of reach, in runs of samples (a best-effort input held inside the
+    # limits, pinned or not): the same sample again
+    unr = np.repeat(g.random(T // 10) < 0.5, 10)
+    for o in (opts, replace(opts, handover_held=False)):
+        want = watched(o, Y, U, R, ex, rej, 30, lo, hi, unr)
+        assert handover_at(o, Y, U, R, ex, rej, 30, lo, hi, unreachable=unr) == want
 
 
 @pytest.mark.parametrize("swing, chatter, fires", [(0.8, 0.35, True), (0.36, 0.35, True),
@@ -166,7 +206,7 @@ def test_a_compiled_run_that_hands_over_is_run_again_compiled_and_agrees_with_py
     assert "handover_at" not in rec.info
     assert handover_at(ctrl.config.supervisor, rec.measured, rec.inputs, rec.reference,
                        rec.flags["exciting"], rec.flags["rejected"], ctrl.n_excitation,
-                       ctrl.u_min, ctrl.u_max) == at
+                       ctrl.u_min, ctrl.u_max, unreachable=rec.flags["unreachable"]) == at
     # the records agree before the hand-over (the same bits), and from 20 samples after
     # it the horizon tracks where the one-step inverse did not (RMSE 0.025 against 1.55)
     np.testing.assert_array_equal(res.inputs[:at], rec.inputs[:at])

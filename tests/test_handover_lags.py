@@ -215,8 +215,9 @@ def test_the_arx_regressor_matrix_is_the_row_by_row_one(na, nb, degree, p, m):
 
 
 def test_a_reading_lost_right_before_the_hand_over_leaves_the_model_as_it_is():
-    """A non-finite reading at sample 171 moves the hand-over to 172: the data after the
-    gap are one sample, too few to choose from, so both engines keep the model."""
+    """A non-finite reading at sample 132, where the run would hand over, moves the
+    hand-over to 133: the data after the gap are one sample, too few to choose from, so
+    both engines keep the model (which the run without the gap grows)."""
     from umodel.config.run import build
     from umodel.engine import simulate
     cfg = dead_time_config(steps=300)
@@ -224,11 +225,11 @@ def test_a_reading_lost_right_before_the_hand_over_leaves_the_model_as_it_is():
     for engine in ("auto", "python"):
         b = build(cfg)
         noise = np.array(b.noise, float)
-        noise[171] = np.nan
+        noise[132] = np.nan
         runs[engine] = simulate(b.plant, b.controller, b.reference, noise, cfg.steps,
                                 b.warmup, record_parameters=False, engine=engine)
     s = runs["auto"].summary()
-    assert s["handover_at"] == runs["python"].summary()["handover_at"] == 172
+    assert s["handover_at"] == runs["python"].summary()["handover_at"] == 133
     assert "structure" not in s and "structure" not in runs["python"].summary()
     np.testing.assert_allclose(runs["auto"].inputs, runs["python"].inputs, rtol=0,
                                atol=1e-7)

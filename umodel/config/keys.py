@@ -83,6 +83,7 @@ IMC_KEYS: dict[str, tuple[str, ...]] = {
     "supervisor_handover_window": ("supervisor", "handover_window"),
     "supervisor_handover_chatter": ("supervisor", "handover_chatter"),
     "supervisor_handover_unreachable": ("supervisor", "handover_unreachable"),
+    "supervisor_handover_held": ("supervisor", "handover_held"),
     "supervisor_handover_lags": ("supervisor", "handover_lags"),
 }
 

@@ -367,10 +367,7 @@ class UModelIMC:
         self._grown = False
         self._unreachable_prev = False        # the inverse held U(t-1)'s target out of reach
         if hands_over(cfg):
-            self._watch = HandoverWatch(cfg.supervisor.handover_window,
-                                        cfg.supervisor.tolerance, self.u_min, self.u_max,
-                                        cfg.supervisor.handover_chatter,
-                                        cfg.supervisor.handover_unreachable)
+            self._watch = HandoverWatch.of(cfg.supervisor, self.u_min, self.u_max)
             if handover_grows(cfg, self.model):
                 self._ho_data = HandoverData(self.u_prev)                        # S6
         self._prev_exciting = True

@@ -58,7 +58,16 @@ sample of a pinned loop (S2) enters only when the error has grown by more than
 out of reach brings the output towards it (the error shrinks, and S3 is the remedy),
 where a one-step inverse that drove the input the wrong way into the limit takes the
 output away (probing, ``probe_after``, moves a resting input, so with it on a target out
-of reach can hand over). When the window is full, at least half of its samples have an
+of reach can hand over). A pinned sample also enters when the target is out of reach
+with every input inside its limits and the error has not fallen below ``PROGRESS`` of
+its value when the loop was pinned: the input rests at an extremum of the model's
+polynomial, not of the plant's range, and the output does not follow. S3 does not see
+that loop when the best-effort input moves in its last digits (a fraction of a percent
+of its range, now and then, as the estimate drifts): each move ends its streak. On a
+plant whose one-step model has a false extremum (a pH neutralisation's titration
+curve, an integrating level at low signal-to-noise, a dead zone) the run otherwise held
+the error for hundreds of samples (docs/results-literature.md, "A best-effort input
+held inside the limits"). When the window is full, at least half of its samples have an
 input on a limit (or out of reach) and its mean error exceeds ``tolerance``, the
 controller hands over, once and for the rest of the run, to the receding-horizon
 controller of :mod:`umodel.control.horizon` with ``N = handover`` and
@@ -240,6 +249,10 @@ class SupervisorOptions:
     handover_unreachable: bool = param(True, doc="the hand-over test (S4) counts a sample "
                                        "whose target the one-step inverse held out of "
                                        "reach (its best-effort input) as one on a limit")
+    handover_held: bool = param(True, doc="the hand-over test (S4) counts a pinned sample "
+                                "whose target is out of reach with every input inside its "
+                                "limits (the model's extremum) while the error has not "
+                                "fallen below 0.8 of its value when the loop was pinned")
     handover_lags: int = param(12, doc="input lags the model's ARX `A_0` may grow to at "
                                "the hand-over, chosen from the run's data by held-out "
                                "prediction error (S6); at most the model's own: never",
@@ -324,14 +337,17 @@ class HandoverWatch:
     u_min, u_max : (m,) arrays
     chatter : float
         ``handover_chatter`` (S5; 0: S5 off).
+    unreachable, held : bool
+        ``handover_unreachable``, ``handover_held`` (S4).
     """
 
     def __init__(self, window: int, tolerance: float, u_min, u_max,
-                 chatter: float = CHATTER, unreachable: bool = True):
+                 chatter: float = CHATTER, unreachable: bool = True, held: bool = True):
         self.window = int(window)
         self.tolerance = float(tolerance)
         self.chatter = float(chatter)
         self.count_unreachable = bool(unreachable)
+        self.count_held = bool(held) and self.count_unreachable
         self.u_min = np.asarray(u_min, float)
         self.u_max = np.asarray(u_max, float)
         # (the window in Python floats: a sample's test costs a few microseconds, so that
@@ -345,6 +361,13 @@ class HandoverWatch:
         self._move = [0.0] * self.window
         self._n = 0
         self._pinned_eps = None       # the error when the loop was last pinned (S2)
+
+    @classmethod
+    def of(cls, options: SupervisorOptions, u_min, u_max) -> "HandoverWatch":
+        """The watch of a controller with these supervisor ``options``."""
+        return cls(options.handover_window, options.tolerance, u_min, u_max,
+                   options.handover_chatter, options.handover_unreachable,
+                   options.handover_held)
 
     def pause(self) -> None:
         """A sample left out (its input was an excitation): a pinned streak ends."""
@@ -365,16 +388,19 @@ class HandoverWatch:
         eps = math.nan if any(e != e for e in terms) else max(terms)               # S1
         pinned = all(abs(a - b) <= st or (a <= l and b <= l) or (a >= h and b >= h)
                      for a, b, st, l, h in zip(u1, u2, self._still, lo, hi))        # S2
+        unreached = self.count_unreachable and bool(unreachable)
+        limit = any(a <= l or a >= h for a, l, h in zip(u1, lo, hi))
         if pinned:
             if self._pinned_eps is None:
                 self._pinned_eps = eps
-            if eps <= self._pinned_eps + self.tolerance:
+            if eps <= self._pinned_eps + self.tolerance and not (
+                    self.count_held and unreached and not limit
+                    and eps >= PROGRESS * self._pinned_eps):
                 return False
         else:
             self._pinned_eps = None
         k = self._n % self.window
-        on = (any(a <= l or a >= h for a, l, h in zip(u1, lo, hi))
-              or (self.count_unreachable and bool(unreachable)))
+        on = limit or unreached
         self._count += int(on) - int(self._on[k])
         self._on[k] = on
         self._eps[k] = eps
@@ -489,10 +515,14 @@ def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting
     fresh = np.ones(t.size, bool)
     fresh[1:] = ~pin[:-1] | (np.diff(seq) > 1)
     first = np.maximum.accumulate(np.where(pin & fresh, np.arange(t.size), 0))
-    enter = ~pin | (eps > eps[first] + options.tolerance)
     unr = (np.zeros(Y.shape[0], bool) if unreachable is None
            or not options.handover_unreachable else np.asarray(unreachable, bool))
-    on = (np.any((u1 <= lo) | (u1 >= hi), axis=1) | unr[normal[ko - 1]])[enter]
+    unreached = unr[normal[ko - 1]]
+    limit = np.any((u1 <= lo) | (u1 >= hi), axis=1)
+    held = unreached & ~limit & (eps >= PROGRESS * eps[first]) if options.handover_held \
+        else np.zeros(t.size, bool)
+    enter = ~pin | (eps > eps[first] + options.tolerance) | held
+    on = (limit | unreached)[enter]
     move = input_move(u1, u2, lo, hi)[enter]                                         # S5
     eps, t = eps[enter], t[enter]
     W = int(options.handover_window)

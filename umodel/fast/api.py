@@ -145,8 +145,7 @@ class FastIMC:
         from ..control.imc import handover_grows
         from ..control.supervisor import HandoverData, HandoverWatch
         sup = self.config.supervisor
-        watch = HandoverWatch(sup.handover_window, sup.tolerance, self.u_min, self.u_max,
-                              sup.handover_chatter, sup.handover_unreachable)
+        watch = HandoverWatch.of(sup, self.u_min, self.u_max)
         data = (HandoverData(self.u_rest) if handover_grows(self.config, self._model0)
                 else None)
         # [watch, S6 data, r(t), the last inverse's target out of reach, S1's scale,
