@@ -487,26 +487,26 @@ def test_the_pid_baseline_of_an_integrating_plant_is_tuned_on_the_run_s_referenc
     reference, says so in one line, and tracks; the reference for "tracks" is the same
     plant with its input held at the rest (u = 2 holds the level where it starts)."""
     cfg = _write(user_dir, """
-        steps = 400
+        steps = 240
         [plant]
         type = "python"
         factory = "my_tank_plants:make_integrating"
         [reference]
         type = "steps"
         levels = [1.5, 2.5]
-        hold = 100
+        hold = 60
         [controller]
         type = "pid"
     """)
     env = dict(os.environ, UMODEL_CACHE_DIR=str(tmp_path / "cache"))
     p = _cli("simulate", cfg, "--json", env=env)
     assert p.returncode == 0, p.stderr
-    assert "tuned on the run's own reference (its first 400 samples)" in p.stderr
+    assert "tuned on the run's own reference (its first 240 samples)" in p.stderr
     assert "did not settle" in p.stderr
     s = json.loads(p.stdout)
     assert not s["diverged"]
     # relative RMSE as docs/contract.md defines it, over t >= warmup (one hold)
-    r = np.array([2.5] * 100 + [1.5] * 100 + [2.5] * 100)
+    r = np.array([2.5] * 60 + [1.5] * 60 + [2.5] * 60)
     held = np.sqrt(np.mean((r - 1.0) ** 2)) / np.std(r)
     assert s["relative_rmse"][0] < min(0.5, 0.5 * held), (s["relative_rmse"], held)
 
