@@ -769,7 +769,12 @@ def test_a_plant_whose_output_turns_nan_mid_run_is_named_as_the_reason(tmp_path,
     status, out, err = run_cli("simulate", cfg, "--json")
     s = json.loads(out)
     assert status == 1 and s["diverged"] and s["steps_run"] < 300
-    assert err.strip().splitlines() == [
+    # (a process that finds the kernels not yet compiled says so first, one line)
+    lines = [ln for ln in err.strip().splitlines()
+             if not ln.startswith(("umodel simulate: compiling the controller kernels once",
+                                   "umodel simulate: waiting for another umodel process"))]
+    assert len(err.strip().splitlines()) - len(lines) <= 1
+    assert lines == [
         f"umodel simulate: failed: the run's results are invalid (the plant's output was "
         f"not finite, or beyond the divergence bound 1e+06 x (1 + max |r|), at sample "
         f"{s['steps_run']}: the run stopped after {s['steps_run']} of 300 samples; some "
