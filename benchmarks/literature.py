@@ -97,9 +97,8 @@ SETUP.update({f"rh5000-{i}": dict(plant=f"rh5000-{i}", hold=300, steps=1500, N=3
               for i in (10, 14, 23)})
 LITERATURE = [c for c in SETUP if not c.startswith("rh")]
 CONTROLLERS = ("default", "default-python", "pid", "pid-noisy", "supervisor", "no-supervisor",
-               "structure",
-               "horizon", "horizon-lags4", "coincidence", "handover-limits", "no-growth", "held-off",
-               "robust", "all", "anchor-ss", "anchor-mpc")
+               "structure", "horizon", "horizon-lags4", "coincidence", "handover-limits",
+               "no-growth", "held-off", "robust", "all", "anchor-ss", "anchor-mpc")
 DEFAULT_CONTROLLERS = ("default", "default-python", "pid", "supervisor", "structure", "horizon", "anchor-ss",
                        "anchor-mpc")
 

@@ -153,7 +153,7 @@ def tuned_pid(plant, reference, warmup, decouple=True, tune=None) -> PIDGains:
             raise UnreachableError(f"cannot tune the PID baseline: its tuning steps between "
                                    f"the steady states of the operating range, and {exc}")
         tuning = np.asarray(reference, float)[:OWN_REFERENCE_TUNING + 1]
-        hold = min(int(warmup or 0), len(tuning) - 1)
+        hold = min(int(warmup or 0), (len(tuning) - 1) // 2)   # half of it scored at least
         notify = getattr(tune, "notify", None)
         if notify is not None:
             notify(f"the PID baseline is tuned on the run's own reference (its first "
