@@ -31,7 +31,7 @@ from umodel.fast import FastIMC
 from umodel.fast.api import _entry_point
 from umodel.perf.suite import _cfg, _padasip_nlms
 
-TARGET = 0.6        # issue 16: the step at most 0.6x padasip's update
+TARGET = 0.6        # the step's target: at most 0.6x padasip's update (docs/performance.md)
 
 
 @njit(cache=False)
