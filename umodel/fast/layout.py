@@ -205,12 +205,6 @@ def pack_controller(model: UModel, config: IMCConfig, u_min, u_max,
     return S, I
 
 
-#: the int fields that are sizes of the model (set anew when a controller's model grows)
-_MODEL_SIZES = ("n0", "n", "na", "nb", "nah", "nbh")
-#: the blocks that hold the estimator's state and the past data (set from the replay)
-_REPLAYED = ("theta", "P", "phi", "phi0", "ymn", "df", "yh", "uh")
-
-
 def grow_controller(S, I, model: UModel, config: IMCConfig, state):
     """``(S, I)`` of the packed controller ``(S, I)`` gone on with the longer ``model``
     at the supervisor's hand-over (S6 of :mod:`umodel.control.supervisor`), as
@@ -231,17 +225,19 @@ def grow_controller(S, I, model: UModel, config: IMCConfig, state):
                              "part must be the controller's")
     blocks, total = R.offsets(d)
     sizes_old = {name: size for name, (_, size) in R.offsets(d_old)[0].items()}
+    # the estimator's state and the past data, from the replay; every other block of
+    # unchanged size copied (those of a new size are the step's scratch)
+    values = {"theta": est.theta, "P": est.P if rls else np.zeros(1), "phi": phi,
+              "phi0": phi[:model.n_features0], "ymn": ymn, "df": df, "yh": y_hist,
+              "uh": u_hist}
     S2 = np.zeros(total)
     I2 = np.array(I, np.int64)
     S2[:R.F_SIZE] = S[:R.F_SIZE]
     for name, (o, size) in blocks.items():
         o_old = int(I[R.BLOCK_SLOT[name]])
-        if name not in _REPLAYED and size == sizes_old[name]:
+        if name not in values and size == sizes_old[name]:
             S2[o:o + size] = S[o_old:o_old + size]
         I2[R.BLOCK_SLOT[name]] = o
-    values = {"theta": est.theta, "P": est.P if rls else np.zeros(1), "phi": phi,
-              "phi0": phi[:model.n_features0], "ymn": ymn, "df": df, "yh": y_hist,
-              "uh": u_hist}
     for name, v in values.items():
         o, size = blocks[name]
         v = np.asarray(v, float).reshape(-1)
@@ -251,9 +247,9 @@ def grow_controller(S, I, model: UModel, config: IMCConfig, state):
     if rls:
         S2[R.FLOAT_INDEX["trace_cap"]] = est.trace_cap
     sizes = {"n0": d.n0, "n": d.n, "na": model.a0.na, "nb": model.a0.nb, "nah": d.nah,
-             "nbh": d.nbh}
-    for name in _MODEL_SIZES:
-        I2[R.INT_INDEX[name]] = sizes[name]
+             "nbh": d.nbh}                       # the int fields that size the model
+    for name, v in sizes.items():
+        I2[R.INT_INDEX[name]] = v
     I2[R.INT_INDEX["has_phi"]] = 1
     I2[R.INT_INDEX["has_yh"]] = 1
     return S2, I2
