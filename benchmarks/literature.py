@@ -299,7 +299,7 @@ def tune(key):
     """The tuned PID of a plant (the project's baseline), once per plant; for a
     :func:`gain_key` of ``pid-noisy``, tuned on the same reference with the runs'
     measurement noise in every simulation of the tuning."""
-    from umodel.config.run import pid_tuning_reference, tuned_pid
+    from umodel.config.run import tuned_pid
     from umodel.simulation import simulate
     from umodel.tuning.pid import tune_pid
     case, noisy = key.removesuffix(" noisy"), key.endswith(" noisy")
@@ -309,14 +309,17 @@ def tune(key):
     if not noisy:
         return key, tuned_pid(plant, reference, setup["hold"])
     sigma = noise_for(reference, setup["steps"], 0).std(axis=0)
-    hold = int(np.clip(setup["hold"], 50, 200))         # as tuned_pid
-    tuning = pid_tuning_reference(plant, hold)
-    v = np.random.default_rng([0, 4]).normal(size=tuning.shape) * sigma
 
-    def noisy_run(plant, ctrl, reference, noise, n, warmup=0, record_parameters=False):
-        return simulate(plant, ctrl, reference, v[:n], n, warmup=warmup,
-                        record_parameters=record_parameters)
-    return key, tune_pid(plant, tuning, warmup=hold, decouple=True, simulate_fn=noisy_run)
+    def noisy_tune(plant, tuning, warmup, decouple):
+        """tuned_pid's tuning, every run of it with the noise ``v``."""
+        v = np.random.default_rng([0, 4]).normal(size=tuning.shape) * sigma
+
+        def noisy_run(plant, ctrl, reference, noise, n, warmup=0, record_parameters=False):
+            return simulate(plant, ctrl, reference, v[:n], n, warmup=warmup,
+                            record_parameters=record_parameters)
+        return tune_pid(plant, tuning, warmup=warmup, decouple=decouple,
+                        simulate_fn=noisy_run)
+    return key, tuned_pid(plant, reference, setup["hold"], tune=noisy_tune)
 
 
 ANCHORS = ("anchor-ss", "anchor-mpc")
