@@ -475,9 +475,9 @@ def handover_at(options: SupervisorOptions, outputs, inputs, reference, exciting
 
     ``outputs`` (steps, p) are the measured ``y(t)``, ``inputs`` (steps, m) the inputs
     ``U(t)``, ``reference`` (>= steps, p) ``r(t)``, ``exciting``, ``rejected`` and
-    ``unreachable`` (steps,) the flags of those names (``unreachable`` None: none) (a rejected sample holds the input and leaves the
-    controller's ``U(t-1)``, ``U(t-2)`` alone); the samples from ``end`` on are not looked
-    at (the controller left the loop).
+    ``unreachable`` (steps,) the flags of those names (``unreachable`` None: none; a
+    rejected sample holds the input and leaves the controller's ``U(t-1)``, ``U(t-2)``
+    alone); the samples from ``end`` on are not looked at (the controller left the loop).
 
     :class:`HandoverWatch`'s test on every sample at once (a compiled run is searched
     after every run of a sweep): the same values of (S1), (S2) and the pinned streaks,
