@@ -142,3 +142,10 @@ def test_filtered_list_reads():
     assert cd.evaluate("sum([c.div for c in out if c.lr == 3.0])", cells, []) == 7
     with pytest.raises(KeyError):
         cd.evaluate("__import__('os')", cells, [])    # no Python eval: names are data
+
+
+def test_column_keeps_the_place_of_a_cell_without_a_number():
+    # a "-" cell (not computed) reads NaN, so index k still names the k-th row
+    tables = cd.md_tables("| plant | a |\n|---|---|\n| p | 0.5 (2.0x) |\n| p | - |\n| p | 0.25 |\n")
+    values = cd.evaluate('column(0, "a", "plant", "p")', None, tables)
+    assert values[0] == 0.5 and values[2] == 0.25 and values[1] != values[1]
