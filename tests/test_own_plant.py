@@ -511,6 +511,38 @@ def test_the_pid_baseline_of_an_integrating_plant_is_tuned_on_the_run_s_referenc
     assert s["relative_rmse"][0] < min(0.5, 0.5 * held), (s["relative_rmse"], held)
 
 
+def test_from_python_the_pid_baseline_of_an_integrating_plant_takes_the_reference(
+        user_dir, monkeypatch, tmp_path):
+    """``default_controller(plant, type="pid")`` has no reference to tune on when the
+    plant has no steady states: the error names the ``reference=`` to give, and with
+    it the PID is tuned as ``umodel simulate`` tunes it (the same gains)."""
+    monkeypatch.syspath_prepend(str(user_dir))
+    monkeypatch.setenv("UMODEL_CACHE_DIR", str(tmp_path / "cache"))
+    import my_tank_plants
+    plant = my_tank_plants.make_integrating()
+    with pytest.raises(UnreachableError, match=r"reference=r"):
+        umodel.default_controller(plant, type="pid")
+    with pytest.raises(umodel.errors.ConfigError, match="reference"):
+        umodel.default_controller(plant, type="pid", reference=np.full((240, 2), 1.5))
+    cfg = _write(user_dir, """
+        steps = 240
+        [plant]
+        type = "python"
+        factory = "my_tank_plants:make_integrating"
+        [reference]
+        type = "steps"
+        levels = [1.5, 2.5]
+        hold = 60
+        [controller]
+        type = "pid"
+    """)
+    built = build(load_config(cfg))
+    # a one-output reference may be given as a vector
+    ctl = umodel.default_controller(plant, hold=60, type="pid", reference=built.reference[:, 0])
+    np.testing.assert_allclose(ctl.gains.kp, built.controller.gains.kp)
+    np.testing.assert_allclose(ctl.gains.ki, built.controller.gains.ki)
+
+
 @pytest.mark.parametrize("engine", ["auto", "python"])
 def test_a_plant_that_raises_is_one_line_naming_its_sample(user_dir, engine):
     """The plant's own exception, its type and message, and the sample where its step

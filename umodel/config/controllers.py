@@ -46,7 +46,8 @@ def make_controller(spec: dict, plant, hold: int, rng: np.random.Generator,
                      u_rest=plant.rest_input()), model
 
 
-def default_controller(plant, hold: int | None = None, seed: int = 0, **overrides):
+def default_controller(plant, hold: int | None = None, seed: int = 0, reference=None,
+                       **overrides):
     """The controller ``umodel simulate`` builds for ``plant``.
 
     Parameters
@@ -59,6 +60,10 @@ def default_controller(plant, hold: int | None = None, seed: int = 0, **override
     seed : int
         The run's master seed (the controller draws its start-up excitation from the same
         child generator as ``umodel simulate`` with ``seed = seed``).
+    reference : array (samples, outputs), optional
+        The run's reference. Only ``type="pid"`` reads it, and only for a plant without
+        steady states to step between (an integrating plant): its PID is then tuned on
+        the reference's first samples, as ``umodel simulate`` tunes it.
     **overrides
         Keys of the ``[controller]`` table (docs/contract.md), checked the same way:
         ``estimator="nlms"``, ``learning_rate=0.5``, ``degree=2``, ``type="pid"``, ...
@@ -90,9 +95,17 @@ def default_controller(plant, hold: int | None = None, seed: int = 0, **override
         spec = _parse_controller(Table(dict(overrides), ""), plant)
     else:
         spec = {"type": "umodel-imc", "imc": default_imc(plant)}
+    if reference is not None:
+        reference = np.asarray(reference, float)
+        if reference.ndim == 1 and plant.p == 1:
+            reference = reference[:, None]
+        if reference.ndim != 2 or reference.shape[1] != plant.p or not np.isfinite(reference).all():
+            raise ConfigError("reference", f"expected a finite array of shape (samples, "
+                                           f"{plant.p}), got shape {reference.shape}")
     h = int(hold or 0)
     warmup = h
-    controller, _ = make_controller(spec, plant, h, controller_rng(int(seed)), None, warmup)
+    controller, _ = make_controller(spec, plant, h, controller_rng(int(seed)), reference,
+                                    warmup)
     return controller
 
 
@@ -151,7 +164,9 @@ def tuned_pid(plant, reference, warmup, decouple=True, tune=None) -> PIDGains:
     except UnreachableError as exc:
         if reference is None or len(reference) < 2:
             raise UnreachableError(f"cannot tune the PID baseline: its tuning steps between "
-                                   f"the steady states of the operating range, and {exc}")
+                                   f"the steady states of the operating range, and {exc} "
+                                   f"(from Python, give the run's reference: "
+                                   f"default_controller(plant, type='pid', reference=r))")
         tuning = np.asarray(reference, float)[:OWN_REFERENCE_TUNING + 1]
         hold = min(int(warmup or 0), (len(tuning) - 1) // 2)   # half of it scored at least
         notify = getattr(tune, "notify", None)
