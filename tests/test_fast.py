@@ -458,7 +458,7 @@ def test_batch_equals_single_runs():
         one = engine.run(cfg, "fast", record_parameters=False)
         assert np.array_equal(one.output, res.output)
         assert np.array_equal(one.inputs, res.inputs)
-        assert one.metrics == res.metrics
+        assert one.tracking == res.tracking
 
 
 def test_a_controller_given_twice_to_a_batch_runs_twice_from_its_state():
@@ -485,12 +485,12 @@ def test_fallback_for_what_is_not_compiled():
     batch, with one line saying why."""
     roots = _cfg(HAMMERSTEIN, inverse="roots")
     said = []
-    assert (engine.run(roots, "auto", False, notify=said.append).metrics
-            == run(roots, record_parameters=False).metrics)
+    assert (engine.run(roots, "auto", False, notify=said.append).tracking
+            == run(roots, record_parameters=False).tracking)
     assert len(said) == 1 and "Python reference" in said[0], said
     pid = _cfg(HAMMERSTEIN, type="pid", kp=0.5, ki=0.2, kd=0.0)
     many = engine.run_many([pid, roots], "auto")
-    assert many[1].metrics == run(roots).metrics
+    assert many[1].tracking == run(roots).tracking
     _close(run(pid).output, many[0].output, 1e-12)
 
 

@@ -61,14 +61,14 @@ def test_fast_run_records_what_the_reference_records():
 def test_python_engine_is_the_reference():
     cfg = _cfg(HAMMERSTEIN)
     a, b = engine.run(cfg, "python"), run(cfg)
-    assert np.array_equal(a.output, b.output) and a.metrics == b.metrics
+    assert np.array_equal(a.output, b.output) and a.tracking == b.tracking
 
 
 def test_auto_falls_back_with_one_line_and_fast_refuses():
     cfg = _cfg(HAMMERSTEIN, inverse="roots")
     said = []
     res = engine.run(cfg, "auto", notify=said.append)
-    assert res.metrics == run(cfg).metrics
+    assert res.tracking == run(cfg).tracking
     assert len(said) == 1 and "Python reference" in said[0]
     with pytest.raises(ConfigError, match="--engine"):
         engine.run(cfg, "fast")

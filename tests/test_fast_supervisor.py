@@ -63,7 +63,7 @@ def _compare(ref, fast):
     assert set(ref.flags) == set(fast.flags)
     for k, v in ref.flags.items():
         assert np.array_equal(v, fast.flags[k]), k
-    assert ref.metrics == fast.metrics
+    assert ref.tracking == fast.tracking
     assert ref.info == fast.info
 
 

@@ -41,7 +41,13 @@ def test_default_controller_is_the_cli_controller():
     py = umodel.simulate(b.plant, ctl, b.reference, b.noise)
     np.testing.assert_array_equal(py.inputs, cli.inputs)
     assert py.warmup == b.warmup == 300        # the CLI's default: one hold
-    assert py.metrics == cli.metrics
+    assert py.tracking == cli.tracking
+    # .metrics: the keys of `umodel simulate --json` (CONTRACT section 4)
+    keys = {"outputs", "inputs", "steps", "rmse", "relative_rmse", "iae", "ise",
+            "max_abs_error", "u_saturated_fraction", "diverged", "seconds"}
+    assert keys <= set(py.metrics) and py.metrics["outputs"] == 2 and py.metrics["steps"] == 700
+    assert {k: v for k, v in py.metrics.items() if k != "seconds"} == {
+        k: v for k, v in cli.summary().items() if k != "seconds"}
 
 
 def test_default_controller_overrides_are_checked_as_toml_keys():

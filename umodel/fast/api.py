@@ -552,7 +552,7 @@ def _result(plant, reference, steps, warmup, n_done, diverged_at, seconds, rec, 
         time=np.arange(n_done) * plant.dt, reference=ref, output=Y0[sl], measured=Y[sl],
         inputs=U[sl], model_output=YM[sl], target=E[sl], mu=MU[sl], eta=ETA[sl],
         yprime=YP[sl], parameters=None if TH is None else TH[sl],
-        regressors=None if PHI is None else PHI[sl], flags=flags, metrics=metrics,
+        regressors=None if PHI is None else PHI[sl], flags=flags, tracking=metrics,
         diverged=diverged_at >= 0, diverged_at=None if diverged_at < 0 else int(diverged_at),
         seconds=seconds, dt=plant.dt, output_names=plant.output_names_or_default(),
         input_names=plant.input_names_or_default(), info=controller.run_info())

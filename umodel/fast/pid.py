@@ -80,7 +80,7 @@ def simulate_pid_fast(plant, controller: PIDController, reference, noise=None, s
         time=np.arange(n) * plant.dt, reference=ref, output=Y0[sl], measured=Y[sl],
         inputs=U[sl], model_output=nan_p, target=nan_p.copy(), mu=nan_p.copy(),
         eta=np.full(n, np.nan), yprime=nan_p.copy(), parameters=None, regressors=None,
-        flags=flags, metrics=metrics, diverged=n < steps,
+        flags=flags, tracking=metrics, diverged=n < steps,
         diverged_at=n if n < steps else None, seconds=seconds, dt=plant.dt,
         output_names=plant.output_names_or_default(),
         input_names=plant.input_names_or_default(), steps_requested=steps)

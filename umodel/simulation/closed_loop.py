@@ -56,8 +56,9 @@ class SimulationResult:
     """``phi(t)``, the regressor built at ``t`` to predict ``y(t+1)``; None for PID."""
     flags: dict
     """Boolean arrays per sample: exciting, singular, unreachable, at_limit, rejected, updated."""
-    metrics: dict
-    """Tracking metrics (:func:`~umodel.simulation.metrics.tracking_metrics`)."""
+    tracking: dict
+    """Tracking metrics (:func:`~umodel.simulation.metrics.tracking_metrics`): ``rmse``,
+    ``relative_rmse``, ``iae``, ``ise``, ``max_abs_error``, ``u_saturated_fraction``."""
     diverged: bool
     diverged_at: int | None
     seconds: float
@@ -76,12 +77,19 @@ class SimulationResult:
     def steps(self) -> int:
         return len(self.time)
 
+    @property
+    def metrics(self) -> dict:
+        """The run's figures, the keys of ``umodel simulate --json`` (docs/contract.md
+        section 2): the tracking metrics, ``diverged``, ``seconds``, the counts and what
+        the controller's layers did (:meth:`summary`)."""
+        return self.summary()
+
     def summary(self) -> dict:
         """The JSON object of ``umodel simulate --json`` (docs/contract.md section 2)."""
         asked = self.steps if self.steps_requested is None else self.steps_requested
         out = {"outputs": int(self.output.shape[1]), "inputs": int(self.inputs.shape[1]),
                "steps": int(asked), "steps_run": int(self.steps)}
-        out.update(self.metrics)
+        out.update(self.tracking)
         out["diverged"] = bool(self.diverged)
         out["diverged_at"] = self.diverged_at
         out["singular_jacobian_steps"] = int(np.sum(self.flags.get("singular", 0)))
@@ -339,7 +347,7 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
         eta=ETA[sl], yprime=YP[sl],
         parameters=None if TH is None else TH[sl],
         regressors=None if PHI is None else PHI[sl],
-        flags={k: f[sl] for k, f in flags.items()}, metrics=metrics,
+        flags={k: f[sl] for k, f in flags.items()}, tracking=metrics,
         diverged=diverged_at is not None, diverged_at=diverged_at, seconds=seconds,
         dt=plant.dt, output_names=plant.output_names_or_default(),
         input_names=plant.input_names_or_default(), warmup=int(warmup), steps_requested=steps,
