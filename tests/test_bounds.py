@@ -335,7 +335,7 @@ def test_a_typo_of_a_required_key_is_named(run_cli, tmp_path):
     data = copy.deepcopy(HEAT)
     data["stpes"] = data.pop("steps")
     line = _refused(data, "steps", run_cli, tmp_path)
-    assert "missing required key (did you mean 'stpes'?)" in line
+    assert "missing required key ('stpes' is there: a misspelling of 'steps'?)" in line
 
 
 def test_an_unknown_key_gets_a_did_you_mean(run_cli, tmp_path):

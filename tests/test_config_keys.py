@@ -127,7 +127,8 @@ def test_a_typo_of_any_key_gets_a_did_you_mean(table, kind, keys, tmp_path):
         # an optional key: the typo is unknown; a required one: it is missing, and the
         # typo is what stands in its place
         assert (msg == f"{table}.{typo}: unknown key (did you mean {name!r}?)"
-                or msg == f"{table}.{name}: missing required key (did you mean {typo!r}?)"), msg
+                or msg == f"{table}.{name}: missing required key ({typo!r} is there: a "
+                          f"misspelling of {name!r}?)"), msg
 
 
 def test_a_library_parameter_error_is_named_for_its_key():

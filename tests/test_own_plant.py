@@ -809,7 +809,7 @@ def test_a_plant_whose_output_turns_nan_mid_run_is_named_as_the_reason(tmp_path,
     assert status == 1 and s["diverged"] and s["steps_run"] < 300
     # (a process that finds the kernels not yet compiled says so first, one line)
     lines = [ln for ln in err.strip().splitlines()
-             if not ln.startswith(("umodel simulate: compiling the controller kernels once",
+             if not ln.startswith(("umodel simulate: compiling ",
                                    "umodel simulate: waiting for another umodel process"))]
     assert len(err.strip().splitlines()) - len(lines) <= 1
     assert lines == [

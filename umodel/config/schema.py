@@ -38,6 +38,11 @@ def did_you_mean(word: str, candidates: Iterable[str]) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
+def numbers(n: int, what: str = "numbers") -> str:
+    """``"1 number"``, ``"3 numbers"`` (``what`` plural, its last letter dropped for 1)."""
+    return f"{n} {what[:-1] if n == 1 else what}"
+
+
 def check_depth(data: Any, path: str = "", limit: int = MAX_DEPTH) -> None:
     """Raise :class:`ConfigError` at the first value nested deeper than ``limit`` tables
     and lists (iteratively: a deep value cannot exhaust the interpreter's stack)."""
@@ -91,8 +96,10 @@ class Table:
             if default is _MISSING:
                 # a typo'd key is what is usually there instead: name it
                 spare = [k for k in self.data if k not in self._used]
-                raise ConfigError(join(self.path, key), "missing required key"
-                                  + did_you_mean(key, spare))
+                close = difflib.get_close_matches(str(key), [str(k) for k in spare], n=1,
+                                                  cutoff=0.75)
+                raise ConfigError(join(self.path, key), "missing required key" + (
+                    f" ({close[0]!r} is there: a misspelling of {key!r}?)" if close else ""))
             return default
         return self.data[key]
 
@@ -194,7 +201,7 @@ def _vector(v, path, length=None):
         raise ConfigError(path, f"expected a list of numbers, got {describe(v)}")
     out = np.array([_number(x, join(path, i)) for i, x in enumerate(v)], float)
     if length is not None and out.size != length:
-        raise ConfigError(path, f"expected a list of {length} numbers, got {out.size}")
+        raise ConfigError(path, f"expected a list of {numbers(length)}, got {out.size}")
     if out.size == 0:
         raise ConfigError(path, "expected a non-empty list of numbers")
     return out
@@ -240,7 +247,7 @@ def get_padded_rows(t: Table, key, rows: int, min_length: int = 1):
     vecs = [_vector(r, join(path, i)) for i, r in enumerate(v)]
     for i, r in enumerate(vecs):
         if r.size < min_length:
-            raise ConfigError(join(path, i), f"expected at least {min_length} numbers, got "
+            raise ConfigError(join(path, i), f"expected at least {numbers(min_length)}, got "
                                              f"{r.size}")
     out = np.zeros((rows, max(r.size for r in vecs)))
     for i, r in enumerate(vecs):

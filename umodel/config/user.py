@@ -45,7 +45,7 @@ from ..signals.references import from_table, multisine, sine
 from .fmu_plant import FMU_KEYS
 from .keys import key, read
 from .run import REFERENCE_MAKERS, config_dir, register_plant, register_reference
-from .schema import Table, describe
+from .schema import Table, describe, numbers
 
 __all__ = ["python_plant", "load_factory", "read_columns", "PYTHON_KEYS", "FILE_KEYS",
            "SINE_KEYS", "MULTISINE_KEYS"]
@@ -164,8 +164,8 @@ def check_plant(plant, key: str = "plant.factory") -> Plant:
         raise ConfigError(key, f"the plant failed at its initial state: "
                                f"{type(exc).__name__}: {exc}")
     if y.shape != (plant.p,) or not np.all(np.isfinite(y)):
-        raise ConfigError(key, f"the plant's output at its initial state must be {plant.p} "
-                               f"finite numbers, got {np.round(y, 6).tolist()}")
+        raise ConfigError(key, f"the plant's output at its initial state must be "
+                               f"{numbers(plant.p, 'finite numbers')}, got {np.round(y, 6).tolist()}")
     return plant
 
 
@@ -202,7 +202,7 @@ def python_plant(t: Table):
             for name, v in (("u_min", u_min), ("u_max", u_max)):
                 if v is not None:
                     if v.size != obj.m:
-                        raise ConfigError(t.key(name), f"expected a list of {obj.m} numbers "
+                        raise ConfigError(t.key(name), f"expected a list of {numbers(obj.m)} "
                                                        f"(the plant's inputs), got {v.size}")
                     object.__setattr__(obj, name, v)
             if dt is not None:
@@ -218,7 +218,7 @@ def python_plant(t: Table):
             t.raw("u_max")
         for name, v in (("u_min", u_min), ("u_max", u_max)):
             if v.size != obj.ninputs:
-                raise ConfigError(t.key(name), f"expected a list of {obj.ninputs} numbers "
+                raise ConfigError(t.key(name), f"expected a list of {numbers(obj.ninputs)} "
                                                f"(the system's inputs), got {v.size}")
         bad = np.flatnonzero(u_min >= u_max)
         if bad.size:

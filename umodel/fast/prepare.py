@@ -150,8 +150,10 @@ def _prepare(names, todo, notify, stream) -> float:
     about = max(sum(COMPILE_ESTIMATE_S.get(n, 10) for n in side),
                 sum(COMPILE_ESTIMATE_S.get(n, 10) for n in todo if n not in side))
     if notify:
-        notify(f"compiling the controller kernels once, about {about} s (cached for "
-               f"later runs)")
+        what = {("horizon_s",): "the receding horizon's kernel",
+                ("pid_loop",): "the PID loop's kernel"}.get(tuple(todo),
+                                                             "the controller kernels")
+        notify(f"compiling {what} once, about {about} s (cached for later runs)")
     ticker = _Ticker(stream, about) if notify and _isatty(stream) else None
     t0 = time.perf_counter()
     helper = _start_helper(side) if side else None
