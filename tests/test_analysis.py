@@ -258,3 +258,27 @@ def test_tracking_metrics_empty_window():
     m = tracking_metrics(np.ones((3, 2)), np.ones((3, 2)), np.zeros((3, 1)), np.array([-1.0]),
                          np.array([1.0]), warmup=5)
     assert m["rmse"] == [None, None] and m["u_saturated_fraction"] is None
+
+
+def test_the_tracking_figure_gives_inputs_of_different_ranges_an_axis_each(tmp_path):
+    """Inputs whose ranges lie far apart (a feed flow of 80-110 beside a coolant
+    temperature of 285-300) get an axis each; inputs of one range share one."""
+    import matplotlib.pyplot as plt
+    from umodel.analysis.figures import tracking_figure
+    t = np.arange(50.0)
+
+    def result(inputs):
+        n = len(t)
+        return SimpleNamespace(output=np.zeros((n, 2)), reference=np.zeros((n, 2)),
+                               inputs=inputs, time=t, dt=1.0, output_names=("a", "b"),
+                               input_names=("q", "Tc"), flags={}, diverged=False,
+                               diverged_at=None)
+
+    apart = np.column_stack([95 + 15 * np.sin(t), 292 + 7 * np.cos(t)])
+    fig = tracking_figure(result(apart), tmp_path / "apart.png")
+    assert len(fig.axes) == 4 and [ln.get_label() for ln in fig.axes[2].lines] == ["q"]
+    plt.close(fig)
+    together = np.column_stack([0.5 + 0.3 * np.sin(t), 0.4 + 0.2 * np.cos(t)])
+    fig = tracking_figure(result(together))
+    assert len(fig.axes) == 3 and len(fig.axes[2].lines) == 2
+    plt.close(fig)

@@ -30,9 +30,11 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    p = result.output.shape[1]
-    fig, axes = plt.subplots(p + 1, 1, figsize=(9, 2.1 * (p + 1) + 0.6), sharex=True,
-                             constrained_layout=True)
+    p, m = result.output.shape[1], result.inputs.shape[1]
+    n_in = m if _inputs_apart(result.inputs) else 1
+    fig, axes = plt.subplots(p + n_in, 1, figsize=(9, 2.1 * (p + n_in) + 0.6), sharex=True,
+                             constrained_layout=True, squeeze=False)
+    axes = axes[:, 0]
     t = result.time
     xlabel = "time (s)" if result.dt != 1.0 else "sample"
     for i in range(p):
@@ -44,10 +46,11 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
         ax.set_ylabel(f"{name}{units}")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8, ncol=2)
-    ax = axes[-1]
-    for j in range(result.inputs.shape[1]):
+    in_axes = axes[p:]
+    for j in range(m):
         name = result.input_names[j] if result.input_names else f"u{j + 1}"
-        ax.plot(t, result.inputs[:, j], lw=0.9, label=name)
+        in_axes[j % n_in].plot(t, result.inputs[:, j], lw=0.9, label=name,
+                               color=f"C{j}")
     exc = result.flags.get("exciting")
     if exc is not None and np.any(exc):
         # each run of excited samples: the first, from sample 0, is the start-up; the
@@ -81,13 +84,26 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
                          else " diverged", (t[da], 0.86),
                          xycoords=("data", "axes fraction"), fontsize=7, color="C3",
                          va="top")
-    ax.set_ylabel("input")
-    ax.set_xlabel(xlabel)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, ncol=max(1, result.inputs.shape[1]))
+    for ax in in_axes:
+        ax.set_ylabel("input")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8, ncol=max(1, m // n_in))
+    axes[-1].set_xlabel(xlabel)
     if title:
         fig.suptitle(title)
     if path is not None:
         fig.savefig(path, dpi=110)
         plt.close(fig)
     return fig
+
+
+def _inputs_apart(inputs) -> bool:
+    """Whether the inputs need an axis each: their ranges together span more than three
+    times the widest of them (a feed flow of 80-110 beside a coolant temperature of
+    285-300 would each look flat on a shared axis)."""
+    u = np.asarray(inputs, float)
+    if u.shape[1] < 2 or not np.all(np.isfinite(u)):
+        return False
+    lo, hi = u.min(axis=0), u.max(axis=0)
+    widest = float(np.max(hi - lo))
+    return float(hi.max() - lo.min()) > 3.0 * max(widest, 1e-12)
