@@ -56,6 +56,8 @@ def test_steps_hold_and_cycle():
     expected = np.array([levels[0]] * 3 + [levels[1]] * 3 + [levels[0]] * 3 + [levels[1]])
     np.testing.assert_array_equal(r, expected)
     np.testing.assert_array_equal(hold_levels([[5.0]], 4, 3), [[5.0]] * 3)
+    # one output: a flat list is one level per number, as `levels` in a run file
+    np.testing.assert_array_equal(steps([0.3, 0.6], 2, 5), [[0.3], [0.3], [0.6], [0.6], [0.3]])
 
 
 def test_random_steps_are_uniform_and_held():

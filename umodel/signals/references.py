@@ -22,7 +22,16 @@ def hold_levels(levels: np.ndarray, hold: int, n: int) -> np.ndarray:
 
 
 def steps(levels, hold: int, n: int) -> np.ndarray:
-    """Explicit levels, each held ``hold`` samples, repeated cyclically."""
+    """Explicit levels, each held ``hold`` samples, repeated cyclically: ``r`` of shape
+    ``(n, p)``.
+
+    ``levels`` is a list of levels, each a list of ``p`` numbers (``[[1.0, 0.8], [2.0,
+    1.7]]``), or, for one output, a list of numbers, one level each (``[0.3, 0.6]``), as
+    ``levels`` reads in a run file.
+    """
+    levels = np.asarray(levels, float)
+    if levels.ndim == 1:
+        levels = levels[:, None]
     return hold_levels(levels, hold, n)
 
 
