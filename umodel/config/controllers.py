@@ -99,7 +99,8 @@ def default_controller(plant, hold: int | None = None, seed: int = 0, reference=
         reference = np.asarray(reference, float)
         if reference.ndim == 1 and plant.p == 1:
             reference = reference[:, None]
-        if reference.ndim != 2 or reference.shape[1] != plant.p or not np.isfinite(reference).all():
+        if (reference.ndim != 2 or reference.shape[1] != plant.p
+                or not np.isfinite(reference).all()):
             raise ConfigError("reference", f"expected a finite array of shape (samples, "
                                            f"{plant.p}), got shape {reference.shape}")
     h = int(hold or 0)

@@ -31,11 +31,17 @@ MAX_MAGNITUDE = 1e100
 MAX_DEPTH = 16
 
 
-def did_you_mean(word: str, candidates: Iterable[str]) -> str:
-    """`` (did you mean 'steps'?)`` when a candidate is close to ``word``, else ``""``."""
+def closest(word: str, candidates: Iterable[str]) -> str | None:
+    """The candidate close enough to ``word`` to be a misspelling of it, or None."""
     close = difflib.get_close_matches(str(word), [str(c) for c in candidates], n=1,
                                       cutoff=0.75)
-    return f" (did you mean {close[0]!r}?)" if close else ""
+    return close[0] if close else None
+
+
+def did_you_mean(word: str, candidates: Iterable[str]) -> str:
+    """`` (did you mean 'steps'?)`` when a candidate is close to ``word``, else ``""``."""
+    close = closest(word, candidates)
+    return f" (did you mean {close!r}?)" if close else ""
 
 
 def numbers(n: int, what: str = "numbers") -> str:
@@ -96,10 +102,9 @@ class Table:
             if default is _MISSING:
                 # a typo'd key is what is usually there instead: name it
                 spare = [k for k in self.data if k not in self._used]
-                close = difflib.get_close_matches(str(key), [str(k) for k in spare], n=1,
-                                                  cutoff=0.75)
+                typo = closest(key, spare)
                 raise ConfigError(join(self.path, key), "missing required key" + (
-                    f" ({close[0]!r} is there: a misspelling of {key!r}?)" if close else ""))
+                    f" ({typo!r} is there: a misspelling of {key!r}?)" if typo else ""))
             return default
         return self.data[key]
 

@@ -165,7 +165,8 @@ def check_plant(plant, key: str = "plant.factory") -> Plant:
                                f"{type(exc).__name__}: {exc}")
     if y.shape != (plant.p,) or not np.all(np.isfinite(y)):
         raise ConfigError(key, f"the plant's output at its initial state must be "
-                               f"{numbers(plant.p, 'finite numbers')}, got {np.round(y, 6).tolist()}")
+                               f"{numbers(plant.p, 'finite numbers')}, got "
+                               f"{np.round(y, 6).tolist()}")
     return plant
 
 
