@@ -42,7 +42,7 @@ def test_default_controller_is_the_cli_controller():
     np.testing.assert_array_equal(py.inputs, cli.inputs)
     assert py.warmup == b.warmup == 300        # the CLI's default: one hold
     assert py.tracking == cli.tracking
-    # .metrics: the keys of `umodel simulate --json` (CONTRACT section 4)
+    # .metrics: the keys of `umodel simulate --json` (CONTRACT sections 2 and 4)
     keys = {"outputs", "inputs", "steps", "rmse", "relative_rmse", "iae", "ise",
             "max_abs_error", "u_saturated_fraction", "diverged", "seconds"}
     assert keys <= set(py.metrics) and py.metrics["outputs"] == 2 and py.metrics["steps"] == 700
@@ -528,7 +528,7 @@ def test_from_python_the_pid_baseline_of_an_integrating_plant_takes_the_referenc
     plant = my_tank_plants.make_integrating()
     with pytest.raises(UnreachableError, match=r"reference=r"):
         umodel.default_controller(plant, type="pid")
-    with pytest.raises(umodel.errors.ConfigError, match="reference"):
+    with pytest.raises(umodel.errors.DimensionError, match="reference"):
         umodel.default_controller(plant, type="pid", reference=np.full((240, 2), 1.5))
     cfg = _write(user_dir, """
         steps = 240
@@ -896,3 +896,18 @@ def test_a_one_output_plant_may_give_its_output_as_a_number(user_dir, run_cli, e
     code, out, err = run_cli("simulate", cfg, "--engine", engine)
     assert code == 0, err
     assert out.startswith("plant Scalar (1 output, 1 input), U-model IMC")
+
+
+def test_the_compiled_engine_from_python_takes_umodel_simulate_s_defaults():
+    """``umodel.engine.simulate`` with no ``warmup`` leaves out one hold of the reference,
+    as ``umodel.simulate`` does, and computes the same figures (docs/api.md)."""
+    from umodel import engine
+    tank = FunctionPlant(lambda h, q: (q - 0.5 * np.sqrt(np.maximum(h, 0))) / 2,
+                         lambda h: h, x0=[0.04], u_min=[0.0], u_max=[1.0], dt=1.0,
+                         continuous=True)
+    levels = [tank.steady_state([q]) for q in (0.6, 0.3, 0.8)]
+    r = umodel.signals.steps(levels, 150, 601)
+    py = umodel.simulate(tank, umodel.default_controller(tank, hold=150, seed=0), r)
+    fast = engine.simulate(tank, umodel.default_controller(tank, hold=150, seed=0), r)
+    assert py.warmup == fast.warmup == 150
+    np.testing.assert_allclose(fast.tracking["rmse"], py.tracking["rmse"], rtol=1e-9)

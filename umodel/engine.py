@@ -117,9 +117,14 @@ def _plan_objects(plant, controller, engine: str) -> Plan:
     return Plan("python", why)
 
 
-def simulate(plant, controller, reference, noise=None, steps=None, warmup: int = 0,
+def simulate(plant, controller, reference, noise=None, steps=None, warmup: int | None = None,
              record_parameters: bool = True, engine: str = "auto", notify: Notify = None):
-    """:func:`umodel.simulation.simulate` on the engine ``engine`` (see the module doc)."""
+    """:func:`umodel.simulation.simulate` on the engine ``engine`` (see the module doc),
+    with the same defaults (``warmup`` None: one hold of the reference,
+    :func:`~umodel.simulation.closed_loop.default_warmup`)."""
+    if warmup is None:
+        from .simulation.closed_loop import default_warmup, run_reference
+        warmup = default_warmup(*run_reference(reference, plant, steps), controller)
     plan = _plan_objects(plant, controller, engine)
     if plan.kind == "python":
         if plan.reason and notify:

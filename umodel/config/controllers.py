@@ -63,7 +63,8 @@ def default_controller(plant, hold: int | None = None, seed: int = 0, reference=
     reference : array (samples, outputs), optional
         The run's reference. Only ``type="pid"`` reads it, and only for a plant without
         steady states to step between (an integrating plant): its PID is then tuned on
-        the reference's first samples, as ``umodel simulate`` tunes it.
+        the reference's first samples, as ``umodel simulate`` tunes it when ``hold`` is
+        the reference's hold.
     **overrides
         Keys of the ``[controller]`` table (docs/contract.md), checked the same way:
         ``estimator="nlms"``, ``learning_rate=0.5``, ``degree=2``, ``type="pid"``, ...
@@ -96,13 +97,8 @@ def default_controller(plant, hold: int | None = None, seed: int = 0, reference=
     else:
         spec = {"type": "umodel-imc", "imc": default_imc(plant)}
     if reference is not None:
-        reference = np.asarray(reference, float)
-        if reference.ndim == 1 and plant.p == 1:
-            reference = reference[:, None]
-        if (reference.ndim != 2 or reference.shape[1] != plant.p
-                or not np.isfinite(reference).all()):
-            raise ConfigError("reference", f"expected a finite array of shape (samples, "
-                                           f"{plant.p}), got shape {reference.shape}")
+        from ..simulation.closed_loop import as_reference
+        reference = as_reference(reference, plant)
     h = int(hold or 0)
     warmup = h
     controller, _ = make_controller(spec, plant, h, controller_rng(int(seed)), reference,

@@ -17,7 +17,7 @@ from ..errors import DimensionError, DivergenceError, UModelError
 from ..plants.base import checked_output, checked_plant
 from .metrics import tracking_metrics
 
-__all__ = ["SimulationResult", "simulate", "default_warmup", "as_reference",
+__all__ = ["SimulationResult", "simulate", "default_warmup", "as_reference", "run_reference",
            "DIVERGENCE_FACTOR"]
 
 # DIVERGENCE_FACTOR (umodel.control.imc): a run is declared diverged when
@@ -178,6 +178,18 @@ def as_reference(reference, plant, steps: int | None = None) -> np.ndarray:
     return r
 
 
+def run_reference(reference, plant, steps: int | None = None) -> tuple[np.ndarray, int]:
+    """The run's ``r(0..steps)`` (:func:`as_reference`, a shorter array holding its last
+    row) and ``steps`` (default ``len(reference) - 1``)."""
+    reference = as_reference(reference, plant, steps)
+    steps = len(reference) - 1 if steps is None else int(steps)
+    if steps < 1:
+        raise DimensionError("reference: expected at least 2 samples (r(0) and r(1))")
+    if reference.shape[0] < steps + 1:
+        reference = np.vstack([reference, reference[-1:].repeat(steps + 1 - len(reference), 0)])
+    return reference, steps
+
+
 def default_warmup(reference: np.ndarray, steps: int, controller=None) -> int:
     """The metrics' warm-up when none is given: what ``umodel simulate`` uses.
 
@@ -253,12 +265,7 @@ def simulate(plant, controller, reference, noise: np.ndarray | None = None,
     if steps is not None and (isinstance(steps, bool) or int(steps) != steps or steps < 1):
         raise DimensionError(f"steps: expected an integer >= 1, got {steps!r}")
     checked_plant(plant)
-    reference = as_reference(reference, plant, steps)
-    steps = len(reference) - 1 if steps is None else int(steps)
-    if steps < 1:
-        raise DimensionError("reference: expected at least 2 samples (r(0) and r(1))")
-    if reference.shape[0] < steps + 1:
-        reference = np.vstack([reference, reference[-1:].repeat(steps + 1 - len(reference), 0)])
+    reference, steps = run_reference(reference, plant, steps)
     p, m = plant.p, plant.m
     u_lo, u_hi = plant.u_min, plant.u_max
     if warmup is None:
