@@ -174,8 +174,9 @@ def evaluate(expr: str, data, tables: list[dict]):
         j = col if isinstance(col, int) else heads.index(norm_cell(col))
         k = None if where is None else (where if isinstance(where, int)
                                         else heads.index(norm_cell(where)))
-        # a cell without a number ("-": not computed) reads NaN and keeps its row's place
-        return [float(m.group(0).replace(",", "")) if (m := NUMBER.search(r[j])) else math.nan
+        # a cell without a number ("-": not computed) reads None and keeps its row's
+        # place: median skips it, and arithmetic, max and min on it fail loudly
+        return [float(m.group(0).replace(",", "")) if (m := NUMBER.search(r[j])) else None
                 for r in t["rows"] if k is None or norm_cell(r[k]) == norm_cell(str(equals))]
 
     def ev(n, local=None):

@@ -145,7 +145,11 @@ def test_filtered_list_reads():
 
 
 def test_column_keeps_the_place_of_a_cell_without_a_number():
-    # a "-" cell (not computed) reads NaN, so index k still names the k-th row
-    tables = cd.md_tables("| plant | a |\n|---|---|\n| p | 0.5 (2.0x) |\n| p | - |\n| p | 0.25 |\n")
-    values = cd.evaluate('column(0, "a", "plant", "p")', None, tables)
-    assert values[0] == 0.5 and values[2] == 0.25 and values[1] != values[1]
+    # a "-" cell (not computed) reads None, so index k still names the k-th row; the
+    # median leaves it out, and max() over it fails instead of guessing
+    tables = cd.md_tables("| plant | a |\n|---|---|\n| p | 0.5 (2.0x) |\n| p | - |\n"
+                          "| p | 0.25 |\n")
+    assert cd.evaluate('column(0, "a", "plant", "p")', None, tables) == [0.5, None, 0.25]
+    assert cd.evaluate('median(column(0, "a"))', None, tables) == 0.375
+    with pytest.raises(TypeError):
+        cd.evaluate('max(column(0, "a"))', None, tables)
