@@ -7,7 +7,7 @@ turns :class:`ConfigError` into exit status 2 and the others into exit status 1.
 from __future__ import annotations
 
 __all__ = ["UModelError", "ConfigError", "ParameterError", "DimensionError",
-           "ConvergenceError", "DivergenceError", "UnreachableError"]
+           "ConvergenceError", "DivergenceError", "UnreachableError", "numbers"]
 
 
 class UModelError(Exception):
@@ -63,3 +63,9 @@ class DivergenceError(UModelError, RuntimeError):
 
 class UnreachableError(UModelError, ValueError):
     """A requested target cannot be reached inside the plant's limits."""
+
+
+def numbers(n: int, what: str = "numbers") -> str:
+    """A count for a message: ``"1 number"``, ``"3 numbers"`` (``what`` is plural; its
+    last letter is dropped for one)."""
+    return f"{n} {what[:-1] if n == 1 else what}"

@@ -84,8 +84,9 @@ def tracking_figure(result, path: str | Path | None = None, title: str | None = 
                          else " diverged", (t[da], 0.86),
                          xycoords=("data", "axes fraction"), fontsize=7, color="C3",
                          va="top")
-    for ax in in_axes:
-        ax.set_ylabel("input")
+    for j, ax in enumerate(in_axes):
+        name = result.input_names[j] if result.input_names else f"u{j + 1}"
+        ax.set_ylabel("input" if n_in == 1 else name)
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8, ncol=max(1, m // n_in))
     axes[-1].set_xlabel(xlabel)

@@ -13,7 +13,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, numbers
 
 __all__ = ["Table", "join", "get_int", "get_float", "get_str", "get_bool",
            "get_vector", "get_matrix", "get_matrix_list", "get_table", "describe",
@@ -42,11 +42,6 @@ def did_you_mean(word: str, candidates: Iterable[str]) -> str:
     """`` (did you mean 'steps'?)`` when a candidate is close to ``word``, else ``""``."""
     close = closest(word, candidates)
     return f" (did you mean {close!r}?)" if close else ""
-
-
-def numbers(n: int, what: str = "numbers") -> str:
-    """``"1 number"``, ``"3 numbers"`` (``what`` plural, its last letter dropped for 1)."""
-    return f"{n} {what[:-1] if n == 1 else what}"
 
 
 def check_depth(data: Any, path: str = "", limit: int = MAX_DEPTH) -> None:

@@ -39,13 +39,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError, DimensionError, UModelError
+from ..errors import ConfigError, DimensionError, UModelError, numbers
 from ..plants.base import Plant
 from ..signals.references import from_table, multisine, sine
 from .fmu_plant import FMU_KEYS
 from .keys import key, read
 from .run import REFERENCE_MAKERS, config_dir, register_plant, register_reference
-from .schema import Table, describe, numbers
+from .schema import Table, describe
 
 __all__ = ["python_plant", "load_factory", "read_columns", "PYTHON_KEYS", "FILE_KEYS",
            "SINE_KEYS", "MULTISINE_KEYS"]

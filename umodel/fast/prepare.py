@@ -3,7 +3,8 @@
 Each entry point has one explicit signature (the array types every caller in umodel
 passes), so :func:`prepare` knows before compiling whether numba's disk cache holds it
 (:func:`is_cached`). A kernel that must be compiled is announced with one line,
-"compiling the controller kernels once, about N s", and, on a terminal, an elapsed-time
+"compiling the controller kernels once, about N s" (the receding horizon's kernel or the
+PID loop's, compiled alone, are named as such), and, on a terminal, an elapsed-time
 counter until it is done; a cached start prints nothing.
 """
 
@@ -125,7 +126,8 @@ def prepare(names, notify=None, stream=None) -> float:
     """Compile or load the entry points ``names``; returns the seconds spent compiling.
 
     When one of them is not in the disk cache, ``notify`` (if given) gets the line
-    "compiling the controller kernels once, about N s", and a terminal ``stream``
+    "compiling the controller kernels once, about N s" (or the horizon's or the PID
+    loop's kernel, when that is all there is to compile), and a terminal ``stream``
     (stderr by default) shows the seconds elapsed until it is done. The compile holds
     :func:`compile_lock`: a process that finds another compiling waits (and says so),
     then loads what that one compiled.

@@ -34,7 +34,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from ..errors import ParameterError, UModelError
+from ..errors import ParameterError, UModelError, numbers
 from .base import Plant
 
 __all__ = ["FMUPlant", "FMUInstance", "FMUError"]
@@ -422,9 +422,9 @@ def _limit(value, key: str, m: int) -> np.ndarray:
     try:
         a = np.asarray(value, float).reshape(-1)
     except (TypeError, ValueError):
-        raise ParameterError(key, f"expected {m} numbers, got {value!r}") from None
+        raise ParameterError(key, f"expected {numbers(m)}, got {value!r}") from None
     if a.size != m:
-        raise ParameterError(key, f"expected {m} numbers (one per input), got {a.size}")
+        raise ParameterError(key, f"expected {numbers(m)} (one per input), got {a.size}")
     if not np.all(np.isfinite(a)):
         raise ParameterError(key, "expected finite numbers")
     return a

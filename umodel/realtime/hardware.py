@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError, UModelError
+from ..errors import ConfigError, UModelError, numbers
 
 __all__ = ["HardwareSpec", "Reading", "HardwareInterface", "HardwareError", "Clock",
            "RealClock", "VirtualClock", "spec_of_plant", "tighten_timer_slack",
@@ -65,7 +65,7 @@ class HardwareSpec:
         for name in ("u_min", "u_max", "safe_input"):
             v = np.asarray(getattr(self, name), float).reshape(-1)
             if v.shape != (self.n_inputs,):
-                raise ConfigError(f"hardware.{name}", f"expected {self.n_inputs} values, "
+                raise ConfigError(f"hardware.{name}", f"expected {numbers(self.n_inputs, 'values')}, "
                                                       f"got {v.size}")
             if not np.all(np.isfinite(v)):
                 raise ConfigError(f"hardware.{name}", "expected finite values")
