@@ -32,13 +32,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tempfile
-import textwrap
 from pathlib import Path
 
 import numpy as np
 
 import umodel
+from plant_runs import run_all, write_run
 
 
 class PH(umodel.Plant):
@@ -175,21 +174,8 @@ def run_file(folder: Path, case: str, seed: int, controller: str) -> Path:
     plant = globals()[factory]()
     levels = (LEVEL_LEVELS if inputs is None else
               [round(float(plant.steady_state(np.array([u]))[0]), 6) for u in inputs])
-    body = textwrap.dedent(f"""\
-        steps = {steps}
-        seed = {seed}
-        [plant]
-        type = "python"
-        factory = "held_plants:{factory}"
-        noise_snr_db = 30
-        [reference]
-        type = "steps"
-        levels = {levels}
-        hold = {hold}
-        """) + (f"[controller]\n{controller}\n" if controller else "")
-    path = folder / f"{case}-{seed}-{len(controller)}.toml"
-    path.write_text(body)
-    return path
+    return write_run(folder, "held_plants", factory, levels, hold, steps, 30, seed,
+                     controller)
 
 
 def main(argv=None):
@@ -201,20 +187,8 @@ def main(argv=None):
     for c in cases:
         if c not in CASES:
             sys.exit(f"unknown plant {c!r}; choose from {', '.join(CASES)}")
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from umodel.config import load_config
-    from umodel.engine import run
-    rows = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for c in cases:
-            for s in range(a.seeds):
-                for name, table in COLUMNS:
-                    cfg = load_config(run_file(Path(tmp), c, s, table))
-                    summary = run(cfg, "auto", False).summary()
-                    rows[c, s, name] = (max(summary["relative_rmse"]),
-                                        summary.get("handover_at"))
-                    print(f"{c} seed {s} {name}: {rows[c, s, name][0]:.3f}",
-                          file=sys.stderr, flush=True)
+    runs = run_all(cases, a.seeds, COLUMNS, run_file)
+    rows = {k: (max(s["relative_rmse"]), s.get("handover_at")) for k, s in runs.items()}
     names = [n for n, _ in COLUMNS]
     print("| plant | seed | " + " | ".join(names) + " |")
     print("|---|---:|" + "---:|" * len(names))

@@ -47,13 +47,12 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import tempfile
-import textwrap
 from pathlib import Path
 
 import numpy as np
 
 import umodel
+from plant_runs import run_all, write_run
 
 
 class _RK4(umodel.Plant):
@@ -238,21 +237,8 @@ def run_file(folder: Path, case: str, seed: int, controller: str) -> Path:
     plant = globals()[factory]()
     levels = [[round(float(v), 6) for v in plant.steady_state(np.array(u, float))]
               for u in inputs]
-    body = textwrap.dedent(f"""\
-        steps = {steps}
-        seed = {seed}
-        [plant]
-        type = "python"
-        factory = "user_plants:{factory}"
-        noise_snr_db = {snr}
-        [reference]
-        type = "steps"
-        levels = {levels}
-        hold = {hold}
-        """) + (f"[controller]\n{controller}\n" if controller else "")
-    path = folder / f"{case}-{seed}-{len(controller)}.toml"
-    path.write_text(body)
-    return path
+    return write_run(folder, "user_plants", factory, levels, hold, steps, snr, seed,
+                     controller)
 
 
 def main(argv=None):
@@ -264,23 +250,9 @@ def main(argv=None):
     for c in cases:
         if c not in CASES:
             sys.exit(f"unknown plant {c!r}; choose from {', '.join(CASES)}")
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from umodel.config import load_config
-    from umodel.engine import run
-    rows = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for c in cases:
-            for s in range(a.seeds):
-                for name, table in COLUMNS:
-                    cfg = load_config(run_file(Path(tmp), c, s, table))
-                    res = run(cfg, "auto", False)
-                    summary = res.summary()
-                    rows[c, s, name] = (max(summary["relative_rmse"]),
-                                        summary.get("handover_at"),
-                                        summary["u_saturated_fraction"],
-                                        summary["unreachable_steps"] / summary["steps"])
-                    print(f"{c} seed {s} {name}: {rows[c, s, name][0]:.3f}",
-                          file=sys.stderr, flush=True)
+    runs = run_all(cases, a.seeds, COLUMNS, run_file)
+    rows = {k: (max(s["relative_rmse"]), s.get("handover_at"), s["u_saturated_fraction"],
+                s["unreachable_steps"] / s["steps"]) for k, s in runs.items()}
     names = [n for n, _ in COLUMNS]
     print("| plant | seed | " + " | ".join(names) + " | " +
           " | ".join(f"on a limit, {n}" for n in names) + " | out of reach, default |")

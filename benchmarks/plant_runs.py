@@ -1,0 +1,51 @@
+"""The runs of the benchmarks whose plants a user would bring (``held_plants.py``,
+``user_plants.py``): a run file per plant, seed and controller, run as ``umodel
+simulate`` runs it."""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import textwrap
+from pathlib import Path
+
+
+def write_run(folder: Path, module: str, factory: str, levels, hold: int, steps: int,
+              snr: float, seed: int, controller: str) -> Path:
+    """A run file: ``[plant] type = "python"`` with ``module:factory``, steps between
+    ``levels``, ``snr`` dB of output noise, ``controller`` the body of a
+    ``[controller]`` table (empty: none, the default controller)."""
+    body = textwrap.dedent(f"""\
+        steps = {steps}
+        seed = {seed}
+        [plant]
+        type = "python"
+        factory = "{module}:{factory}"
+        noise_snr_db = {snr}
+        [reference]
+        type = "steps"
+        levels = {levels}
+        hold = {hold}
+        """) + (f"[controller]\n{controller}\n" if controller else "")
+    path = folder / f"{factory}-{seed}-{len(list(folder.iterdir()))}.toml"   # one per run
+    path.write_text(body)
+    return path
+
+
+def run_all(cases, seeds: int, columns, write) -> dict:
+    """``{(case, seed, column): summary}`` of every run, on the compiled engine;
+    ``write(folder, case, seed, controller)`` writes a run's file, ``columns`` are
+    ``(name, controller)`` pairs. Each run's relative RMSE goes to stderr as it ends."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from umodel.config import load_config
+    from umodel.engine import run
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for c in cases:
+            for s in range(seeds):
+                for name, table in columns:
+                    cfg = load_config(write(Path(tmp), c, s, table))
+                    out[c, s, name] = summary = run(cfg, "auto", False).summary()
+                    print(f"{c} seed {s} {name}: {max(summary['relative_rmse']):.3f}",
+                          file=sys.stderr, flush=True)
+    return out
