@@ -35,11 +35,14 @@ The plants:
                reference's mean square, and a temperature near 315 K at 20 dB would be
                a noise of 31.6 K on steps of at most 10.5 K
 
-Columns: ``default`` (no ``[controller]`` table) and ``pid`` (``type = "pid"``, the tuned
-baseline). Each cell is the run's relative RMSE (the larger over the outputs) and, after
+Columns: ``default`` (no ``[controller]`` table), ``pid`` (``type = "pid"``, the tuned
+baseline) and ``horizon`` (``horizon = 30``, ``move_weight = 1.0``: the receding horizon
+from the first closed-loop sample, its input moves weighted as much as its errors, H1 of
+umodel/control/horizon.py). Each cell is the run's relative RMSE (the larger over the outputs) and, after
 ``h``, the sample of the supervisor's hand-over to the receding horizon; then the share
 of samples with an input on a limit (``u_saturated_fraction``), and the share whose
-one-step target the default's inverse held out of reach (``unreachable_steps``).
+one-step target the default's inverse held out of reach (``unreachable_steps``); last,
+per U-model column, the runs and the plant medians on which it is ahead of the PID.
 """
 
 from __future__ import annotations
@@ -229,7 +232,8 @@ CASES = {
     "lv": ("make_lv", [[0.3, 0.3], [0.0, -0.3], [-0.4, -0.2], [0.5, -0.5]], 150, 1200, 20),
     "cstr": ("make_cstr", [[90, 290], [100, 298], [85, 294], [105, 288]], 150, 1200, 40),
 }
-COLUMNS = (("default", ""), ("pid", 'type = "pid"'))
+COLUMNS = (("default", ""), ("pid", 'type = "pid"'),
+           ("horizon", "horizon = 30\nmove_weight = 1.0"))
 
 
 def run_file(folder: Path, case: str, seed: int, controller: str) -> Path:
@@ -268,16 +272,21 @@ def main(argv=None):
             print(f"| {c} | {s} | " + " | ".join(cells + sat) + " |")
     print("\n| plant | " + " | ".join(f"median {n}" for n in names) + " |")
     print("|---|" + "---:|" * len(names))
-    ahead_runs = ahead_plants = 0
     for c in cases:
         med = [np.median([rows[c, s, n][0] for s in range(a.seeds)]) for n in names]
         print(f"| {c} | " + " | ".join(f"{v:.3f}" for v in med) + " |")
-        ahead_plants += int(med[0] < med[1])
-        ahead_runs += sum(rows[c, s, "default"][0] < rows[c, s, "pid"][0]
-                          for s in range(a.seeds))
     print("\n| controller | runs ahead of the PID | runs | plant medians ahead | plants |")
     print("|---|---:|---:|---:|---:|")
-    print(f"| default | {ahead_runs} | {len(cases) * a.seeds} | {ahead_plants} | {len(cases)} |")
+    for n in names:
+        if n == "pid":
+            continue
+        runs_ahead = sum(rows[c, s, n][0] < rows[c, s, "pid"][0]
+                         for c in cases for s in range(a.seeds))
+        plants_ahead = sum(np.median([rows[c, s, n][0] for s in range(a.seeds)])
+                           < np.median([rows[c, s, "pid"][0] for s in range(a.seeds)])
+                           for c in cases)
+        print(f"| {n} | {runs_ahead} | {len(cases) * a.seeds} | {plants_ahead} | "
+              f"{len(cases)} |")
 
 
 if __name__ == "__main__":
