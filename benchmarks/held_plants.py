@@ -30,14 +30,12 @@ is the run's relative RMSE (one output) and, after ``h``, the sample of the hand
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
 import umodel
-from plant_runs import run_all, write_run
+from plant_runs import parse_args, print_medians, run_all, write_run
 
 
 class PH(umodel.Plant):
@@ -179,31 +177,20 @@ def run_file(folder: Path, case: str, seed: int, controller: str) -> Path:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--plants", default=",".join(CASES))
-    a = ap.parse_args(argv)
-    cases = a.plants.split(",")
-    for c in cases:
-        if c not in CASES:
-            sys.exit(f"unknown plant {c!r}; choose from {', '.join(CASES)}")
-    runs = run_all(cases, a.seeds, COLUMNS, run_file)
+    cases, seeds = parse_args(argv, __doc__, CASES)
+    runs = run_all(cases, seeds, COLUMNS, run_file)
     rows = {k: (max(s["relative_rmse"]), s.get("handover_at")) for k, s in runs.items()}
     names = [n for n, _ in COLUMNS]
     print("| plant | seed | " + " | ".join(names) + " |")
     print("|---|---:|" + "---:|" * len(names))
     for c in cases:
-        for s in range(a.seeds):
+        for s in range(seeds):
             cells = []
             for n in names:
                 v, at = rows[c, s, n]
                 cells.append(f"{v:.3f}" + ("" if at is None else f" h{at}"))
             print(f"| {c} | {s} | " + " | ".join(cells) + " |")
-    print("\n| plant | " + " | ".join(f"median {n}" for n in names) + " |")
-    print("|---|" + "---:|" * len(names))
-    for c in cases:
-        med = [np.median([rows[c, s, n][0] for s in range(a.seeds)]) for n in names]
-        print(f"| {c} | " + " | ".join(f"{v:.3f}" for v in med) + " |")
+    print_medians(rows, cases, seeds, names)
 
 
 if __name__ == "__main__":

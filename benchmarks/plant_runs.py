@@ -4,10 +4,13 @@ simulate`` runs it."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 import tempfile
 import textwrap
 from pathlib import Path
+
+import numpy as np
 
 
 def write_run(folder: Path, module: str, factory: str, levels, hold: int, steps: int,
@@ -49,3 +52,27 @@ def run_all(cases, seeds: int, columns, write) -> dict:
                     print(f"{c} seed {s} {name}: {max(summary['relative_rmse']):.3f}",
                           file=sys.stderr, flush=True)
     return out
+
+
+def parse_args(argv, doc: str, cases) -> tuple[list[str], int]:
+    """``--plants`` (of ``cases``) and ``--seeds`` of a benchmark whose docstring is
+    ``doc``."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--plants", default=",".join(cases))
+    a = ap.parse_args(argv)
+    chosen = a.plants.split(",")
+    for c in chosen:
+        if c not in cases:
+            sys.exit(f"unknown plant {c!r}; choose from {', '.join(cases)}")
+    return chosen, a.seeds
+
+
+def print_medians(rows, cases, seeds: int, names) -> None:
+    """The table of each plant's median over the seeds, per column; ``rows[case, seed,
+    name][0]`` is a run's figure."""
+    print("\n| plant | " + " | ".join(f"median {n}" for n in names) + " |")
+    print("|---|" + "---:|" * len(names))
+    for c in cases:
+        med = [np.median([rows[c, s, n][0] for s in range(seeds)]) for n in names]
+        print(f"| {c} | " + " | ".join(f"{v:.3f}" for v in med) + " |")

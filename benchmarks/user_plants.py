@@ -47,15 +47,13 @@ per U-model column, the runs and the plant medians on which it is ahead of the P
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 
 import umodel
-from plant_runs import run_all, write_run
+from plant_runs import parse_args, print_medians, run_all, write_run
 
 
 class _RK4(umodel.Plant):
@@ -246,15 +244,8 @@ def run_file(folder: Path, case: str, seed: int, controller: str) -> Path:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--plants", default=",".join(CASES))
-    a = ap.parse_args(argv)
-    cases = a.plants.split(",")
-    for c in cases:
-        if c not in CASES:
-            sys.exit(f"unknown plant {c!r}; choose from {', '.join(CASES)}")
-    runs = run_all(cases, a.seeds, COLUMNS, run_file)
+    cases, seeds = parse_args(argv, __doc__, CASES)
+    runs = run_all(cases, seeds, COLUMNS, run_file)
     rows = {k: (max(s["relative_rmse"]), s.get("handover_at"), s["u_saturated_fraction"],
                 s["unreachable_steps"] / s["steps"]) for k, s in runs.items()}
     names = [n for n, _ in COLUMNS]
@@ -262,7 +253,7 @@ def main(argv=None):
           " | ".join(f"on a limit, {n}" for n in names) + " | out of reach, default |")
     print("|---|---:|" + "---:|" * (2 * len(names) + 1))
     for c in cases:
-        for s in range(a.seeds):
+        for s in range(seeds):
             cells, sat = [], []
             for n in names:
                 v, at, f, _ = rows[c, s, n]
@@ -270,22 +261,18 @@ def main(argv=None):
                 sat.append(f"{100 * f:.0f}%")
             sat.append(f"{100 * rows[c, s, 'default'][3]:.0f}%")
             print(f"| {c} | {s} | " + " | ".join(cells + sat) + " |")
-    print("\n| plant | " + " | ".join(f"median {n}" for n in names) + " |")
-    print("|---|" + "---:|" * len(names))
-    for c in cases:
-        med = [np.median([rows[c, s, n][0] for s in range(a.seeds)]) for n in names]
-        print(f"| {c} | " + " | ".join(f"{v:.3f}" for v in med) + " |")
+    print_medians(rows, cases, seeds, names)
     print("\n| controller | runs ahead of the PID | runs | plant medians ahead | plants |")
     print("|---|---:|---:|---:|---:|")
     for n in names:
         if n == "pid":
             continue
         runs_ahead = sum(rows[c, s, n][0] < rows[c, s, "pid"][0]
-                         for c in cases for s in range(a.seeds))
-        plants_ahead = sum(np.median([rows[c, s, n][0] for s in range(a.seeds)])
-                           < np.median([rows[c, s, "pid"][0] for s in range(a.seeds)])
+                         for c in cases for s in range(seeds))
+        plants_ahead = sum(np.median([rows[c, s, n][0] for s in range(seeds)])
+                           < np.median([rows[c, s, "pid"][0] for s in range(seeds)])
                            for c in cases)
-        print(f"| {n} | {runs_ahead} | {len(cases) * a.seeds} | {plants_ahead} | "
+        print(f"| {n} | {runs_ahead} | {len(cases) * seeds} | {plants_ahead} | "
               f"{len(cases)} |")
 
 
