@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import umodel
-from plant_runs import parse_args, print_medians, run_all, write_run
+from plant_runs import parse_args, print_medians, rk4, run_all, write_run
 
 
 class PH(umodel.Plant):
@@ -67,14 +67,9 @@ class PH(umodel.Plant):
         return np.array([q * (feed[k] - x[k]) / self.volume for k in (0, 1)])
 
     def step(self, state, u):
-        h, x, q3 = self.dt / self.substeps, np.array(state, float), float(u[0])
-        for _ in range(self.substeps):                   # RK4, the input held
-            k1 = self._rhs(x, q3)
-            k2 = self._rhs(x + 0.5 * h * k1, q3)
-            k3 = self._rhs(x + 0.5 * h * k2, q3)
-            k4 = self._rhs(x + h * k3, q3)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return x
+        q3 = float(u[0])
+        return rk4(lambda x: self._rhs(x, q3), np.array(state, float),
+                   self.dt / self.substeps, self.substeps)
 
     def output(self, state):
         wa, wb = float(state[0]), float(state[1])

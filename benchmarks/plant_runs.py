@@ -13,6 +13,21 @@ from pathlib import Path
 import numpy as np
 
 
+def rk4(f, x, h: float, substeps: int, post=None):
+    """``x`` after ``substeps`` RK4 steps of ``h`` on ``dx/dt = f(x)`` (the input held,
+    inside ``f``); ``post(x)``, if given, after each step (a level clipped to its
+    tank)."""
+    for _ in range(substeps):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if post is not None:
+            x = post(x)
+    return x
+
+
 def write_run(folder: Path, module: str, factory: str, levels, hold: int, steps: int,
               snr: float, seed: int, controller: str) -> Path:
     """A run file: ``[plant] type = "python"`` with ``module:factory``, steps between

@@ -53,7 +53,7 @@ from pathlib import Path
 import numpy as np
 
 import umodel
-from plant_runs import parse_args, print_medians, run_all, write_run
+from plant_runs import parse_args, print_medians, rk4, run_all, write_run
 
 
 class _RK4(umodel.Plant):
@@ -73,15 +73,9 @@ class _RK4(umodel.Plant):
         return np.array(self.x0, float)
 
     def step(self, state, u):
-        h = self.dt / self.substeps
-        x, u = np.array(state, float), np.asarray(u, float)
-        for _ in range(self.substeps):
-            k1 = self.rhs(x, u)
-            k2 = self.rhs(x + 0.5 * h * k1, u)
-            k3 = self.rhs(x + 0.5 * h * k2, u)
-            k4 = self.rhs(x + h * k3, u)
-            x = self.post(x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4))
-        return x
+        u = np.asarray(u, float)
+        return rk4(lambda x: self.rhs(x, u), np.array(state, float),
+                   self.dt / self.substeps, self.substeps, self.post)
 
 
 class Tanks(_RK4):

@@ -487,23 +487,27 @@ hold = 5
     assert "Traceback" not in p.stderr
 
 
+#: the PID baseline of the integrating level, on steps between 1.5 and 2.5
+_INTEGRATING_PID_RUN = """
+    steps = 240
+    [plant]
+    type = "python"
+    factory = "my_tank_plants:make_integrating"
+    [reference]
+    type = "steps"
+    levels = [1.5, 2.5]
+    hold = 60
+    [controller]
+    type = "pid"
+"""
+
+
 def test_the_pid_baseline_of_an_integrating_plant_is_tuned_on_the_run_s_reference(
         user_dir, tmp_path):
     """No steady state to step between: the tuned PID is tuned on the run's own
     reference, says so in one line, and tracks; the reference for "tracks" is the same
     plant with its input held at the rest (u = 2 holds the level where it starts)."""
-    cfg = _write(user_dir, """
-        steps = 240
-        [plant]
-        type = "python"
-        factory = "my_tank_plants:make_integrating"
-        [reference]
-        type = "steps"
-        levels = [1.5, 2.5]
-        hold = 60
-        [controller]
-        type = "pid"
-    """)
+    cfg = _write(user_dir, _INTEGRATING_PID_RUN)
     env = dict(os.environ, UMODEL_CACHE_DIR=str(tmp_path / "cache"))
     p = _cli("simulate", cfg, "--json", env=env)
     assert p.returncode == 0, p.stderr
@@ -530,18 +534,7 @@ def test_from_python_the_pid_baseline_of_an_integrating_plant_takes_the_referenc
         umodel.default_controller(plant, type="pid")
     with pytest.raises(umodel.errors.DimensionError, match="reference"):
         umodel.default_controller(plant, type="pid", reference=np.full((240, 2), 1.5))
-    cfg = _write(user_dir, """
-        steps = 240
-        [plant]
-        type = "python"
-        factory = "my_tank_plants:make_integrating"
-        [reference]
-        type = "steps"
-        levels = [1.5, 2.5]
-        hold = 60
-        [controller]
-        type = "pid"
-    """)
+    cfg = _write(user_dir, _INTEGRATING_PID_RUN)
     built = build(load_config(cfg))
     # a one-output reference may be given as a vector
     ctl = umodel.default_controller(plant, hold=60, type="pid", reference=built.reference[:, 0])
